@@ -1,0 +1,224 @@
+"""The association problem: what a data-association agent sees at one step, as arrays, without ground truth.
+
+The EKF back-end builds one :class:`AssociationProblem` per env step (``env.unwrapped.problem``). Every pending
+measurement (the current frame's and the deferred ones of earlier frames) is paired with every map landmark; each pair
+carries its predicted measurement, innovation, innovation covariance, Jacobians and Mahalanobis distance, evaluated
+against the pose of the frame the measurement was taken in (a pose clone in the joint state for deferred ones).
+
+A *decision* per pending measurement is an integer: a landmark id (``>= 0``, from ``landmark_ids``), or one of
+:data:`NEW`, :data:`CLUTTER`, :data:`DEFER`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["NEW", "CLUTTER", "DEFER", "DECISION_NAMES", "AssociationProblem", "Decisions", "SensorGeometry"]
+
+NEW = -1  #: start a new (tentative) landmark from the measurement
+CLUTTER = -2  #: discard the measurement as clutter
+DEFER = -3  #: decide later, with the next frame (at most ``max_deferral`` frames)
+DECISION_NAMES = {NEW: "NEW", CLUTTER: "CLUTTER", DEFER: "DEFER"}
+
+
+@dataclass(frozen=True)
+class SensorGeometry:
+    """Field of view of a range-bearing sensor."""
+
+    max_range: float  # [m]
+    half_fov: float  # [rad], a detection needs |bearing| <= half_fov
+    min_range: float = 0.0  # [m]
+
+    @property
+    def area(self) -> float:
+        """Footprint area [m^2] of the annular sector."""
+        return self.half_fov * (self.max_range**2 - self.min_range**2)
+
+    def contains(self, z: np.ndarray) -> np.ndarray:
+        """(n,) bool: which range-bearing points (n, 2) lie inside the field of view (inclusive)."""
+        z = np.asarray(z).reshape(-1, 2)
+        return (z[:, 0] <= self.max_range) & (z[:, 0] >= self.min_range) & (np.abs(z[:, 1]) <= self.half_fov)
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """Decisions in problem terms, one per pending measurement (landmark id, NEW, CLUTTER or DEFER).
+
+    ``env.step`` takes either the Gym action (one code per measurement slot) or a ``Decisions``; this is the path of
+    the classical agents, which may pick a gated landmark outside the observation's few candidates.
+    """
+
+    values: np.ndarray
+
+    def __post_init__(self):
+        v = np.asarray(self.values)
+        if v.ndim != 1 or (v.size and not np.issubdtype(v.dtype, np.integer)):
+            raise ValueError(f"Decisions.values must be a 1-D integer array, got shape {v.shape} dtype {v.dtype}")
+        object.__setattr__(self, "values", v.astype(np.int64))
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class AssociationProblem:
+    """One step's data-association problem. Arrays are read-only; ``n`` pending measurements, ``L`` landmarks.
+
+    Attributes
+    ----------
+    frame : int, index of the current frame (the first frame is 0)
+    time : float, time of the current frame [s]
+    z : (n, 2) pending measurements [range m, bearing rad]
+    z_frame : (n,) frame each measurement was taken in
+    can_defer : (n,) bool, False for measurements already deferred ``max_deferral`` times
+    landmark_ids : (L,) int, stable ids of the map landmarks (decisions name landmarks by these ids)
+    landmark_confirmed : (L,) bool, confirmed (True) or tentative (False)
+    landmark_mean : (L, 2) [m]; landmark_cov : (L, 2, 2) [m^2]
+    state_mean : (d,), state_cov : (d, d): the joint Gaussian of pose, pose clones and landmarks
+    pose_index : (3,) indices of the current pose in the joint state
+    landmark_index : (L, 2) indices of each landmark in the joint state
+    z_pose_index : (n, 3) indices of the pose each measurement was taken from (the current pose or a clone)
+    z_pred : (n, L, 2) predicted measurement of landmark l from measurement i's pose
+    innovation : (n, L, 2) z_i - z_pred (bearing wrapped)
+    S : (n, L, 2, 2) innovation covariance H P H^T + R
+    H_pose : (n, L, 2, 3), H_landmark : (n, L, 2, 2) measurement Jacobians
+    d2 : (n, L) squared Mahalanobis distance of the innovation
+    gate : float, chi-square gate on d2 (pairs with d2 <= gate are compatible)
+    R : (2, 2) measurement noise covariance
+    Q : (2, 2) control noise covariance
+    p_detect : (L,) detection probability of each landmark at the current pose (0 outside the field of view)
+    clutter_density : float, expected false measurements per m^2 of sensor footprint per frame [m^-2]
+    clutter_rate : float, expected false measurements per frame
+    sensor : SensorGeometry
+    motion_model, sensor_model : the model objects of :mod:`slam_gym.models`
+    max_deferral : int, how many frames a measurement may wait
+    dt : float, nominal frame period [s]
+    controls : (s, 2) odometry inputs applied since the previous frame, in order (zero-order hold segments)
+    control_dts : (s,) length of each segment [s] (empty for the first frame)
+    """
+
+    frame: int
+    time: float
+    z: np.ndarray
+    z_frame: np.ndarray
+    can_defer: np.ndarray
+    landmark_ids: np.ndarray
+    landmark_confirmed: np.ndarray
+    landmark_mean: np.ndarray
+    landmark_cov: np.ndarray
+    state_mean: np.ndarray
+    state_cov: np.ndarray
+    pose_index: np.ndarray
+    landmark_index: np.ndarray
+    z_pose_index: np.ndarray
+    z_pred: np.ndarray
+    innovation: np.ndarray
+    S: np.ndarray
+    H_pose: np.ndarray
+    H_landmark: np.ndarray
+    d2: np.ndarray
+    gate: float
+    R: np.ndarray
+    Q: np.ndarray
+    p_detect: np.ndarray
+    clutter_density: float
+    clutter_rate: float
+    sensor: SensorGeometry
+    motion_model: Any
+    sensor_model: Any
+    max_deferral: int
+    dt: float
+    controls: np.ndarray
+    control_dts: np.ndarray
+    _column: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        for name in (
+            "z", "z_frame", "can_defer", "landmark_ids", "landmark_confirmed", "landmark_mean", "landmark_cov",
+            "state_mean", "state_cov", "pose_index", "landmark_index", "z_pose_index", "z_pred", "innovation", "S",
+            "H_pose", "H_landmark", "d2", "R", "Q", "p_detect", "controls", "control_dts",
+        ):
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
+        object.__setattr__(self, "_column", {int(j): c for c, j in enumerate(self.landmark_ids)})
+
+    # ---- sizes and look-ups ---------------------------------------------------------------------------------
+    @property
+    def n_measurements(self) -> int:
+        return int(self.z.shape[0])
+
+    @property
+    def n_landmarks(self) -> int:
+        return int(self.landmark_ids.shape[0])
+
+    @property
+    def z_age(self) -> np.ndarray:
+        """(n,) how many frames each measurement has waited (0 for the current frame)."""
+        return self.frame - self.z_frame
+
+    @property
+    def gated(self) -> np.ndarray:
+        """(n, L) bool, pairs inside the gate."""
+        return self.d2 <= self.gate
+
+    def column(self, landmark_id: int) -> int:
+        """Column (index into the landmark axis) of a landmark id; KeyError names unknown ids."""
+        try:
+            return self._column[int(landmark_id)]
+        except KeyError:
+            raise KeyError(f"landmark id {landmark_id} is not in the map (ids: {sorted(self._column)})") from None
+
+    def candidates(self, i: int) -> np.ndarray:
+        """Columns of the landmarks gated with measurement i, nearest (smallest d2) first."""
+        cols = np.flatnonzero(self.d2[i] <= self.gate)
+        return cols[np.argsort(self.d2[i, cols], kind="stable")]
+
+    # ---- joint quantities for JCBB-type tests ---------------------------------------------------------------
+    def joint_innovation(self, pairs) -> tuple[np.ndarray, np.ndarray]:
+        """Stacked innovation and its full covariance for a joint hypothesis.
+
+        Parameters
+        ----------
+        pairs : sequence of (measurement index, landmark column)
+
+        Returns
+        -------
+        nu : (2k,) stacked innovations; S : (2k, 2k) joint innovation covariance H P H^T + blockdiag(R), with all
+        cross-correlations between the poses and landmarks involved.
+        """
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        k = pairs.shape[0]
+        if k == 0:
+            return np.zeros(0), np.zeros((0, 0))
+        i, c = pairs[:, 0], pairs[:, 1]
+        idx = np.concatenate([self.z_pose_index[i], self.landmark_index[c]], axis=1)  # (k, 5)
+        H = np.concatenate([self.H_pose[i, c], self.H_landmark[i, c]], axis=2)  # (k, 2, 5)
+        P = self.state_cov[idx[:, None, :, None], idx[None, :, None, :]]  # (k, k, 5, 5)
+        S = np.einsum("aij,abjl,bml->aibm", H, P, H).reshape(2 * k, 2 * k)
+        S = S + np.kron(np.eye(k), self.R)
+        return self.innovation[i, c].reshape(-1), S
+
+    def validate(self, decisions) -> np.ndarray:
+        """Check a decision array's form (length, dtype, known codes and ids); return it as int64.
+
+        Raises ValueError naming what is wrong. It does not judge contradictions (one landmark twice in a frame,
+        deferring past the limit, gated-out pairs): the env applies its documented rule to those.
+        """
+        d = decisions.values if isinstance(decisions, Decisions) else np.asarray(decisions)
+        if d.shape != (self.n_measurements,):
+            raise ValueError(f"expected {self.n_measurements} decisions (one per pending measurement), got shape {d.shape}")
+        if d.size and not np.issubdtype(d.dtype, np.integer):
+            raise ValueError(f"decisions must be integers, got dtype {d.dtype}")
+        d = d.astype(np.int64)
+        bad = [int(x) for x in d if x < DEFER or (x >= 0 and int(x) not in self._column)]
+        if bad:
+            raise ValueError(
+                f"unknown decisions {bad}: use a landmark id from problem.landmark_ids "
+                f"or NEW ({NEW}), CLUTTER ({CLUTTER}), DEFER ({DEFER})"
+            )
+        return d

@@ -1,0 +1,38 @@
+"""Shared fixtures: the data directory (``SLAM_GYM_DATA`` or ``../shared/data`` beside the repository)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def find_data_dir() -> Path | None:
+    env = os.environ.get("SLAM_GYM_DATA")
+    if env:
+        return Path(env)
+    return SHARED_DATA if SHARED_DATA.is_dir() else None
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """The data directory; skips without one, except under CI (CI=true), where a missing data set fails the run."""
+    d = find_data_dir()
+    if d is None or not d.is_dir():
+        msg = "no data directory: set SLAM_GYM_DATA or place the data sets at ../shared/data"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return d
+
+
+@pytest.fixture(autouse=True)
+def _data_env(monkeypatch):
+    """Tests see the shared data directory through SLAM_GYM_DATA unless the caller set one."""
+    d = find_data_dir()
+    if d is not None and "SLAM_GYM_DATA" not in os.environ:
+        monkeypatch.setenv("SLAM_GYM_DATA", str(d))
