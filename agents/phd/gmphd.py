@@ -1,0 +1,386 @@
+"""The Gaussian-mixture PHD map filter of one PHD-SLAM particle, as arrays.
+
+A map is a :class:`GaussianMixtureMap`: ``J`` components with log weights ``eta`` (J,), means (J, 2) [m],
+covariances (J, 2, 2) [m^2], an *active* flag (J,) and a stable integer id (J,) per component (updated copies and
+merges inherit the id of their parent / leading component, so an agent can name "the same landmark" across steps).
+Passive components (outside the field of view plus a buffer) are frozen: the update and the reduction leave them as
+they are. Every function here is pure: it returns new arrays and never writes into its inputs.
+
+Equations (Kaltiokallio et al., "PHD-SLAM 3.0", IEEE T-RO 40, 2024), with ``../shared/specs/phd-slam-3.md`` steps:
+
+- birth (step a, eq. 19): one component per unused measurement of the previous step, placed with the previous pose
+  through the inverse sensor model, covariance ``G R G^T``, log weight ``log P_B``;
+- update (step f, eq. 20-22 and 46): missed copies ``eta + log(1 - p_D)``; detected copies for every gated pair,
+  ``l_ij - log D_j`` with ``l_ij = log p_D + eta_i + log N(z_j; h(m_i, x), S_i)``, ``S_i = H_m P_i H_m^T + R`` and
+  ``D_j = lambda_c + sum_i exp(l_ij)``; the particle's log-weight increment ``sum_j log D_j``;
+- reduction (step g, Vo and Ma 2006, Table II): prune, then greedy merge strongest first with moment matching;
+- activity (step g): active = inside the field of view enlarged by a buffer; weak components outside are deleted;
+- map estimate (step h): components with ``eta > eta_T``.
+
+References
+----------
+- B.-N. Vo, W.-K. Ma, "The Gaussian mixture probability hypothesis density filter", IEEE T-SP 54(11), 2006.
+- J. Mullane, B.-N. Vo, M. Adams, B.-T. Vo, "A random-finite-set approach to Bayesian SLAM", IEEE T-RO 27(2), 2011.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from slam_gym.models import inverse_range_bearing, range_bearing, wrap_angle
+
+__all__ = [
+    "GaussianMixtureMap",
+    "PhdUpdate",
+    "birth_components",
+    "in_field_of_view",
+    "detection_probability",
+    "phd_update",
+    "prune_and_merge",
+    "update_activity",
+    "map_estimate",
+    "GATE_CHI2_2DOF",
+]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+GATE_CHI2_2DOF = 41.4465  # chi2 inverse of 1 - 1e-9 with 2 degrees of freedom (spec); gating is strict <
+
+
+@dataclass(frozen=True, eq=False)
+class GaussianMixtureMap:
+    """The GM-PHD of one particle's map. All arrays share the leading length J.
+
+    Attributes
+    ----------
+    log_weights : (J,) float, log eta [log of expected landmark count]
+    means : (J, 2) float, component means [m]
+    covs : (J, 2, 2) float, component covariances [m^2]
+    active : (J,) bool, True inside the field of view plus buffer (updated); False = passive (frozen)
+    ids : (J,) int64, stable component ids
+    """
+
+    log_weights: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    active: np.ndarray
+    ids: np.ndarray
+
+    def __post_init__(self):
+        J = np.shape(self.log_weights)[0] if np.ndim(self.log_weights) == 1 else -1
+        shapes = {
+            "log_weights": ((J,), np.shape(self.log_weights)),
+            "means": ((J, 2), np.shape(self.means)),
+            "covs": ((J, 2, 2), np.shape(self.covs)),
+            "active": ((J,), np.shape(self.active)),
+            "ids": ((J,), np.shape(self.ids)),
+        }
+        for name, (want, got) in shapes.items():
+            if J < 0 or want != got:
+                raise ValueError(f"GaussianMixtureMap.{name} must have shape {want} (J={J}), got {got}")
+
+    def __len__(self) -> int:
+        return int(self.log_weights.shape[0])
+
+    @classmethod
+    def empty(cls) -> GaussianMixtureMap:
+        return cls(
+            np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0, dtype=bool), np.empty(0, dtype=np.int64)
+        )
+
+    def take(self, index) -> GaussianMixtureMap:
+        """The components selected by an integer index array or a boolean mask (J,)."""
+        return GaussianMixtureMap(
+            self.log_weights[index], self.means[index], self.covs[index], self.active[index], self.ids[index]
+        )
+
+    @staticmethod
+    def concatenate(*maps: GaussianMixtureMap) -> GaussianMixtureMap:
+        if not maps:
+            return GaussianMixtureMap.empty()
+        return GaussianMixtureMap(
+            np.concatenate([g.log_weights for g in maps]),
+            np.concatenate([g.means for g in maps]),
+            np.concatenate([g.covs for g in maps]),
+            np.concatenate([g.active for g in maps]),
+            np.concatenate([g.ids for g in maps]),
+        )
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Small batched 2x2 helpers (closed forms; cheaper than np.linalg on stacks of tiny matrices).
+
+
+def _det2(A: np.ndarray) -> np.ndarray:
+    return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
+
+
+def _inv2(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse and determinant of a stack of 2x2 matrices (..., 2, 2)."""
+    det = _det2(A)
+    inv = np.empty_like(A)
+    inv[..., 0, 0] = A[..., 1, 1]
+    inv[..., 1, 1] = A[..., 0, 0]
+    inv[..., 0, 1] = -A[..., 0, 1]
+    inv[..., 1, 0] = -A[..., 1, 0]
+    return inv / det[..., None, None], det
+
+
+def _sym(A: np.ndarray) -> np.ndarray:
+    return 0.5 * (A + np.swapaxes(A, -1, -2))
+
+
+def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
+    """log sum exp along an axis; -inf where every entry is -inf."""
+    a = np.asarray(a, dtype=float)
+    amax = np.max(a, axis=axis, keepdims=True) if a.size else np.zeros_like(a)
+    amax = np.where(np.isfinite(amax), amax, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax
+    return np.squeeze(out, axis=axis) if axis is not None else out.reshape(())
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Field of view and detection probability.
+
+
+def in_field_of_view(pose: np.ndarray, means: np.ndarray, max_range: float, half_fov: float) -> np.ndarray:
+    """(J,) bool: which points (J, 2) lie within ``max_range`` [m] and ``|bearing| <= half_fov`` [rad] (inclusive)."""
+    if len(means) == 0:
+        return np.empty(0, dtype=bool)
+    d = np.asarray(means, dtype=float) - np.asarray(pose, dtype=float)[:2]
+    r = np.hypot(d[:, 0], d[:, 1])
+    b = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2])
+    return (r <= max_range) & (np.abs(b) <= half_fov)
+
+
+def detection_probability(
+    pose: np.ndarray, means: np.ndarray, p_detect: float, max_range: float, half_fov: float
+) -> np.ndarray:
+    """(J,) p_D of each component, evaluated at its mean: ``p_detect`` inside the field of view, 0 outside."""
+    return np.where(in_field_of_view(pose, means, max_range, half_fov), float(p_detect), 0.0)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step a: birth.
+
+
+def birth_components(
+    pose: np.ndarray, z: np.ndarray, R: np.ndarray, log_weight: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Birth components from measurements (n, 2) taken at ``pose`` (3,) (eq. 19, spec step a).
+
+    Returns means (n, 2) = p + r [cos(theta + b), sin(theta + b)], covariances (n, 2, 2) = G R G^T with G the Jacobian
+    of the inverse sensor model with respect to the measurement, and log weights (n,) all equal to ``log_weight``.
+    """
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    m, _, G = inverse_range_bearing(np.asarray(pose, dtype=float), z)
+    P = _sym(G @ R @ np.swapaxes(G, 1, 2))
+    return m, P, np.full(z.shape[0], float(log_weight))
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step f: update.
+
+
+@dataclass(frozen=True, eq=False)
+class PhdUpdate:
+    """Result of :func:`phd_update`.
+
+    Attributes
+    ----------
+    gm : the updated map: passive components (unchanged), then the missed copies of the active ones, then the
+        detected copies (component-major, measurements ascending)
+    log_likelihood : float, sum_j log D_j, the particle's log-weight increment (eq. 46)
+    unused : (n,) bool, measurements with no gated component: next step's births
+    active_index : (Ja,) indices (into the input map) of the active components, the rows of ``log_assoc``
+    log_assoc : (Ja, n) log posterior weight l_ij - log D_j of "component i made z_j" (-inf where not gated)
+    log_clutter : (n,) log lambda_c - log D_j, log posterior weight of "z_j is clutter or a new landmark"
+    """
+
+    gm: GaussianMixtureMap
+    log_likelihood: float
+    unused: np.ndarray
+    active_index: np.ndarray
+    log_assoc: np.ndarray
+    log_clutter: np.ndarray
+
+
+def _innovations(pose, means, covs, z, R):
+    """Predicted measurements and the quantities of eq. (22) for every (component, measurement) pair.
+
+    Returns z_hat (J, 2), H_m (J, 2, 2), S (J, 2, 2), S^-1 (J, 2, 2), log|S| (J,), nu (J, n, 2) with wrapped bearing,
+    d (J, n) squared Mahalanobis distances.
+    """
+    z_hat, _, H_m = range_bearing(pose, means)
+    S = H_m @ covs @ np.swapaxes(H_m, 1, 2) + R  # S_i = H_m P_i H_m^T + R
+    S_inv, S_det = _inv2(S)
+    nu = z[None, :, :] - z_hat[:, None, :]
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    d = np.einsum("jna,jab,jnb->jn", nu, S_inv, nu)  # eq. (22)
+    return z_hat, H_m, S, S_inv, np.log(S_det), nu, d
+
+
+def phd_update(
+    gm: GaussianMixtureMap,
+    pose: np.ndarray,
+    z: np.ndarray,
+    R: np.ndarray,
+    p_d: np.ndarray,
+    clutter_intensity: float,
+    gate: float = GATE_CHI2_2DOF,
+) -> PhdUpdate:
+    """GM-PHD update of the active components at a known pose (eq. 20-22, spec step f).
+
+    Parameters
+    ----------
+    gm : the predicted map (J components)
+    pose : (3,) the particle's (sampled) pose
+    z : (n, 2) measurements [range m, bearing rad]
+    R : (2, 2) measurement noise covariance
+    p_d : (J,) detection probability of each component (ignored for passive ones)
+    clutter_intensity : lambda_c > 0, clutter density used as a constant in the likelihoods
+    gate : squared-Mahalanobis gate; a pair is used only if d_ij < gate (strict) and p_D > 0
+
+    Returns
+    -------
+    :class:`PhdUpdate`
+    """
+    pose = np.asarray(pose, dtype=float)
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    n = z.shape[0]
+    p_d = np.asarray(p_d, dtype=float)
+    log_lc = float(np.log(clutter_intensity))
+    a_idx = np.flatnonzero(gm.active)
+    passive = gm.take(~gm.active)
+    act = gm.take(a_idx)
+    Ja = a_idx.size
+    pd = p_d[a_idx]
+    with np.errstate(divide="ignore"):
+        log_pd = np.log(pd)
+        log_miss = np.log1p(-pd)
+
+    missed = GaussianMixtureMap(act.log_weights + log_miss, act.means, act.covs, act.active, act.ids)
+    if Ja == 0 or n == 0:
+        log_assoc = np.full((Ja, n), -np.inf)
+        return PhdUpdate(
+            GaussianMixtureMap.concatenate(passive, missed),
+            n * log_lc,
+            np.ones(n, dtype=bool),
+            a_idx,
+            log_assoc,
+            np.zeros(n),
+        )
+
+    _, H_m, S, S_inv, log_det_S, nu, d = _innovations(pose, act.means, act.covs, z, R)
+    gated = (d < gate) & (pd > 0.0)[:, None]
+    # l_ij = log p_D + eta_i + log N(z_j; z_hat_i, S_i)   (eq. 20-21, Gaussian integral of eq. 21)
+    l = np.where(gated, (log_pd + act.log_weights - 0.5 * (2.0 * LOG_2PI + log_det_S))[:, None] - 0.5 * d, -np.inf)
+    log_D = np.logaddexp(log_lc, _logsumexp(l, axis=0))  # D_j = lambda_c + sum_i exp(l_ij)
+    log_assoc = l - log_D[None, :]
+
+    # Kalman gain and covariance per component (the same for every measurement): K = P H^T S^-1,
+    # Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T, which stays symmetric positive definite under rounding.
+    Ht = np.swapaxes(H_m, 1, 2)
+    K = act.covs @ Ht @ S_inv
+    IKH = np.eye(2) - K @ H_m
+    P_upd = _sym(IKH @ act.covs @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2))
+
+    ii, jj = np.nonzero(gated)  # component-major, measurements ascending
+    detected = GaussianMixtureMap(
+        log_assoc[ii, jj],
+        act.means[ii] + np.einsum("kab,kb->ka", K[ii], nu[ii, jj]),
+        P_upd[ii],
+        np.ones(ii.size, dtype=bool),
+        act.ids[ii],
+    )
+    return PhdUpdate(
+        GaussianMixtureMap.concatenate(passive, missed, detected),
+        float(log_D.sum()),  # eq. (46)
+        ~gated.any(axis=0),
+        a_idx,
+        log_assoc,
+        log_lc - log_D,
+    )
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step g: reduction and activity.
+
+
+def prune_and_merge(
+    gm: GaussianMixtureMap, prune_log_threshold: float, merge_threshold: float
+) -> GaussianMixtureMap:
+    """Prune and greedily merge the active components (Vo and Ma 2006, Table II; spec step g).
+
+    Pruning drops active components with ``eta < prune_log_threshold`` but always keeps the strongest. Merging takes
+    the strongest remaining component j and merges every remaining i with ``(m_i - m_j)^T P_i^-1 (m_i - m_j) <=
+    merge_threshold`` into one component: log weight = log-sum-exp, mean and covariance by moment matching
+    ``m = sum w_i m_i / W``, ``P = sum w_i (P_i + (m - m_i)(m - m_i)^T) / W``; the merged component keeps the id of j.
+    Passive components pass through unchanged (first, in their order); merged ones follow, strongest first.
+    """
+    act_mask = gm.active
+    passive = gm.take(~act_mask)
+    act = gm.take(act_mask)
+    if len(act) == 0:
+        return gm
+    keep = act.log_weights >= prune_log_threshold
+    keep[np.argmax(act.log_weights)] = True
+    act = act.take(keep)
+    K = len(act)
+    order = np.argsort(-act.log_weights, kind="stable")
+    P_inv, _ = _inv2(act.covs)
+    diff = act.means[:, None, :] - act.means[None, :, :]  # diff[i, j] = m_i - m_j
+    dist = np.einsum("ija,iab,ijb->ij", diff, P_inv, diff)  # uses P_i of the candidate i
+
+    labels = np.full(K, -1)
+    leaders = []
+    for j in order:
+        if labels[j] >= 0:
+            continue
+        group = (labels < 0) & (dist[:, j] <= merge_threshold)
+        group[j] = True
+        labels[group] = len(leaders)
+        leaders.append(j)
+    leaders = np.array(leaders)
+    C = leaders.size
+    E = (labels[None, :] == np.arange(C)[:, None]).astype(float)  # (C, K) one-hot membership
+    lw_max = act.log_weights[leaders]  # the leader is the strongest member of its cluster
+    w = np.exp(act.log_weights - lw_max[labels])  # relative weights, <= 1
+    W = E @ w
+    log_W = lw_max + np.log(W)
+    mean = (E @ (w[:, None] * act.means)) / W[:, None]
+    dm = mean[labels] - act.means
+    spread = act.covs + dm[:, :, None] * dm[:, None, :]
+    cov = (E @ (w[:, None] * spread.reshape(K, 4))).reshape(C, 2, 2) / W[:, None, None]
+    merged = GaussianMixtureMap(log_W, mean, _sym(cov), np.ones(C, dtype=bool), act.ids[leaders])
+    return GaussianMixtureMap.concatenate(passive, merged)
+
+
+def update_activity(
+    gm: GaussianMixtureMap,
+    pose: np.ndarray,
+    max_range: float,
+    half_fov: float,
+    delete_log_threshold: float,
+) -> GaussianMixtureMap:
+    """Re-mark active / passive components at ``pose`` and delete weak passive ones (spec step g).
+
+    ``max_range`` [m] and ``half_fov`` [rad] are those of the field of view *plus its buffer*. A component is active
+    iff its mean lies inside; a component outside with ``eta <= delete_log_threshold`` is deleted (with the map
+    estimate threshold eta_T here, deleting them never changes the map estimate).
+    """
+    inside = in_field_of_view(pose, gm.means, max_range, half_fov)
+    keep = inside | (gm.log_weights > delete_log_threshold)
+    return GaussianMixtureMap(gm.log_weights[keep], gm.means[keep], gm.covs[keep], inside[keep], gm.ids[keep])
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step h: the map estimate.
+
+
+def map_estimate(gm: GaussianMixtureMap, log_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Means (K, 2) and ids (K,) of the components with ``eta > log_threshold`` (eta_T), active or passive."""
+    sel = gm.log_weights > log_threshold
+    return gm.means[sel], gm.ids[sel]
