@@ -1,0 +1,33 @@
+"""slam-gym: SLAM data association as a Gymnasium environment.
+
+Importing the package registers the env ids (``SlamGym/...-v0``). ``slam_gym`` imports neither ``agents`` nor
+``baselines``.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions
+
+__version__ = "0.1.0"
+
+#: env id -> scenario preset of the simulated worlds
+SIMULATED_ENVS = {
+    "SlamGym/MdaCircle-v0": "MdaCircle",
+    "SlamGym/MdaDense-v0": "MdaDense",
+    "SlamGym/MdaDynamic-v0": "MdaDynamic",
+    "SlamGym/PhdSynthetic-v0": "PhdSynthetic",
+}
+
+for _env_id, _preset in SIMULATED_ENVS.items():
+    if _env_id not in registry:
+        register(id=_env_id, entry_point="slam_gym.env:SlamGymEnv", kwargs={"scenario": _preset})
+
+
+def env_ids() -> list[str]:
+    """Every registered slam-gym env id."""
+    return sorted(k for k in registry if k.startswith("SlamGym/"))
+
+
+__all__ = ["NEW", "CLUTTER", "DEFER", "AssociationProblem", "Decisions", "SIMULATED_ENVS", "env_ids"]

@@ -1,0 +1,362 @@
+"""EKF-SLAM back-end with deferred decisions.
+
+The joint state is ``[pose (3), pose clones (3 each), landmarks (2 each)]`` in the order they were added, with one
+covariance matrix over all of it. Index bookkeeping lives here only; agents get index arrays in the
+:class:`~slam_gym.problem.AssociationProblem`.
+
+Deferral is exact through *stochastic cloning*: when a frame ends with deferred measurements, a copy of that frame's
+pose is appended to the state before the next prediction (the copy is perfectly correlated with the pose at that
+instant and stays fixed while the pose moves on). A deferred measurement is later applied with the sensor model at
+its clone, and the clone is marginalised out (rows and columns deleted) once no pending measurement refers to it.
+For linear-Gaussian models the result equals updating on time (tests check it to 1e-9).
+
+Landmark maintenance follows Wijesoma et al. 2006, section III-B: a NEW decision appends a *tentative* landmark
+(inverse sensor model, MDA eq. 26-28); a tentative landmark associated in ``confirm_after`` consecutive frames is
+confirmed, and one that is predicted in view but not associated in a frame is deleted. Only measurements associated
+with confirmed landmarks update the pose and the rest of the map: an association with a tentative landmark updates
+that landmark alone (a Schmidt "consider" update: the gain is zero outside the landmark's rows, and the Joseph form
+keeps the covariance right for that sub-optimal gain).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve, LinAlgError
+
+from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
+
+__all__ = ["EkfSlamBackend", "BackendError"]
+
+
+class BackendError(RuntimeError):
+    """The filter cannot proceed (e.g. a non-positive-definite innovation covariance)."""
+
+
+def _inv2(S: np.ndarray):
+    """Determinant and inverse of stacked 2x2 matrices (..., 2, 2)."""
+    a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+    det = a * d - b * c
+    inv = np.empty_like(S)
+    inv[..., 0, 0] = d / det
+    inv[..., 0, 1] = -b / det
+    inv[..., 1, 0] = -c / det
+    inv[..., 1, 1] = a / det
+    return det, inv
+
+
+class EkfSlamBackend:
+    """Joint pose + landmark EKF with pose clones for deferred measurements.
+
+    Parameters
+    ----------
+    motion_model, sensor_model : objects of :mod:`slam_gym.models`
+    R : (2, 2) measurement noise covariance
+    Q : (2, 2) control (odometry) noise covariance, added through F_u for every input segment
+    pose_noise : (3, 3) small additive pose noise, added once per frame prediction
+    gate : chi-square gate on the squared Mahalanobis distance
+    max_deferral : frames a measurement may wait
+    confirm_after : consecutive associated frames that confirm a tentative landmark
+    sensor : SensorGeometry (field of view used for "predicted in view")
+    p_detect : callable, (L,) predicted ranges [m] -> (L,) detection probabilities inside the field of view
+    clutter_density, clutter_rate, dt : model facts passed through to the association problem
+    """
+
+    def __init__(self, motion_model, sensor_model, R, Q, pose_noise, gate, max_deferral, confirm_after,
+                 sensor: SensorGeometry, p_detect, clutter_density, clutter_rate, dt):
+        self.motion_model = motion_model
+        self.sensor_model = sensor_model
+        self.R = np.asarray(R, dtype=float)
+        self.Q = np.asarray(Q, dtype=float)
+        self.pose_noise = np.asarray(pose_noise, dtype=float)
+        self.gate = float(gate)
+        self.max_deferral = int(max_deferral)
+        self.confirm_after = int(confirm_after)
+        self.sensor = sensor
+        self.p_detect_fn = p_detect
+        self.clutter_density = float(clutter_density)
+        self.clutter_rate = float(clutter_rate)
+        self.dt = float(dt)
+
+    # ---- life cycle ------------------------------------------------------------------------------------------
+    def reset(self, pose, cov=None, *, frame: int = 0, time: float = 0.0, z=None):
+        """Start at a pose (known exactly unless ``cov`` is given) with the first frame's measurements."""
+        self.x = np.asarray(pose, dtype=float).copy()
+        self.P = np.zeros((3, 3)) if cov is None else np.asarray(cov, dtype=float).copy()
+        self.lm_ids = np.zeros(0, dtype=np.int64)
+        self.lm_idx = np.zeros((0, 2), dtype=np.int64)
+        self.lm_confirmed = np.zeros(0, dtype=bool)
+        self.lm_hits = np.zeros(0, dtype=np.int64)
+        self.lm_born = np.zeros(0, dtype=np.int64)
+        self.clones: dict[int, np.ndarray] = {}
+        self.next_id = 0
+        self.pz = np.zeros((0, 2))
+        self.pframe = np.zeros(0, dtype=np.int64)
+        self.frame = frame
+        self.time = time
+        self._controls = np.zeros((0, 2))
+        self._dts = np.zeros(0)
+        self._problem = None
+        self._add_pending(np.zeros((0, 2)) if z is None else z)
+
+    def next_frame(self, frame: int, time: float, controls, dts, z):
+        """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
+        if self.pframe.size and np.any(self.pframe == self.frame) and self.frame not in self.clones:
+            self._add_clone(self.frame)
+        controls = np.asarray(controls, dtype=float).reshape(-1, 2)
+        dts = np.asarray(dts, dtype=float).reshape(-1)
+        for u, dt in zip(controls, dts):
+            self._predict(u, dt)
+        if controls.shape[0]:
+            self.P[:3, :3] += self.pose_noise
+        self.frame, self.time = frame, time
+        self._controls, self._dts = controls, dts
+        self._add_pending(z)
+
+    # ---- state views ------------------------------------------------------------------------------------------
+    @property
+    def pose(self) -> np.ndarray:
+        return self.x[:3].copy()
+
+    @property
+    def pose_cov(self) -> np.ndarray:
+        return self.P[:3, :3].copy()
+
+    @property
+    def landmark_means(self) -> np.ndarray:
+        return self.x[self.lm_idx].reshape(-1, 2)
+
+    @property
+    def n_pending(self) -> int:
+        return int(self.pz.shape[0])
+
+    def _pose_index_of(self, frames: np.ndarray) -> np.ndarray:
+        out = np.empty((frames.shape[0], 3), dtype=np.int64)
+        for i, f in enumerate(frames):
+            out[i] = np.arange(3) if f == self.frame else self.clones[int(f)]
+        return out
+
+    # ---- the association problem -------------------------------------------------------------------------------
+    def problem(self) -> AssociationProblem:
+        """The association problem of the current frame (arrays are copies; nothing here is ground truth)."""
+        if self._problem is not None:
+            return self._problem
+        n, L = self.n_pending, self.lm_ids.shape[0]
+        z_pose_index = self._pose_index_of(self.pframe)
+        lm_mean = self.landmark_means
+        lm_flat = self.lm_idx.reshape(-1)
+        Pmm = self.P[self.lm_idx[:, :, None], self.lm_idx[:, None, :]]  # (L, 2, 2)
+        z_pred = np.empty((n, L, 2))
+        H_pose = np.empty((n, L, 2, 3))
+        H_lm = np.empty((n, L, 2, 2))
+        S = np.empty((n, L, 2, 2))
+        p_detect = np.zeros(L)
+        groups = {self.frame: np.arange(3)}
+        groups.update({f: idx for f, idx in self.clones.items()})
+        for f, pidx in groups.items():
+            rows = np.flatnonzero(self.pframe == f)
+            if f != self.frame and rows.size == 0:
+                continue
+            zp, Hx, Hm = self.sensor_model.measure(self.x[pidx], lm_mean)
+            if f == self.frame:
+                inview = self.sensor.contains(zp)
+                p_detect = np.where(inview, self.p_detect_fn(zp[:, 0]), 0.0)
+            if rows.size == 0 or L == 0:
+                continue
+            Pxx = self.P[np.ix_(pidx, pidx)]
+            Pxm = self.P[pidx][:, lm_flat].reshape(3, L, 2).transpose(1, 0, 2)  # (L, 3, 2)
+            cross = np.einsum("lia,lab,ljb->lij", Hx, Pxm, Hm)
+            Sg = (np.einsum("lia,ab,ljb->lij", Hx, Pxx, Hx) + cross + cross.transpose(0, 2, 1)
+                  + np.einsum("lia,lab,ljb->lij", Hm, Pmm, Hm) + self.R)
+            z_pred[rows] = zp
+            H_pose[rows] = Hx
+            H_lm[rows] = Hm
+            S[rows] = Sg
+        innov = self.sensor_model.residual(self.pz[:, None, :], z_pred) if n else np.zeros((0, L, 2))
+        det, Sinv = _inv2(S) if S.size else (np.zeros((n, L)), S)
+        d2 = np.einsum("nla,nlab,nlb->nl", innov, Sinv, innov) if S.size else np.zeros((n, L))
+        d2 = np.where(det > 0, d2, np.inf)
+        self._problem = AssociationProblem(
+            frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
+            can_defer=(self.frame - self.pframe) < self.max_deferral,
+            landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
+            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=self.x.copy(), state_cov=self.P.copy(),
+            pose_index=np.arange(3), landmark_index=self.lm_idx.copy(), z_pose_index=z_pose_index,
+            z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
+            R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
+            clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,
+            sensor_model=self.sensor_model, max_deferral=self.max_deferral, dt=self.dt,
+            controls=self._controls.copy(), control_dts=self._dts.copy(),
+        )
+        return self._problem
+
+    # ---- applying decisions ------------------------------------------------------------------------------------
+    def apply(self, decisions: np.ndarray) -> dict:
+        """Apply one decision per pending measurement; the env has already resolved contradictions.
+
+        ``decisions`` must be consistent: known landmark ids, no landmark twice among measurements of one frame, DEFER
+        only where allowed. Returns ``{"created": (k,) new landmark ids in the order of the NEW measurements,
+        "new_rows": (k,) their pending indices, "deleted": ids, "confirmed": ids}``.
+        """
+        d = np.asarray(decisions, dtype=np.int64)
+        if d.shape != (self.n_pending,):
+            raise ValueError(f"expected {self.n_pending} decisions, got shape {d.shape}")
+        col_of = {int(j): c for c, j in enumerate(self.lm_ids)}
+        assoc = np.flatnonzero(d >= 0)
+        cols = np.array([col_of[int(j)] for j in d[assoc]], dtype=np.int64)
+        defer = d == DEFER
+        if np.any(defer & ((self.frame - self.pframe) >= self.max_deferral)):
+            raise ValueError("DEFER given for a measurement at the deferral limit")
+        pose_idx = self._pose_index_of(self.pframe)
+        tentative_before = ~self.lm_confirmed.copy()
+        born_before = self.lm_born < self.frame
+        p_detect = self.problem().p_detect
+        # 1. confirmed associations update the whole state, in one batch
+        conf = self.lm_confirmed[cols] if cols.size else np.zeros(0, dtype=bool)
+        if np.any(conf):
+            self._update(self.pz[assoc[conf]], pose_idx[assoc[conf]], cols[conf])
+        # 2. tentative associations update their own landmark only (Schmidt gain)
+        if np.any(~conf):
+            self._update(self.pz[assoc[~conf]], pose_idx[assoc[~conf]], cols[~conf], restrict=True)
+        # 3. landmark maintenance
+        hit = np.zeros(self.lm_ids.shape[0], dtype=bool)
+        hit[cols] = True
+        self.lm_hits = np.where(hit, self.lm_hits + 1, self.lm_hits)
+        newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
+        self.lm_confirmed = self.lm_confirmed | newly_confirmed
+        frame_complete = not np.any(defer & (self.pframe == self.frame))
+        drop = tentative_before & born_before & ~hit & (p_detect > 0) & frame_complete
+        confirmed_ids = self.lm_ids[newly_confirmed].copy()
+        deleted_ids = self.lm_ids[drop].copy()
+        # 4. new tentative landmarks, from the posterior pose of each measurement's frame
+        new_rows = np.flatnonzero(d == NEW)
+        created = self._add_landmarks(self.pz[new_rows], pose_idx[new_rows]) if new_rows.size else np.zeros(0, np.int64)
+        if np.any(drop):
+            self._remove_landmarks(np.flatnonzero(drop))
+        # 5. pending measurements: keep the deferred ones; drop clones nobody needs
+        self.pz, self.pframe = self.pz[defer], self.pframe[defer]
+        stale = [f for f in self.clones if not np.any(self.pframe == f)]
+        if stale:
+            self._remove_indices(np.concatenate([self.clones[f] for f in stale]))  # also forgets those clones
+        self._problem = None
+        return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
+
+    # ---- filter mechanics --------------------------------------------------------------------------------------
+    def _add_pending(self, z):
+        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        self.pz = np.concatenate([self.pz, z])
+        self.pframe = np.concatenate([self.pframe, np.full(z.shape[0], self.frame, dtype=np.int64)])
+        self._problem = None
+
+    def _predict(self, u, dt):
+        x_new, F, Fu = self.motion_model.predict(self.x[:3], u, dt)
+        self.x[:3] = x_new
+        P = self.P
+        P[:3, :] = F @ P[:3, :]
+        P[:, :3] = P[:, :3] @ F.T
+        P[:3, :3] += Fu @ self.Q @ Fu.T
+
+    def _measure_pairs(self, pose_idx, cols):
+        """z_pred (k, 2) and H (k, 2, 5) of each (pose, landmark) pair at the current mean."""
+        k = cols.shape[0]
+        z_pred = np.empty((k, 2))
+        H = np.empty((k, 2, 5))
+        starts = pose_idx[:, 0]
+        for s in np.unique(starts):
+            rows = np.flatnonzero(starts == s)
+            zp, Hx, Hm = self.sensor_model.measure(self.x[pose_idx[rows[0]]], self.x[self.lm_idx[cols[rows]]])
+            z_pred[rows] = zp
+            H[rows, :, :3] = Hx
+            H[rows, :, 3:] = Hm
+        return z_pred, H
+
+    def _update(self, z, pose_idx, cols, restrict=False):
+        """Batch EKF update with measurements z (k, 2) of landmarks ``cols`` from poses ``pose_idx`` (k, 3).
+
+        Joseph form, P+ = (I - K H) P (I - K H)^T + K R K^T, evaluated through H's sparsity (each measurement row
+        touches 5 state entries): with M = P H^T, B = P - K M^T = (I - K H) P and P+ = B - (B H^T) K^T + K R K^T.
+        With ``restrict`` the gain is the Schmidt gain: rows outside the landmarks ``cols`` are zero.
+        """
+        k = cols.shape[0]
+        d = self.x.shape[0]
+        idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
+        z_pred, H = self._measure_pairs(pose_idx, cols)
+        nu = self.sensor_model.residual(z, z_pred).reshape(-1)
+        P = self.P
+        M = np.einsum("dka,kia->dki", P[:, idx], H).reshape(d, 2 * k)  # P H^T
+        S = np.einsum("kia,kac->kic", H, M[idx]).reshape(2 * k, 2 * k) + np.kron(np.eye(k), self.R)
+        S = 0.5 * (S + S.T)
+        try:
+            K = cho_solve(cho_factor(S, lower=True), M.T).T  # M S^-1, (d, 2k)
+        except LinAlgError as exc:
+            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite") from exc
+        if restrict:
+            rows = np.zeros(d, dtype=bool)
+            rows[self.lm_idx[cols].reshape(-1)] = True
+            K[~rows] = 0.0
+        self.x += K @ nu
+        B = P - K @ M.T
+        BHt = np.einsum("dka,kia->dki", B[:, idx], H).reshape(d, 2 * k)
+        KR = (K.reshape(d, k, 2) @ self.R).reshape(d, 2 * k)
+        P_new = B - BHt @ K.T + KR @ K.T
+        self.P = 0.5 * (P_new + P_new.T)
+
+    def _augment(self, x_new, cross, block):
+        """Append states with mean x_new (m,), cross-covariance (m, d) and covariance block (m, m)."""
+        d, m = self.x.shape[0], x_new.shape[0]
+        P = np.empty((d + m, d + m))
+        P[:d, :d] = self.P
+        P[d:, :d] = cross
+        P[:d, d:] = cross.T
+        P[d:, d:] = block
+        self.P = P
+        self.x = np.concatenate([self.x, x_new])
+        return np.arange(d, d + m)
+
+    def _add_clone(self, frame):
+        pidx = np.arange(3)
+        self.clones[frame] = self._augment(self.x[pidx].copy(), self.P[pidx].copy(), self.P[:3, :3].copy())
+        self._problem = None
+
+    def _add_landmarks(self, z, pose_idx):
+        """Initialise landmarks (MDA eq. 26-28) from measurements z (k, 2) taken at poses pose_idx (k, 3)."""
+        k = z.shape[0]
+        m = np.empty((k, 2))
+        Gx = np.empty((k, 2, 3))
+        Gz = np.empty((k, 2, 2))
+        starts = pose_idx[:, 0]
+        for s in np.unique(starts):
+            rows = np.flatnonzero(starts == s)
+            m[rows], Gx[rows], Gz[rows] = self.sensor_model.inverse(self.x[pose_idx[rows[0]]], z[rows])
+        A = np.einsum("kij,kjd->kid", Gx, self.P[pose_idx])  # (k, 2, d) = G_x P_{pose, :}
+        NN = np.einsum("aibj,bmj->aibm", A[:, :, pose_idx], Gx).reshape(2 * k, 2 * k)
+        NN[np.kron(np.eye(k, dtype=bool), np.ones((2, 2), dtype=bool))] += np.einsum(
+            "kij,jl,kml->kim", Gz, self.R, Gz).reshape(-1)
+        NN = 0.5 * (NN + NN.T)
+        new_idx = self._augment(m.reshape(-1), A.reshape(2 * k, -1), NN).reshape(k, 2)
+        ids = np.arange(self.next_id, self.next_id + k, dtype=np.int64)
+        self.next_id += k
+        self.lm_ids = np.concatenate([self.lm_ids, ids])
+        self.lm_idx = np.concatenate([self.lm_idx, new_idx])
+        self.lm_confirmed = np.concatenate([self.lm_confirmed, np.zeros(k, dtype=bool)])
+        self.lm_hits = np.concatenate([self.lm_hits, np.zeros(k, dtype=np.int64)])
+        self.lm_born = np.concatenate([self.lm_born, np.full(k, self.frame, dtype=np.int64)])
+        return ids
+
+    def _remove_landmarks(self, cols):
+        idx = self.lm_idx[cols].reshape(-1)
+        keep = np.ones(self.lm_ids.shape[0], dtype=bool)
+        keep[cols] = False
+        for name in ("lm_ids", "lm_idx", "lm_confirmed", "lm_hits", "lm_born"):
+            setattr(self, name, getattr(self, name)[keep])
+        self._remove_indices(idx)
+
+    def _remove_indices(self, idx):
+        """Marginalise state entries out (delete their rows and columns) and renumber the index maps."""
+        keep = np.ones(self.x.shape[0], dtype=bool)
+        keep[idx] = False
+        new_pos = np.cumsum(keep) - 1
+        self.x = self.x[keep]
+        self.P = self.P[np.ix_(keep, keep)]
+        self.lm_idx = new_pos[self.lm_idx]
+        self.clones = {f: new_pos[i] for f, i in self.clones.items() if keep[i[0]]}
+        self._problem = None

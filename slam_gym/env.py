@@ -1,0 +1,444 @@
+"""The Gymnasium environment: SLAM data association as a decision problem."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .backend import EkfSlamBackend
+from .metrics import EpisodeMetrics
+from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions, SensorGeometry
+from .scenarios import Scenario, get_preset
+from .sources import ORIGIN_CLUTTER, SimulatedSource
+
+__all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation"]
+
+_RESET_OPTIONS = ("landmarks",)
+
+
+def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_truth: np.ndarray) -> np.ndarray:
+    """What an agent that knows the truth decides (the ``oracle`` agent and the training labels).
+
+    A clutter or moving-object return is CLUTTER. A landmark return goes to the gated map landmark started from
+    that same landmark (smallest d2 if there are several), to NEW when the map holds none, and to CLUTTER when the
+    map holds one but it is outside the gate (an outlier the filter could not digest).
+
+    Parameters
+    ----------
+    problem : the association problem
+    origin : (n,) truth of each pending measurement (landmark index, or < 0 for false returns)
+    landmark_truth : (L,) truth of each map landmark column (the origin of the measurement that started it)
+    """
+    n = problem.n_measurements
+    out = np.full(n, CLUTTER, dtype=np.int64)
+    gated = problem.gated
+    for i in range(n):
+        t = origin[i]
+        if t < 0:
+            continue
+        cols = np.flatnonzero(landmark_truth == t)
+        if cols.size == 0:
+            out[i] = NEW
+            continue
+        ok = cols[gated[i, cols]]
+        if ok.size:
+            out[i] = problem.landmark_ids[ok[np.argmin(problem.d2[i, ok])]]
+    return out
+
+
+def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int):
+    """The fixed-shape observation of a problem, and the landmark column behind each candidate slot.
+
+    Returns
+    -------
+    obs : dict of arrays (see :class:`SlamGymEnv`)
+    cand_cols : (M, K) int, the landmark column of each candidate (-1 where empty)
+    """
+    M, K = max_measurements, n_candidates
+    n = min(problem.n_measurements, M)
+    L = problem.n_landmarks
+    meas = np.zeros((M, 3), dtype=np.float32)
+    meas_mask = np.zeros(M, dtype=np.int8)
+    cand_cols = np.full((M, K), -1, dtype=np.int64)
+    innov = np.zeros((M, K, 2), dtype=np.float32)
+    Sflat = np.zeros((M, K, 3), dtype=np.float32)
+    d2 = np.zeros((M, K), dtype=np.float32)
+    conf = np.zeros((M, K), dtype=np.int8)
+    cmask = np.zeros((M, K), dtype=np.int8)
+    amask = np.zeros((M, K + 3), dtype=np.int8)
+    amask[:, K + 1] = 1  # CLUTTER is always allowed (and the only choice of an empty slot)
+    if n:
+        meas[:n, :2] = problem.z[:n]
+        meas[:n, 2] = problem.z_age[:n]
+        meas_mask[:n] = 1
+        amask[:n, K] = 1
+        amask[:n, K + 2] = problem.can_defer[:n]
+        if L:
+            dd = np.where(problem.gated[:n], problem.d2[:n], np.inf)
+            k = min(K, L)
+            top = np.argpartition(dd, k - 1, axis=1)[:, :k] if L > k else np.tile(np.arange(L), (n, 1))
+            order = np.argsort(np.take_along_axis(dd, top, axis=1), axis=1, kind="stable")
+            top = np.take_along_axis(top, order, axis=1)
+            rows = np.arange(n)[:, None]
+            valid = np.isfinite(dd[rows, top])
+            cand_cols[:n, :k] = np.where(valid, top, -1)
+            innov[:n, :k] = np.where(valid[..., None], problem.innovation[:n][rows, top], 0.0)
+            S = problem.S[:n][rows, top]
+            Sflat[:n, :k] = np.where(valid[..., None], np.stack([S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]], -1), 0.0)
+            d2[:n, :k] = np.where(valid, dd[rows, top], 0.0)
+            conf[:n, :k] = np.where(valid, problem.landmark_confirmed[top], 0)
+            cmask[:n, :k] = valid
+            amask[:n, :k] = valid
+    P = problem.state_cov[np.ix_(problem.pose_index, problem.pose_index)]
+    obs = {
+        "meas": meas,
+        "meas_mask": meas_mask,
+        "cand_innov": innov,
+        "cand_S": Sflat,
+        "cand_d2": d2,
+        "cand_confirmed": conf,
+        "cand_mask": cmask,
+        "action_mask": amask,
+        "pose_std": np.sqrt(np.maximum(np.diag(P), 0.0)).astype(np.float32),
+        "map_size": np.array([problem.landmark_confirmed.sum(), (~problem.landmark_confirmed).sum()], np.float32),
+    }
+    return obs, cand_cols
+
+
+class SlamGymEnv(gym.Env):
+    """SLAM data association as a sequential decision problem.
+
+    Description
+    -----------
+    A robot drives a fixed path through a world of point landmarks; each step its range-bearing sensor returns a
+    frame of measurements of unknown origin (landmarks, clutter, moving objects). For every pending measurement (this
+    frame's and the ones deferred from earlier frames) the agent decides: one of the measurement's gated candidate
+    landmarks, NEW (start a tentative landmark), CLUTTER (discard) or DEFER (decide with the next frame, at most
+    ``max_deferral`` frames). An EKF-SLAM back-end (:class:`~slam_gym.backend.EkfSlamBackend`) applies the decisions,
+    and the env scores them against ground truth. The scenario (world, path, noise, sensor) is a
+    :class:`~slam_gym.scenarios.Scenario`; every field is a keyword argument of ``gym.make``.
+
+    Classical agents read the full association problem (``env.unwrapped.problem``, an
+    :class:`~slam_gym.problem.AssociationProblem`: all pairs, the joint covariance, the models) and may step with a
+    :class:`~slam_gym.problem.Decisions` (landmark ids, NEW, CLUTTER, DEFER per pending measurement) instead of the
+    action array. Neither the problem nor the observation holds ground truth.
+
+    Observation Space
+    -----------------
+    ``Dict`` of fixed-shape arrays, M = ``max_measurements`` slots (pending measurements in the problem's order) and
+    K = ``n_candidates`` candidates per slot (the K gated landmarks of smallest Mahalanobis distance, nearest first):
+
+    - ``meas`` (M, 3) float32: range [m], bearing [rad], age [frames]; ``meas_mask`` (M,) int8: slot in use
+    - ``cand_innov`` (M, K, 2): innovation [m, rad]; ``cand_S`` (M, K, 3): innovation covariance S11, S12, S22;
+      ``cand_d2`` (M, K): squared Mahalanobis distance; ``cand_confirmed`` (M, K) int8; ``cand_mask`` (M, K) int8
+    - ``action_mask`` (M, K + 3) int8: the allowed codes of each slot (as ``action_masks()``)
+    - ``pose_std`` (3,): standard deviations of the pose estimate; ``map_size`` (2,): confirmed, tentative landmarks
+    Its size does not depend on the map size.
+
+    Action Space
+    ------------
+    ``MultiDiscrete([K + 3] * M)``: per slot, code c < K picks candidate c, K is NEW, K + 1 CLUTTER, K + 2 DEFER.
+    Codes of empty slots are ignored. ``action_masks()`` (flat, length M (K + 3), the sb3-contrib convention) marks the
+    allowed codes. In-space but contradictory decisions are resolved by these rules, each counted in ``info``:
+    an empty candidate slot -> CLUTTER (``invalid``); DEFER at the deferral limit -> CLUTTER (``forced``); one
+    landmark chosen by several measurements of one frame -> the one of smallest d2 keeps it, the others -> CLUTTER
+    (``conflicts``); with ``Decisions``, a landmark outside the measurement's gate -> CLUTTER (``gated_out``);
+    pending measurements beyond the M slots -> CLUTTER (``overflow``). An action outside the space (shape, dtype,
+    range) or a malformed ``Decisions`` raises ValueError and changes nothing.
+
+    Rewards
+    -------
+    Per decided measurement, scored against truth when the decision is made: +1 correct (the right landmark; NEW for
+    a landmark the map lacks; CLUTTER for a false return), -0.5 for NEW on a false return (a spurious tentative
+    landmark), -1 for any other error; each DEFER costs ``defer_cost`` (0.1). The step reward is the sum.
+
+    Episode End
+    -----------
+    ``terminated`` after the scenario's last frame (``episode_steps`` steps); never truncated by the env itself.
+
+    Arguments
+    ---------
+    ``scenario``: a preset name or a Scenario; ``render_mode``: None or "rgb_array"; ``expose_truth``: add truth to
+    ``info`` (``origin`` of the pending measurements, ``truth_action``: the oracle's codes for the new observation,
+    ``correct`` of the decisions made) for training and evaluation only; ``data_dir``: data directory (default
+    ``SLAM_GYM_DATA``); any Scenario field as a keyword (unknown names raise ValueError).
+    ``reset(options={"landmarks": (L, 2) array})`` places the landmarks of a hand-built world.
+
+    Version History
+    ---------------
+    v0: first release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario: str | Scenario = "MdaCircle", render_mode: str | None = None,
+                 expose_truth: bool = False, data_dir=None, source=None, **overrides):
+        sc = scenario if isinstance(scenario, Scenario) else get_preset(scenario)
+        self.scenario = sc.replace(**overrides) if overrides else sc
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.expose_truth = bool(expose_truth)
+        self.source = source if source is not None else _make_source(self.scenario, data_dir)
+        sc = self.scenario
+        M, K = sc.max_measurements, sc.n_candidates
+        self.M, self.K = M, K
+        self.sensor = SensorGeometry(max_range=sc.max_range, half_fov=sc.half_fov)
+        f32 = np.float32
+        inf = np.inf
+        self.observation_space = spaces.Dict({
+            "meas": spaces.Box(-inf, inf, (M, 3), f32),
+            "meas_mask": spaces.Box(0, 1, (M,), np.int8),
+            "cand_innov": spaces.Box(-inf, inf, (M, K, 2), f32),
+            "cand_S": spaces.Box(-inf, inf, (M, K, 3), f32),
+            "cand_d2": spaces.Box(0.0, inf, (M, K), f32),
+            "cand_confirmed": spaces.Box(0, 1, (M, K), np.int8),
+            "cand_mask": spaces.Box(0, 1, (M, K), np.int8),
+            "action_mask": spaces.Box(0, 1, (M, K + 3), np.int8),
+            "pose_std": spaces.Box(0.0, inf, (3,), f32),
+            "map_size": spaces.Box(0.0, inf, (2,), f32),
+        })
+        self.action_space = spaces.MultiDiscrete(np.full(M, K + 3, dtype=np.int64))
+        self.backend = EkfSlamBackend(
+            motion_model=self.source.motion_model, sensor_model=self.source.sensor_model, R=sc.R, Q=sc.Q,
+            pose_noise=np.diag(np.square(sc.pose_noise)), gate=sc.gate, max_deferral=sc.max_deferral,
+            confirm_after=sc.confirm_after, sensor=self.sensor, p_detect=self._p_detect,
+            clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
+        )
+        self._episode_started = False
+
+    # ---- model facts ---------------------------------------------------------------------------------------
+    def _p_detect(self, r: np.ndarray) -> np.ndarray:
+        sc = self.scenario
+        if sc.p_detect_model == "linear":
+            return sc.p_detect * np.clip(1.0 - r / sc.max_range, 0.0, 1.0)
+        return np.full(np.shape(r), sc.p_detect)
+
+    # ---- gym API -------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options is not None:
+            if not isinstance(options, dict):
+                raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+            unknown = sorted(set(options) - set(_RESET_OPTIONS))
+            if unknown:
+                raise ValueError(f"unknown reset option(s) {unknown}; valid: {list(_RESET_OPTIONS)}")
+        landmarks = None
+        if options and options.get("landmarks") is not None:
+            landmarks = np.asarray(options["landmarks"], dtype=float)
+            if landmarks.ndim != 2 or landmarks.shape[1] != 2 or not np.all(np.isfinite(landmarks)):
+                raise ValueError(f"reset option 'landmarks' must be a finite (L, 2) array, got shape {landmarks.shape}")
+        super().reset(seed=seed)
+        frame = self.source.reset(self.np_random, landmarks=landmarks)
+        self.backend.reset(self.source.initial_pose, frame=frame.index, time=frame.time, z=frame.z)
+        self._frame = frame
+        self._origin = frame.origin.copy()
+        self._lm_truth: dict[int, int] = {}
+        self._observed = set(int(t) for t in frame.origin if t >= 0)
+        self.metrics = EpisodeMetrics()
+        self.counts = dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0, deferred=0)
+        self.true_path = [frame.true_pose.copy()]
+        self.est_path = []
+        self._terminated = False
+        self._episode_started = True
+        self._last_decided = None
+        return self._observe(), self._info()
+
+    def step(self, action):
+        if not self._episode_started:
+            raise RuntimeError("call reset() before step()")
+        if self._terminated:
+            raise RuntimeError("the episode has terminated; call reset()")
+        problem = self.problem
+        decisions, counts = self._resolve(problem, action)  # raises before any change on malformed input
+        reward, correct = self._score(problem, decisions)
+        for k, v in counts.items():
+            self.counts[k] += v
+        self.counts["deferred"] += int(np.sum(decisions == DEFER))
+        origin = self._origin
+        result = self.backend.apply(decisions)
+        for lid, row in zip(result["created"], result["new_rows"]):
+            self._lm_truth[int(lid)] = int(origin[row])
+        for lid in result["deleted"]:
+            self._lm_truth.pop(int(lid), None)
+        self._origin = origin[decisions == DEFER]
+        self.metrics.add_pose(self._frame.true_pose, self.backend.pose, self.backend.pose_cov)
+        self.est_path.append(self.backend.pose)
+        self._last_decided = (problem, decisions, origin, correct)
+        frame = self.source.next()
+        if frame is None:
+            self._terminated = True
+        else:
+            self.backend.next_frame(frame.index, frame.time, frame.controls, frame.control_dts, frame.z)
+            self._origin = np.concatenate([self._origin, frame.origin])
+            self._observed.update(int(t) for t in frame.origin if t >= 0)
+            self._frame = frame
+            self.true_path.append(frame.true_pose.copy())
+        info = self._info(step_counts=counts, correct=correct)
+        return self._observe(), float(reward), self._terminated, False, info
+
+    # ---- agent-visible accessors ------------------------------------------------------------------------------
+    @property
+    def problem(self) -> AssociationProblem:
+        """The current association problem (no ground truth)."""
+        return self.backend.problem()
+
+    def action_masks(self) -> np.ndarray:
+        """(M (K + 3),) bool: allowed codes per slot, flattened slot by slot (the sb3-contrib MaskablePPO form)."""
+        return self._obs["action_mask"].astype(bool).reshape(-1)
+
+    def encode(self, decisions) -> np.ndarray:
+        """Action codes for problem decisions (landmark ids must be among the slot's candidates)."""
+        d = self.problem.validate(decisions)
+        act = np.full(self.M, self.K + 1, dtype=np.int64)
+        for i, di in enumerate(d[: self.M]):
+            if di >= 0:
+                col = self.problem.column(di)
+                hit = np.flatnonzero(self._cand_cols[i] == col)
+                if hit.size == 0:
+                    raise ValueError(f"landmark {di} is not among the {self.K} candidates of measurement {i}")
+                act[i] = hit[0]
+            else:
+                act[i] = {NEW: self.K, CLUTTER: self.K + 1, DEFER: self.K + 2}[int(di)]
+        return act
+
+    # ---- harness-only accessors (truth) ------------------------------------------------------------------------
+    def oracle_view(self) -> tuple[np.ndarray, np.ndarray]:
+        """Truth for the oracle agent and for training labels: origin (n,) of each pending measurement and the truth
+        (L,) of each map landmark column. Not agent-visible: only the ``oracle`` agent is handed this."""
+        p = self.problem
+        lm_truth = np.array([self._lm_truth.get(int(j), ORIGIN_CLUTTER) for j in p.landmark_ids], dtype=np.int64)
+        return self._origin.copy(), lm_truth
+
+    def episode_metrics(self) -> dict:
+        """The metric columns of the episode so far (truth-based; for the evaluation harness)."""
+        lm = self.source.landmarks
+        if self.scenario.gospa_truth == "observed":
+            truth = lm[sorted(t for t in self._observed if t < lm.shape[0])] if lm is not None else None
+        else:
+            truth = lm
+        est = self.backend.landmark_means[self.backend.lm_confirmed]
+        out = self.metrics.result(truth, est if truth is not None else None)
+        out.update({f"n_{k}": v for k, v in self.counts.items()})
+        return out
+
+    # ---- internals -------------------------------------------------------------------------------------------
+    def _observe(self):
+        self._obs, self._cand_cols = encode_observation(self.problem, self.M, self.K)
+        return self._obs
+
+    def _info(self, step_counts=None, correct=None) -> dict:
+        b = self.backend
+        info: dict[str, Any] = {
+            "frame": int(b.frame),
+            "n_pending": int(b.n_pending),
+            "n_landmarks": int(b.lm_ids.shape[0]),
+            "n_confirmed": int(b.lm_confirmed.sum()),
+        }
+        info.update(step_counts or dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0))
+        if self.expose_truth:
+            origin, lm_truth = self.oracle_view()
+            info["origin"] = origin
+            oracle = oracle_decisions(self.problem, origin, lm_truth)
+            info["truth_action"] = self._codes_for(oracle)
+            info["correct"] = correct if correct is not None else np.zeros(0, dtype=bool)
+        if self._terminated:
+            info["episode_metrics"] = self.episode_metrics() if self.expose_truth else None
+        return info
+
+    def _codes_for(self, decisions: np.ndarray) -> np.ndarray:
+        act = np.full(self.M, self.K + 1, dtype=np.int64)
+        for i, di in enumerate(decisions[: self.M]):
+            if di >= 0:
+                hit = np.flatnonzero(self._cand_cols[i] == self.problem.column(di))
+                act[i] = hit[0] if hit.size else self.K + 1
+            else:
+                act[i] = {NEW: self.K, CLUTTER: self.K + 1, DEFER: self.K + 2}[int(di)]
+        return act
+
+    def _resolve(self, problem: AssociationProblem, action):
+        """Turn an action (codes or Decisions) into consistent decisions; count what the rules changed."""
+        counts = dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0)
+        n = problem.n_measurements
+        if isinstance(action, Decisions):
+            d = problem.validate(action).copy()
+            lm = np.flatnonzero(d >= 0)
+            if lm.size:
+                cols = np.array([problem.column(j) for j in d[lm]])
+                out = ~problem.gated[lm, cols]
+                counts["gated_out"] = int(out.sum())
+                d[lm[out]] = CLUTTER
+        else:
+            a = np.asarray(action)
+            if a.shape != (self.M,):
+                raise ValueError(f"action must have shape ({self.M},) (one code per measurement slot), got {a.shape}")
+            if not np.issubdtype(a.dtype, np.integer):
+                raise ValueError(f"action must be integer codes, got dtype {a.dtype}")
+            if np.any(a < 0) or np.any(a >= self.K + 3):
+                bad = np.flatnonzero((a < 0) | (a >= self.K + 3))
+                raise ValueError(f"action codes must be in [0, {self.K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
+            d = np.full(n, CLUTTER, dtype=np.int64)
+            m = min(n, self.M)
+            counts["overflow"] = n - m
+            codes = a[:m].astype(np.int64)
+            is_cand = codes < self.K
+            cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, self.K - 1)], -1)
+            counts["invalid"] = int(np.sum(is_cand & (cols < 0)))
+            d[:m] = np.where(cols >= 0, problem.landmark_ids[np.maximum(cols, 0)] if problem.n_landmarks else -2,
+                             np.select([codes == self.K, codes == self.K + 2], [NEW, DEFER], CLUTTER))
+        # deferral limit
+        forced = (d == DEFER) & ~problem.can_defer
+        counts["forced"] = int(forced.sum())
+        d[forced] = CLUTTER
+        # one landmark per frame
+        lm = np.flatnonzero(d >= 0)
+        if lm.size > 1:
+            cols = np.array([problem.column(j) for j in d[lm]])
+            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1 if problem.n_landmarks else 1) + d[lm]
+            order = np.lexsort((problem.d2[lm, cols], key))
+            dup = np.zeros(lm.size, dtype=bool)
+            dup[order[1:]] = key[order[1:]] == key[order[:-1]]
+            counts["conflicts"] = int(dup.sum())
+            d[lm[dup]] = CLUTTER
+        return d, counts
+
+    def _score(self, problem: AssociationProblem, d: np.ndarray):
+        """Reward and per-decision correctness against truth; metrics updated for the decided measurements."""
+        origin = self._origin
+        mapped_truth = set(self._lm_truth.values())
+        decided = d != DEFER
+        t = origin[decided]
+        dd = d[decided]
+        is_lm = t >= 0
+        mapped = np.array([int(x) in mapped_truth for x in t], dtype=bool) & is_lm
+        assoc = dd >= 0
+        lm_of = np.array([self._lm_truth.get(int(j), ORIGIN_CLUTTER) if j >= 0 else ORIGIN_CLUTTER for j in dd],
+                         dtype=np.int64)
+        correct = np.where(assoc, is_lm & (lm_of == t),
+                           np.where(dd == NEW, is_lm & ~mapped, ~is_lm))
+        self.metrics.add_decisions(is_lm, correct, mapped, assoc)
+        r = np.where(correct, 1.0, np.where((dd == NEW) & ~is_lm, -0.5, -1.0))
+        reward = float(r.sum()) - self.scenario.defer_cost * float(np.sum(~decided))
+        return reward, correct
+
+    # ---- rendering ---------------------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import render_frame
+
+        return render_frame(self)
+
+    def close(self):
+        super().close()
+
+
+def _make_source(scenario: Scenario, data_dir=None):
+    if scenario.world == "phd_synthetic":
+        from .datasets import load_phd_synthetic
+
+        world = load_phd_synthetic(data_dir)
+        return SimulatedSource(scenario, world_landmarks=world.landmarks, world_controls=world.controls)
+    return SimulatedSource(scenario)

@@ -1,0 +1,154 @@
+"""Metrics: association confusion, pose error, NEES and GOSPA.
+
+The metric columns of every result table (DESIGN.md): ``assoc_tpr``, ``assoc_tnr``, ``missed_assoc_pct``,
+``pos_rmse``, ``heading_rmse``, ``gospa``, ``nees``, ``ms_per_step``.
+
+Association outcomes are counted per final decision (a deferral is not a decision; the measurement is counted when
+it is decided):
+
+- ``assoc_tpr``: of the measurements that came from a landmark, the fraction decided correctly: associated with a map
+  landmark started from that same landmark, or NEW when the map has none (the PHD-SLAM 3.0 paper's TPR).
+- ``assoc_tnr``: of the false measurements (clutter, moving objects), the fraction not associated with a map landmark
+  (CLUTTER, or NEW: a tentative landmark that is never confirmed does not corrupt the map).
+- ``missed_assoc_pct``: of the measurements of landmarks already in the map, the percentage not associated with
+  their landmark (left unassociated or associated with another one): Wijesoma et al. 2006, Fig. 7.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from .models import wrap_angle
+
+__all__ = ["METRIC_COLUMNS", "gospa", "nees", "nees_band", "EpisodeMetrics"]
+
+METRIC_COLUMNS = ("assoc_tpr", "assoc_tnr", "missed_assoc_pct", "pos_rmse", "heading_rmse", "gospa", "nees",
+                  "ms_per_step")
+
+
+def gospa(truth: np.ndarray, estimate: np.ndarray, c: float = 20.0, p: float = 2.0, alpha: float = 2.0) -> dict:
+    """Generalised optimal sub-pattern assignment metric between two point sets.
+
+    ``d = [min_pi sum_i min(||x_i - y_pi(i)||, c)^p + c^p / alpha * | |X| - |Y| |]^(1/p)`` (Rahmathullah et al. 2017).
+    With alpha = 2 it splits into localisation, missed and false parts (an assigned pair at distance >= c costs as
+    much as one missed plus one false target), which are returned as well.
+
+    Parameters
+    ----------
+    truth : (m, 2) true positions; estimate : (n, 2) estimated positions
+    c : cut-off [m] (> 0); p : exponent (>= 1); alpha : in (0, 2]
+
+    Returns
+    -------
+    dict with ``gospa`` and, for alpha = 2, ``localisation``, ``missed``, ``false`` (the p-th-power parts).
+    """
+    if not c > 0:
+        raise ValueError(f"gospa: c must be > 0, got {c!r}")
+    if not p >= 1:
+        raise ValueError(f"gospa: p must be >= 1, got {p!r}")
+    if not 0 < alpha <= 2:
+        raise ValueError(f"gospa: alpha must be in (0, 2], got {alpha!r}")
+    X = np.asarray(truth, dtype=float).reshape(-1, 2)
+    Y = np.asarray(estimate, dtype=float).reshape(-1, 2)
+    m, n = X.shape[0], Y.shape[0]
+    loc = 0.0
+    n_assigned = 0
+    if m and n:
+        D = np.minimum(np.linalg.norm(X[:, None, :] - Y[None, :, :], axis=2), c) ** p
+        r, cidx = linear_sum_assignment(D)
+        pair = D[r, cidx]
+        real = pair < c**p  # pairs at the cut-off count as one missed + one false (alpha = 2)
+        loc = float(pair[real].sum())
+        n_assigned = int(real.sum())
+        total = float(pair.sum()) + c**p / alpha * abs(m - n)
+    else:
+        total = c**p / alpha * abs(m - n)
+    out = {"gospa": total ** (1.0 / p)}
+    if alpha == 2:
+        out.update(localisation=loc, missed=c**p / 2 * (m - n_assigned), false=c**p / 2 * (n - n_assigned))
+    return out
+
+
+def nees(error: np.ndarray, cov: np.ndarray) -> float:
+    """Normalised estimation error squared e^T P^-1 e (Cholesky solve); NaN when P is not positive definite."""
+    try:
+        L = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return float("nan")
+    y = np.linalg.solve(L, error)
+    return float(y @ y)
+
+
+def nees_band(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided chi-square band for the mean of ``n_samples`` independent NEES values of ``dof`` degrees of freedom."""
+    a = (1.0 - confidence) / 2.0
+    return (chi2.ppf(a, dof * n_samples) / n_samples, chi2.ppf(1.0 - a, dof * n_samples) / n_samples)
+
+
+@dataclass
+class EpisodeMetrics:
+    """Accumulates one episode's metric columns."""
+
+    landmark_total: int = 0  # decided measurements that came from a landmark
+    landmark_correct: int = 0
+    false_total: int = 0  # decided clutter / moving-object measurements
+    false_negative_ok: int = 0  # ... of which not associated with a map landmark
+    mapped_total: int = 0  # decided measurements of landmarks already in the map
+    mapped_missed: int = 0
+    pos_sq: list = field(default_factory=list)
+    heading_sq: list = field(default_factory=list)
+    nees_values: list = field(default_factory=list)
+
+    def add_decisions(self, is_landmark, correct, mapped, associated):
+        """Count decided measurements: arrays (k,) of bools (from a landmark, decided correctly, its landmark is in
+        the map, associated with a map landmark)."""
+        is_landmark = np.asarray(is_landmark, dtype=bool)
+        correct = np.asarray(correct, dtype=bool)
+        mapped = np.asarray(mapped, dtype=bool)
+        associated = np.asarray(associated, dtype=bool)
+        self.landmark_total += int(is_landmark.sum())
+        self.landmark_correct += int((is_landmark & correct).sum())
+        false = ~is_landmark
+        self.false_total += int(false.sum())
+        self.false_negative_ok += int((false & ~associated).sum())
+        m = is_landmark & mapped
+        self.mapped_total += int(m.sum())
+        self.mapped_missed += int((m & ~correct).sum())
+
+    def add_pose(self, true_pose, est_pose, est_cov):
+        """One frame's pose error (skipped where the truth is NaN, e.g. no GPS fix)."""
+        true_pose = np.asarray(true_pose, dtype=float)
+        if not np.all(np.isfinite(true_pose[:2])):
+            return
+        e = np.asarray(est_pose, dtype=float) - true_pose
+        self.pos_sq.append(float(e[0] ** 2 + e[1] ** 2))
+        if np.isfinite(true_pose[2]):
+            e[2] = wrap_angle(e[2])
+            self.heading_sq.append(float(e[2] ** 2))
+            if est_cov is not None:
+                self.nees_values.append(nees(e, est_cov))
+        elif est_cov is not None:
+            self.nees_values.append(nees(e[:2], np.asarray(est_cov)[:2, :2]))
+
+    def result(self, true_landmarks=None, est_landmarks=None, gospa_c: float = 20.0) -> dict:
+        """The metric columns (``ms_per_step`` NaN: the harness times the agent)."""
+        def ratio(a, b):
+            return a / b if b else float("nan")
+
+        out = {
+            "assoc_tpr": ratio(self.landmark_correct, self.landmark_total),
+            "assoc_tnr": ratio(self.false_negative_ok, self.false_total),
+            "missed_assoc_pct": 100.0 * ratio(self.mapped_missed, self.mapped_total),
+            "pos_rmse": float(np.sqrt(np.mean(self.pos_sq))) if self.pos_sq else float("nan"),
+            "heading_rmse": float(np.sqrt(np.mean(self.heading_sq))) if self.heading_sq else float("nan"),
+            "gospa": float("nan"),
+            "nees": float(np.nanmean(self.nees_values)) if self.nees_values else float("nan"),
+            "ms_per_step": float("nan"),
+        }
+        if true_landmarks is not None and est_landmarks is not None:
+            out["gospa"] = gospa(true_landmarks, est_landmarks, c=gospa_c)["gospa"]
+        return out

@@ -1,0 +1,241 @@
+"""Frame sources: where the env's inputs and ground truth come from.
+
+A source yields :class:`Frame` objects: the odometry since the previous frame, the measurement frame, and the ground
+truth (true pose and the origin of every measurement). Truth stays inside the env; agents never see a ``Frame``.
+
+:class:`SimulatedSource` is the seeded simulator of every ``Mda*`` and ``PhdSynthetic`` scenario.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import numpy as np
+
+from . import models
+from .scenarios import Scenario
+
+__all__ = ["ORIGIN_CLUTTER", "ORIGIN_MOVING", "Frame", "SimulatedSource", "true_trajectory"]
+
+ORIGIN_CLUTTER = -1  #: truth label of a clutter return
+ORIGIN_MOVING = -2  #: truth label of a return from a moving object
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One sensor frame with the inputs that led to it, and its ground truth.
+
+    Attributes
+    ----------
+    index : int, frame number (0 = first frame, no input before it)
+    time : float [s]
+    controls : (s, 2) odometry inputs since the previous frame, applied in order (zero-order hold)
+    control_dts : (s,) duration of each input [s]
+    z : (n, 2) measurements [range m, bearing rad], in random order
+    true_pose : (3,) true pose at the frame (NaN where the source has no pose truth)
+    origin : (n,) truth of each measurement: landmark index >= 0, ORIGIN_CLUTTER or ORIGIN_MOVING
+    detectable : (k,) landmark indices in view and not occluded at this frame (whether or not detected)
+    """
+
+    index: int
+    time: float
+    controls: np.ndarray
+    control_dts: np.ndarray
+    z: np.ndarray
+    true_pose: np.ndarray
+    origin: np.ndarray
+    detectable: np.ndarray
+
+
+def _motion_model(scenario: Scenario):
+    if scenario.motion == "velocity":
+        return models.VelocityMotion()
+    return models.AckermannMotion(wheelbase=scenario.wheelbase)
+
+
+def true_trajectory(scenario: Scenario, world_controls: np.ndarray | None = None):
+    """Noise-free poses (K + 1, 3) and controls (K, 2) of a scenario's path (the same for every seed)."""
+    return _compute_trajectory(scenario, world_controls)
+
+
+def _compute_trajectory(scenario: Scenario, world_controls):
+    K = scenario.episode_steps
+    motion = _motion_model(scenario)
+    poses = np.empty((K + 1, 3))
+    poses[0] = scenario.initial_pose
+    if scenario.path == "controls":
+        if world_controls is None or world_controls.shape[0] < K:
+            raise ValueError(f"the world file has too few controls for episode_steps={K}")
+        controls = np.asarray(world_controls[:K], dtype=float)
+        for k in range(K):
+            poses[k + 1] = motion.predict(poses[k], controls[k], scenario.dt)[0]
+        return poses, controls
+    controls = np.empty((K, 2))
+    if scenario.path == "circle":
+        if scenario.motion == "ackermann":
+            u = (scenario.speed, np.arctan(scenario.wheelbase / scenario.circle_radius))
+        else:
+            u = (scenario.speed, scenario.speed / scenario.circle_radius)
+        controls[:] = u
+        for k in range(K):
+            poses[k + 1] = motion.predict(poses[k], controls[k], scenario.dt)[0]
+        return poses, controls
+    # waypoints: a pure-pursuit follower around the closed polygon, on the true pose
+    wps = np.asarray(scenario.waypoints, dtype=float)
+    target = 1
+    switch_radius = 3.0  # [m]
+    for k in range(K):
+        p = poses[k]
+        d = wps[target] - p[:2]
+        if np.hypot(*d) < switch_radius:
+            target = (target + 1) % len(wps)
+            d = wps[target] - p[:2]
+        eta = models.wrap_angle(np.arctan2(d[1], d[0]) - p[2])
+        ld = max(np.hypot(*d), 1e-6)
+        if scenario.motion == "ackermann":
+            steer = np.arctan2(2.0 * scenario.wheelbase * np.sin(eta), ld)
+            steer = float(np.clip(steer, -scenario.max_steering, scenario.max_steering))
+            controls[k] = (scenario.speed, steer)
+        else:
+            w = 2.0 * scenario.speed * np.sin(eta) / ld
+            controls[k] = (scenario.speed, w)
+        poses[k + 1] = motion.predict(p, controls[k], scenario.dt)[0]
+    return poses, controls
+
+
+class SimulatedSource:
+    """Seeded simulator of a :class:`Scenario`.
+
+    Per frame: landmarks in the field of view (and not hidden behind a moving object) are detected with probability
+    p_D (constant or falling linearly with range); moving objects in view return too; a Poisson number of clutter
+    points is drawn uniformly in the footprint area (or uniformly in range and bearing); Gaussian noise is added;
+    bearings are wrapped, and the frame is shuffled so that the order of returns says nothing about their origin.
+    With ``thin_after_noise`` (the PHD-SLAM 3.0 generator) noise is added to every return, clutter included, and then
+    every return is kept with probability p_D.
+    """
+
+    def __init__(self, scenario: Scenario, world_landmarks: np.ndarray | None = None,
+                 world_controls: np.ndarray | None = None):
+        self.scenario = scenario
+        self.motion_model = _motion_model(scenario)
+        self.sensor_model = models.RangeBearingSensor()
+        self.initial_pose = np.asarray(scenario.initial_pose, dtype=float)  # known start: it fixes the map frame
+        self._world_landmarks = None if world_landmarks is None else np.asarray(world_landmarks, dtype=float)
+        self.true_poses, self.true_controls = true_trajectory(scenario, world_controls)
+        self._chol_Q = np.sqrt(scenario.Q)  # diagonal
+        self._rng: np.random.Generator | None = None
+        self.landmarks = np.zeros((0, 2))
+        self._k = 0
+
+    # ------------------------------------------------------------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        return self.scenario.episode_steps + 1
+
+    def reset(self, rng: np.random.Generator, landmarks: np.ndarray | None = None) -> Frame:
+        sc = self.scenario
+        self._rng = rng
+        if landmarks is not None:
+            self.landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+        elif self._world_landmarks is not None:
+            self.landmarks = self._world_landmarks.copy()
+        else:
+            x0, x1, y0, y1 = sc.world_box
+            self.landmarks = np.column_stack(
+                [rng.uniform(x0, x1, sc.n_landmarks), rng.uniform(y0, y1, sc.n_landmarks)]
+            )
+        n_obj = rng.poisson(sc.moving_object_density * (sc.world_box[1] - sc.world_box[0])
+                            * (sc.world_box[3] - sc.world_box[2])) if sc.moving_object_density > 0 else 0
+        x0, x1, y0, y1 = sc.world_box
+        self.objects = np.column_stack([rng.uniform(x0, x1, n_obj), rng.uniform(y0, y1, n_obj)])
+        self.object_vel = rng.normal(0.0, sc.moving_object_speed, (n_obj, 2))
+        self._k = 0
+        return self._frame(0, np.zeros((0, 2)), np.zeros(0))
+
+    def next(self) -> Frame | None:
+        """The next frame, or None after the last one."""
+        if self._k + 1 >= self.n_frames:
+            return None
+        sc = self.scenario
+        u_true = self.true_controls[self._k]
+        odo = u_true + self._chol_Q.diagonal() * self._rng.standard_normal(2)
+        self._k += 1
+        self._move_objects()
+        return self._frame(self._k, odo[None, :], np.array([sc.dt]))
+
+    # ------------------------------------------------------------------------------------------------------
+    def _move_objects(self):
+        if self.objects.shape[0] == 0:
+            return
+        sc, rng = self.scenario, self._rng
+        self.object_vel += rng.normal(0.0, sc.moving_object_accel * np.sqrt(sc.dt), self.object_vel.shape)
+        self.objects += self.object_vel * sc.dt
+        x0, x1, y0, y1 = sc.world_box
+        for axis, (lo, hi) in enumerate(((x0, x1), (y0, y1))):  # reflect at the walls
+            low, high = self.objects[:, axis] < lo, self.objects[:, axis] > hi
+            self.objects[low, axis] = 2 * lo - self.objects[low, axis]
+            self.objects[high, axis] = 2 * hi - self.objects[high, axis]
+            self.object_vel[low | high, axis] *= -1.0
+
+    def _p_detect(self, r: np.ndarray) -> np.ndarray:
+        sc = self.scenario
+        if sc.p_detect_model == "linear":
+            return sc.p_detect * np.clip(1.0 - r / sc.max_range, 0.0, 1.0)
+        return np.full(r.shape, sc.p_detect)
+
+    def _in_view(self, z: np.ndarray) -> np.ndarray:
+        sc = self.scenario
+        return (z[:, 0] <= sc.max_range) & (np.abs(z[:, 1]) <= sc.half_fov)
+
+    def _frame(self, k: int, controls: np.ndarray, dts: np.ndarray) -> Frame:
+        sc, rng = self.scenario, self._rng
+        pose = self.true_poses[k]
+        z_lm, _, _ = models.range_bearing(pose, self.landmarks)
+        in_view = np.flatnonzero(self._in_view(z_lm))
+        if self.objects.shape[0]:
+            z_obj, _, _ = models.range_bearing(pose, self.objects)
+            obj_view = np.flatnonzero(self._in_view(z_obj))
+            zo = z_obj[obj_view]
+            # a landmark is hidden when an object nearer than it crosses the ray to it
+            dth = models.wrap_angle(z_lm[in_view, 1][:, None] - zo[None, :, 1])
+            perp = zo[None, :, 0] * np.abs(np.sin(dth))
+            hidden = ((zo[None, :, 0] < z_lm[in_view, 0][:, None]) & (np.abs(dth) < np.pi / 2)
+                      & (perp < sc.moving_object_radius)).any(axis=1)
+            in_view = in_view[~hidden]
+        else:
+            zo = np.zeros((0, 2))
+        z_true = [z_lm[in_view], zo]
+        origin = [in_view, np.full(zo.shape[0], ORIGIN_MOVING)]
+        n_clutter = rng.poisson(sc.expected_clutter)
+        u = rng.random((n_clutter, 2))
+        if sc.clutter_model == "area":
+            cr = sc.max_range * np.sqrt(u[:, 0])
+        else:
+            cr = sc.max_range * u[:, 0]
+        clutter = np.column_stack([cr, sc.half_fov * (2.0 * u[:, 1] - 1.0)])
+        sigma = np.array([sc.range_noise, sc.bearing_noise])
+        if sc.thin_after_noise:
+            z = np.concatenate(z_true + [clutter])
+            org = np.concatenate(origin + [np.full(n_clutter, ORIGIN_CLUTTER)])
+            z = z + sigma * rng.standard_normal(z.shape)
+            keep = rng.random(z.shape[0]) < sc.p_detect
+            z, org = z[keep], org[keep]
+        else:
+            zt = np.concatenate(z_true)
+            ot = np.concatenate(origin)
+            keep = rng.random(zt.shape[0]) < self._p_detect(zt[:, 0])
+            zt = zt[keep] + sigma * rng.standard_normal((int(keep.sum()), 2))
+            z = np.concatenate([zt, clutter])
+            org = np.concatenate([ot[keep], np.full(n_clutter, ORIGIN_CLUTTER)])
+        z[:, 0] = np.abs(z[:, 0])
+        z[:, 1] = models.wrap_angle(z[:, 1])
+        perm = rng.permutation(z.shape[0])
+        return Frame(
+            index=k,
+            time=k * sc.dt,
+            controls=controls,
+            control_dts=dts,
+            z=z[perm],
+            true_pose=pose.copy(),
+            origin=org[perm].astype(np.int64),
+            detectable=in_view.astype(np.int64),
+        )
