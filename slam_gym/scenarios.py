@@ -17,8 +17,8 @@ __all__ = ["Scenario", "PRESETS", "get_preset", "MDA_FIG7_DENSITIES"]
 #: clutter densities [m^-2] of the Fig. 7 sweep of the MDA paper as reproduced here
 MDA_FIG7_DENSITIES = (0.0025, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03)
 
-_WORLDS = ("random", "phd_synthetic")
-_PATHS = ("circle", "waypoints", "controls")
+_WORLDS = ("random", "phd_synthetic", "recorded")
+_PATHS = ("circle", "waypoints", "controls", "recorded")
 _MOTIONS = ("ackermann", "velocity")
 _CLUTTER_MODELS = ("area", "range_bearing")
 _PD_MODELS = ("constant", "linear")
