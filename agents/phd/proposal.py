@@ -1,0 +1,454 @@
+"""The multi-hypothesis importance density of PHD-SLAM 3.0 (Kaltiokallio et al., IEEE T-RO 40, 2024, Sec. V).
+
+Steps b-e of ``../shared/specs/phd-slam-3.md`` for one particle:
+
+- :func:`association_log_likelihoods` -- the cost matrix of eq. (29)-(31) in log-likelihood form (step b);
+- :func:`rank_hypotheses` -- the Gamma best data associations by Murty's algorithm on ``-L`` (step c);
+- :func:`ipl_moments` -- the moments of every mixture component by partitioned iterated posterior linearisation
+  (Algorithm 1, eq. 42-43; step d);
+- :func:`mixture_log_weights` -- the mixture weights of eq. (44) at the converged moments (step e);
+- :func:`importance_density` -- all of the above plus the appended all-missed component;
+- :func:`sample_importance` -- draw a pose from the mixture (41) and the particle-weight correction
+  ``log N(x; x_pred, P_pred) - log sum_t w_t N(x; mu_t, Sigma_t)`` (eq. 45, 47, 48; step e).
+
+A data-association hypothesis is an integer array ``assoc`` (J,) over the map components (the rows of the cost
+matrix): ``assoc[i] = j >= 0`` when component i made measurement j, ``-1`` when it is missed (the paper's phi of
+eq. 33, zero-based, with -1 for 0). Measurements assigned to no component are clutter (or births) in that hypothesis.
+
+Poses are ``[x [m], y [m], heading [rad]]``; measurements ``[range [m], bearing [rad]]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _logsumexp
+from agents.phd.murty import murty
+from slam_gym.models import range_bearing, wrap_angle
+
+__all__ = [
+    "association_log_likelihoods",
+    "rank_hypotheses",
+    "ipl_moments",
+    "gaussian_kl",
+    "mixture_log_weights",
+    "ImportanceDensity",
+    "importance_density",
+    "sample_importance",
+    "gaussian_logpdf",
+]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Batched measurement of one or many landmarks from many poses, through slam_gym.models.range_bearing.
+
+
+def _measure_pairs(poses: np.ndarray, landmarks: np.ndarray):
+    """h(m_k, x_k) and its Jacobians for paired poses (K, 3) and landmarks (K, 2).
+
+    ``range_bearing`` takes one pose; the range-bearing model is invariant to translating both pose and landmark and
+    its Jacobians do not depend on the heading, so the pairs are measured from the origin with the landmark offset
+    ``m_k - p_k`` and the heading subtracted afterwards. Returns z (K, 2), H_x (K, 2, 3), H_m (K, 2, 2).
+    """
+    z, H_x, H_m = range_bearing(np.zeros(3), landmarks - poses[:, :2])
+    z[:, 1] = wrap_angle(z[:, 1] - poses[:, 2])
+    return z, H_x, H_m
+
+
+def _sym(A):
+    return 0.5 * (A + np.swapaxes(A, -1, -2))
+
+
+def _is_pd3(S: np.ndarray) -> np.ndarray:
+    """(T,) bool: which symmetric 3x3 matrices (T, 3, 3) are positive definite (Sylvester's criterion), i.e. where a
+    Cholesky factorisation succeeds."""
+    m1 = S[:, 0, 0]
+    m2 = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    m3 = np.linalg.det(S) if S.shape[0] else np.empty(0)
+    return (m1 > 0) & (m2 > 0) & (m3 > 0) & np.all(np.isfinite(S), axis=(1, 2))
+
+
+def _cholesky_or_none(S: np.ndarray) -> np.ndarray | None:
+    try:
+        return np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def gaussian_logpdf(x: np.ndarray, mu: np.ndarray, Sigma: np.ndarray) -> np.ndarray:
+    """log N(x; mu_t, Sigma_t) of one point x (d,) under T Gaussians mu (T, d), Sigma (T, d, d).
+
+    Through a Cholesky factor per component; ``-inf`` for a component whose covariance is not positive definite.
+    """
+    mu = np.atleast_2d(mu)
+    Sigma = np.asarray(Sigma).reshape(-1, mu.shape[1], mu.shape[1])
+    T, d = mu.shape
+    out = np.full(T, -np.inf)
+    Lc = _cholesky_or_none(Sigma)
+    idx = np.arange(T)
+    if Lc is None:  # some factor failed: take the good ones one by one
+        good, Ls = [], []
+        for t in range(T):
+            f = _cholesky_or_none(Sigma[t])
+            if f is not None:
+                good.append(t)
+                Ls.append(f)
+        if not good:
+            return out
+        idx, Lc = np.array(good), np.stack(Ls)
+    diff = (np.asarray(x, dtype=float) - mu[idx])[..., None]
+    y = np.linalg.solve(Lc, diff)[..., 0]  # L y = x - mu
+    log_det = 2.0 * np.sum(np.log(np.diagonal(Lc, axis1=1, axis2=2)), axis=1)
+    out[idx] = -0.5 * (d * LOG_2PI + log_det + np.sum(y * y, axis=1))
+    return out
+
+
+def gaussian_kl(mu0: np.ndarray, S0: np.ndarray, mu1: np.ndarray, S1: np.ndarray) -> np.ndarray:
+    """KL(N(mu0, S0) || N(mu1, S1)) for stacks mu (T, d), S (T, d, d).
+
+    ``0.5 [tr(S1^-1 S0) + (mu1 - mu0)^T S1^-1 (mu1 - mu0) - d + log|S1| - log|S0|]``.
+    """
+    d = mu0.shape[1]
+    dm = (mu1 - mu0)[..., None]
+    X = np.linalg.solve(S1, np.concatenate([S0, dm], axis=2))
+    tr = np.trace(X[:, :, :d], axis1=1, axis2=2)
+    maha = np.sum(dm[..., 0] * X[:, :, d], axis=1)
+    _, ld1 = np.linalg.slogdet(S1)
+    _, ld0 = np.linalg.slogdet(S0)
+    return 0.5 * (tr + maha - d + ld1 - ld0)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step b: cost matrix.
+
+
+def association_log_likelihoods(
+    pose: np.ndarray,
+    pose_cov: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    log_weights: np.ndarray,
+    p_d: np.ndarray,
+    z: np.ndarray,
+    R: np.ndarray,
+    clutter_intensity: float,
+    gate: float = GATE_CHI2_2DOF,
+) -> np.ndarray:
+    """The log-likelihood matrix ``L`` (J, n + J) of eq. (29)-(31); Murty runs on ``-L`` (spec step b).
+
+    Rows are the J map components, columns the n measurements and then one misdetection column per component:
+
+    - ``L[i, j] = log p_D,i + eta_i - log lambda_c + log N(z_j; h(m_i, x), S_i)`` for gated pairs (d_ij < gate,
+      p_D,i > 0), ``S_i = H_m P_i H_m^T + H_x P_x H_x^T + R`` at the predicted pose (eq. 30 with a first-order
+      expansion);
+    - ``L[i, n + i] = log(1 - p_D,i) + eta_i`` (eq. 31);
+    - ``-inf`` everywhere else.
+
+    Parameters: pose (3,) and pose_cov (3, 3) the predicted pose and covariance; means (J, 2), covs (J, 2, 2),
+    log_weights (J,) and p_d (J,) (p_D at the predicted component mean) of the components; z (n, 2); R (2, 2).
+    """
+    means = np.asarray(means, dtype=float).reshape(-1, 2)
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    J, n = means.shape[0], z.shape[0]
+    L = np.full((J, n + J), -np.inf)
+    if J == 0:
+        return L
+    p_d = np.asarray(p_d, dtype=float)
+    with np.errstate(divide="ignore"):
+        log_pd, log_miss = np.log(p_d), np.log1p(-p_d)
+    L[np.arange(J), n + np.arange(J)] = log_miss + log_weights
+    if n == 0:
+        return L
+    z_hat, H_x, H_m = range_bearing(np.asarray(pose, dtype=float), means)
+    S = H_m @ covs @ np.swapaxes(H_m, 1, 2) + H_x @ pose_cov @ np.swapaxes(H_x, 1, 2) + R
+    S_inv, S_det = _inv2(S)
+    nu = z[None, :, :] - z_hat[:, None, :]
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    d = np.einsum("jna,jab,jnb->jn", nu, S_inv, nu)
+    gated = (d < gate) & (p_d > 0.0)[:, None]
+    row = log_pd + log_weights - np.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det))
+    L[:, :n] = np.where(gated, row[:, None] - 0.5 * d, -np.inf)
+    return L
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step c: ranked hypotheses.
+
+
+def rank_hypotheses(
+    L: np.ndarray, n_meas: int, max_count: int, min_log_ratio: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``max_count`` best data associations of a log-likelihood matrix L (J, n + J), best first (spec step c).
+
+    Components with no finite measurement entry are missed in every hypothesis, and measurements with no finite
+    entry are clutter in every one; both are taken out before Murty's algorithm runs on the rest (which changes no
+    ranking: they add the same constant to every hypothesis).
+
+    Returns
+    -------
+    assoc : (T, J) int64, measurement index per component or -1 (missed), T <= max_count
+    log_gamma : (T,) float, ``log gamma_t = sum_i L[i, col_t(i)]`` (eq. 32), non-increasing. T = 0 when no
+        assignment has a finite likelihood (e.g. p_D = 1 for a component gated to nothing) or max_count = 0.
+    """
+    L = np.asarray(L, dtype=float)
+    J = L.shape[0]
+    n = int(n_meas)
+    if L.shape != (J, n + J):
+        raise ValueError(f"rank_hypotheses: L must have shape (J, n_meas + J) = ({J}, {n + J}), got {L.shape}")
+    if max_count == 0:
+        return np.empty((0, J), dtype=np.int64), np.empty(0)
+    miss = L[np.arange(J), n + np.arange(J)]
+    finite = np.isfinite(L[:, :n])
+    rows = np.flatnonzero(finite.any(axis=1))
+    fixed = np.setdiff1d(np.arange(J), rows)
+    const = float(miss[fixed].sum())
+    if not np.isfinite(const):
+        return np.empty((0, J), dtype=np.int64), np.empty(0)
+    cols = np.flatnonzero(finite[rows].any(axis=0))
+    q, p = rows.size, cols.size
+    sub = np.full((q, p + q), np.inf)
+    sub[:, :p] = -L[np.ix_(rows, cols)]
+    sub[np.arange(q), p + np.arange(q)] = -miss[rows]
+    a, c = murty(sub, max_count, min_log_ratio)
+    assoc = np.full((a.shape[0], J), -1, dtype=np.int64)
+    if q:  # q > 0 implies p > 0
+        assoc[:, rows] = np.where(a < p, cols[np.minimum(a, p - 1)], -1)
+    return assoc, const - c
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step d: partitioned iterated posterior linearisation.
+
+
+def ipl_moments(
+    x_pred: np.ndarray,
+    P_pred: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    z: np.ndarray,
+    assoc: np.ndarray,
+    R: np.ndarray,
+    iterations: int = 5,
+    tol: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Moments of every mixture component by partitioned IPL (Algorithm 1, eq. 42-43), vectorised over hypotheses.
+
+    For each hypothesis t the linearisation density starts at the prior ``N(x_pred, P_pred)``. Iteration l restarts
+    from the prior and applies one 2-D Kalman update per assigned component, in component order; each update uses
+    the first-order (Taylor) statistical linearisation of ``h(m_i, .)`` about the mean xbar of the linearisation
+    density of the iteration (eq. 42-43 with B = H_x), with the component covariance folded into the noise::
+
+        mu_z  = h(m_i, xbar) + H_x (mu - xbar)                 (43b)
+        S     = H_x Sigma H_x^T + H_m P_i H_m^T + R            (42b, 43c)
+        K     = Sigma H_x^T S^-1                               (43d, Algorithm 1 line 7)
+        mu   += K (z_j - mu_z)          (bearing wrapped)
+        Sigma = (I - K H_x) Sigma (I - K H_x)^T + K (H_m P_i H_m^T + R) K^T   (Joseph form of Sigma - K S K^T)
+
+    After the iteration the posterior becomes the next linearisation density. The iteration of hypothesis t stops
+    when ``KL(new || previous) < tol`` (the new iterate is kept), or, if the new covariance is not positive definite
+    (its Cholesky factorisation fails), with the previous iterate. With one iteration this is the EKF update at the
+    prior mean; iterated to convergence it is the iterated EKF (Gauss-Newton) fixed point.
+
+    Parameters
+    ----------
+    x_pred : (3,) predicted pose, P_pred : (3, 3) its covariance
+    means : (J, 2), covs : (J, 2, 2) the map components (the rows of ``assoc``)
+    z : (n, 2) measurements
+    assoc : (T, J) int, measurement per component or -1
+    R : (2, 2) measurement noise covariance
+    iterations : L >= 0 (0 returns the prior for every hypothesis)
+    tol : KL convergence threshold (epsilon)
+
+    Returns
+    -------
+    mu : (T, 3), Sigma : (T, 3, 3), n_iter : (T,) iterations whose result was kept
+    """
+    assoc = np.asarray(assoc, dtype=np.int64)
+    T = assoc.shape[0]
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    x_pred = np.asarray(x_pred, dtype=float)
+    P_pred = np.asarray(P_pred, dtype=float)
+    xbar = np.tile(x_pred, (T, 1))  # linearisation density, one per hypothesis
+    Pbar = np.tile(P_pred, (T, 1, 1))
+    n_iter = np.zeros(T, dtype=np.int64)
+    running = np.ones(T, dtype=bool)
+    used_rows = np.flatnonzero((assoc >= 0).any(axis=0)) if T else np.empty(0, dtype=np.int64)
+    for _ in range(int(iterations)):
+        if not running.any():
+            break
+        run = np.flatnonzero(running)
+        mu = np.tile(x_pred, (run.size, 1))  # restart from the prior (Algorithm 1 line 3)
+        Sig = np.tile(P_pred, (run.size, 1, 1))
+        lin = xbar[run]
+        for i in used_rows:
+            sel = np.flatnonzero(assoc[run, i] >= 0)
+            if sel.size == 0:
+                continue
+            zj = z[assoc[run[sel], i]]
+            z_lin, Hx, Hm = _measure_pairs(lin[sel], np.broadcast_to(means[i], (sel.size, 2)))
+            Rn = Hm @ covs[i] @ np.swapaxes(Hm, 1, 2) + R  # (42b): E{G_m P G_m^T} + R
+            S_sel = Sig[sel]
+            HxT = np.swapaxes(Hx, 1, 2)
+            PHt = S_sel @ HxT
+            S = Hx @ PHt + Rn  # (43c)
+            S_inv, _ = _inv2(S)
+            K = PHt @ S_inv
+            nu = zj - z_lin
+            nu[:, 1] = wrap_angle(nu[:, 1])
+            nu -= np.einsum("kab,kb->ka", Hx, mu[sel] - lin[sel])  # z - mu_z, (43b)
+            mu[sel] += np.einsum("kab,kb->ka", K, nu)
+            IKH = np.eye(3) - K @ Hx
+            Sig[sel] = _sym(IKH @ S_sel @ np.swapaxes(IKH, 1, 2) + K @ Rn @ np.swapaxes(K, 1, 2))
+        ok = _is_pd3(Sig)
+        # failed Cholesky: keep the previous iterate and stop
+        running[run[~ok]] = False
+        good = run[ok]
+        if good.size:
+            kl = gaussian_kl(mu[ok], Sig[ok], xbar[good], Pbar[good]) if _is_pd3(Pbar[good]).all() else None
+            xbar[good] = mu[ok]
+            Pbar[good] = Sig[ok]
+            n_iter[good] += 1
+            if kl is not None:
+                running[good[kl < tol]] = False
+    return xbar, Pbar, n_iter
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Step e: mixture weights, the importance density, sampling.
+
+
+def mixture_log_weights(
+    mu: np.ndarray,
+    Sigma: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    log_weights: np.ndarray,
+    p_d: np.ndarray,
+    z: np.ndarray,
+    assoc: np.ndarray,
+    R: np.ndarray,
+    clutter_intensity: float,
+) -> np.ndarray:
+    """Unnormalised log mixture weights log kappa_t (T,) of eq. (44), evaluated at the converged moments.
+
+    ``log kappa_t = sum_{i missed} [log(1 - p_D,i) + eta_i] + sum_{i -> j} [log p_D,i + eta_i - log lambda_c +
+    log N(z_j; h(m_i, mu_t), S_ti)]`` with ``S_ti = H_x Sigma_t H_x^T + H_m P_i H_m^T + R``, Jacobians at mu_t. The
+    factor ``exp(-lambda_c) prod_j c(z_j)`` is common to all hypotheses and left out.
+    """
+    assoc = np.asarray(assoc, dtype=np.int64)
+    T, J = assoc.shape
+    p_d = np.asarray(p_d, dtype=float)
+    with np.errstate(divide="ignore"):
+        log_pd, log_miss = np.log(p_d), np.log1p(-p_d)
+    detected = assoc >= 0
+    out = np.where(detected, 0.0, (log_miss + log_weights)[None, :]).sum(axis=1)
+    tt, ii = np.nonzero(detected)
+    if tt.size:
+        z_hat, Hx, Hm = _measure_pairs(mu[tt], means[ii])
+        S = Hx @ Sigma[tt] @ np.swapaxes(Hx, 1, 2) + Hm @ covs[ii] @ np.swapaxes(Hm, 1, 2) + R
+        S_inv, S_det = _inv2(S)
+        nu = z[assoc[tt, ii]] - z_hat
+        nu[:, 1] = wrap_angle(nu[:, 1])
+        d = np.einsum("ka,kab,kb->k", nu, S_inv, nu)
+        term = log_pd[ii] + log_weights[ii] - np.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det) + d)
+        out += np.bincount(tt, weights=term, minlength=T)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class ImportanceDensity:
+    """The Gaussian-mixture importance density (41) of one particle, the all-missed component last.
+
+    Attributes
+    ----------
+    mu : (T, 3) component means; Sigma : (T, 3, 3) covariances
+    log_weights : (T,) normalised log weights log kappa~_t
+    assoc : (T, J) hypothesis of each component (the last, all-missed one is all -1)
+    n_iter : (T,) IPL iterations kept per component
+    x_pred : (3,), P_pred : (3, 3) the prior (transition density) moments
+    """
+
+    mu: np.ndarray
+    Sigma: np.ndarray
+    log_weights: np.ndarray
+    assoc: np.ndarray
+    n_iter: np.ndarray
+    x_pred: np.ndarray
+    P_pred: np.ndarray
+
+
+def importance_density(
+    x_pred: np.ndarray,
+    P_pred: np.ndarray,
+    means: np.ndarray,
+    covs: np.ndarray,
+    log_weights: np.ndarray,
+    p_d: np.ndarray,
+    z: np.ndarray,
+    R: np.ndarray,
+    clutter_intensity: float,
+    max_hypotheses: int = 50,
+    min_log_ratio: float | None = float(np.log(1e-3)),
+    iterations: int = 5,
+    tol: float = 1e-3,
+    gate: float = GATE_CHI2_2DOF,
+    append_all_missed: bool = True,
+) -> ImportanceDensity:
+    """Steps b-e up to the mixture: cost matrix, Gamma best hypotheses, IPL moments and eq. (44) weights.
+
+    With ``append_all_missed`` (the paper's Gamma = Gamma~ + 1) one more component is appended: the prior
+    ``N(x_pred, P_pred)`` with the all-missed weight ``sum_i [log(1 - p_D,i) + eta_i]`` ("treat every measurement
+    as clutter"). Components are over the map components given (pass the active ones); p_d (J,) is p_D at each
+    component mean seen from the predicted pose.
+    """
+    means = np.asarray(means, dtype=float).reshape(-1, 2)
+    z = np.asarray(z, dtype=float).reshape(-1, 2)
+    J = means.shape[0]
+    L = association_log_likelihoods(x_pred, P_pred, means, covs, log_weights, p_d, z, R, clutter_intensity, gate)
+    assoc, _ = rank_hypotheses(L, z.shape[0], max_hypotheses, min_log_ratio)
+    mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol)
+    lw = mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
+    if append_all_missed or assoc.shape[0] == 0:
+        with np.errstate(divide="ignore"):
+            miss = float(np.sum(np.log1p(-np.asarray(p_d, dtype=float)) + log_weights))
+        mu = np.concatenate([mu, x_pred[None]])
+        Sigma = np.concatenate([Sigma, P_pred[None]])
+        lw = np.concatenate([lw, [miss]])
+        assoc = np.concatenate([assoc, np.full((1, J), -1, dtype=np.int64)])
+        n_iter = np.concatenate([n_iter, [0]])
+    total = _logsumexp(lw)
+    if np.isfinite(total):
+        lw = lw - total
+    else:  # every weight zero (degenerate): fall back to equal weights
+        lw = np.full(lw.shape, -np.log(lw.size))
+    return ImportanceDensity(mu, Sigma, lw, assoc, n_iter, np.asarray(x_pred, float), np.asarray(P_pred, float))
+
+
+def sample_importance(density: ImportanceDensity, rng: np.random.Generator) -> tuple[np.ndarray, int, float]:
+    """Draw a pose from the mixture (41) and the particle's log-weight correction (eq. 45, 47, 48).
+
+    A component t is drawn from the categorical distribution of the normalised weights, then ``x ~ N(mu_t,
+    Sigma_t)``; if that Cholesky factorisation fails, x is the predicted mean ``x_pred`` (spec step e).
+
+    Returns
+    -------
+    x : (3,) the sampled pose
+    t : int, the component drawn
+    log_correction : float, ``log N(x; x_pred, P_pred) - log sum_t kappa~_t N(x; mu_t, Sigma_t)``
+        (w_prior - w_prop of eq. 45; the measurement term, eq. 46, is added by the PHD update)
+    """
+    w = np.exp(density.log_weights)
+    cdf = np.cumsum(w)
+    t = int(min(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"), w.size - 1))
+    Lc = _cholesky_or_none(density.Sigma[t])
+    if Lc is None:
+        x = density.x_pred.copy()
+    else:
+        x = density.mu[t] + Lc @ rng.standard_normal(3)
+    prior = gaussian_logpdf(x, density.x_pred[None], density.P_pred[None])[0]  # (47)
+    prop = _logsumexp(density.log_weights + gaussian_logpdf(x, density.mu, density.Sigma))  # (48)
+    if not (np.isfinite(prior) and np.isfinite(prop)):
+        return x, t, 0.0  # degenerate prior (e.g. P_pred = 0 at the first step): proposal = prior point mass
+    return x, t, float(prior - prop)
