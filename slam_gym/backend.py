@@ -55,7 +55,7 @@ class EkfSlamBackend:
     pose_noise : (3, 3) small additive pose noise, added once per frame prediction
     gate : chi-square gate on the squared Mahalanobis distance
     max_deferral : frames a measurement may wait
-    confirm_after : consecutive associated frames that confirm a tentative landmark
+    confirm_after : consecutive associated frames that confirm a tentative landmark (0: new landmarks start confirmed)
     sensor : SensorGeometry (field of view used for "predicted in view")
     p_detect : callable, (L,) predicted ranges [m] -> (L,) detection probabilities inside the field of view
     clutter_density, clutter_rate, dt : model facts passed through to the association problem
@@ -93,7 +93,7 @@ class EkfSlamBackend:
         self.pframe = np.zeros(0, dtype=np.int64)
         self.frame = frame
         self.time = time
-        self._controls = np.zeros((0, 2))
+        self._controls = np.zeros((0, self.Q.shape[0]))
         self._dts = np.zeros(0)
         self._problem = None
         self._add_pending(np.zeros((0, 2)) if z is None else z)
@@ -102,7 +102,7 @@ class EkfSlamBackend:
         """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
         if self.pframe.size and np.any(self.pframe == self.frame) and self.frame not in self.clones:
             self._add_clone(self.frame)
-        controls = np.asarray(controls, dtype=float).reshape(-1, 2)
+        controls = np.asarray(controls, dtype=float).reshape(-1, self.Q.shape[0])
         dts = np.asarray(dts, dtype=float).reshape(-1)
         for u, dt in zip(controls, dts):
             self._predict(u, dt)
@@ -251,9 +251,11 @@ class EkfSlamBackend:
         x_new, F, Fu = self.motion_model.predict(self.x[:3], u, dt)
         self.x[:3] = x_new
         P = self.P
-        P[:3, :] = F @ P[:3, :]
-        P[:, :3] = P[:, :3] @ F.T
-        P[:3, :3] += Fu @ self.Q @ Fu.T
+        rows = F @ P[:3, 3:]
+        P[:3, 3:] = rows
+        P[3:, :3] = rows.T
+        Ppp = F @ P[:3, :3] @ F.T + Fu @ self.Q @ Fu.T
+        P[:3, :3] = 0.5 * (Ppp + Ppp.T)  # exactly symmetric
 
     def _measure_pairs(self, pose_idx, cols):
         """z_pred (k, 2) and H (k, 2, 5) of each (pose, landmark) pair at the current mean."""
@@ -337,7 +339,7 @@ class EkfSlamBackend:
         self.next_id += k
         self.lm_ids = np.concatenate([self.lm_ids, ids])
         self.lm_idx = np.concatenate([self.lm_idx, new_idx])
-        self.lm_confirmed = np.concatenate([self.lm_confirmed, np.zeros(k, dtype=bool)])
+        self.lm_confirmed = np.concatenate([self.lm_confirmed, np.full(k, self.confirm_after == 0)])
         self.lm_hits = np.concatenate([self.lm_hits, np.zeros(k, dtype=np.int64)])
         self.lm_born = np.concatenate([self.lm_born, np.full(k, self.frame, dtype=np.int64)])
         return ids

@@ -45,7 +45,7 @@ class Scenario:
     speed: float = 2.0  # nominal speed [m/s]
     initial_pose: tuple[float, float, float] = (0.0, -20.0, 0.0)
     dt: float = 0.1  # frame period [s]
-    episode_steps: int = 628  # frames after the first one; the episode ends after this many env steps
+    episode_steps: int = 628  # frames in an episode = env steps (one lap of the circle at 2 m/s)
     # ---- vehicle and odometry ------------------------------------------------------------------------------
     motion: str = "ackermann"  # "ackermann" (control: speed, steering) or "velocity" (control: speed, turn rate)
     wheelbase: float = 2.5  # [m] (ackermann)
@@ -71,7 +71,7 @@ class Scenario:
     # ---- back-end ------------------------------------------------------------------------------------------
     gate_probability: float = 0.99  # chi-square gate on the squared Mahalanobis distance, 2 dof
     max_deferral: int = 2  # frames a measurement may wait before it must be decided
-    confirm_after: int = 3  # consecutive associated frames that confirm a tentative landmark
+    confirm_after: int = 3  # consecutive associated frames that confirm a tentative landmark (0: no tentative stage)
     # ---- observation and reward ----------------------------------------------------------------------------
     max_measurements: int = 64  # measurement slots of the observation / action
     n_candidates: int = 4  # gated candidate landmarks per slot
@@ -106,7 +106,7 @@ class Scenario:
             bad("gate_probability", "must be in (0, 1)")
         if self.half_fov > np.pi:
             bad("half_fov", "must be at most pi")
-        for name, low in (("n_landmarks", 0), ("episode_steps", 1), ("max_deferral", 0), ("confirm_after", 1),
+        for name, low in (("n_landmarks", 0), ("episode_steps", 1), ("max_deferral", 0), ("confirm_after", 0),
                           ("max_measurements", 1), ("n_candidates", 1)):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low):
@@ -210,7 +210,7 @@ PRESETS: dict[str, Scenario] = {
         speed=1.0,
         initial_pose=(300.0, 400.0, float(np.deg2rad(-5.0))),
         dt=1.0,
-        episode_steps=3999,
+        episode_steps=4000,
         motion="velocity",
         control_noise=(0.8, float(np.deg2rad(0.5))),
         pose_noise=(np.sqrt(1e-9), np.sqrt(1e-9), 1e-9),

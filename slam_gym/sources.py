@@ -58,13 +58,13 @@ def true_trajectory(scenario: Scenario, world_controls: np.ndarray | None = None
 
 
 def _compute_trajectory(scenario: Scenario, world_controls):
-    K = scenario.episode_steps
+    K = scenario.episode_steps - 1  # inputs between the episode's frames
     motion = _motion_model(scenario)
     poses = np.empty((K + 1, 3))
     poses[0] = scenario.initial_pose
     if scenario.path == "controls":
         if world_controls is None or world_controls.shape[0] < K:
-            raise ValueError(f"the world file has too few controls for episode_steps={K}")
+            raise ValueError(f"the world file has too few controls for episode_steps={K + 1}")
         controls = np.asarray(world_controls[:K], dtype=float)
         for k in range(K):
             poses[k + 1] = motion.predict(poses[k], controls[k], scenario.dt)[0]
@@ -129,7 +129,7 @@ class SimulatedSource:
     # ------------------------------------------------------------------------------------------------------
     @property
     def n_frames(self) -> int:
-        return self.scenario.episode_steps + 1
+        return self.scenario.episode_steps
 
     def reset(self, rng: np.random.Generator, landmarks: np.ndarray | None = None) -> Frame:
         sc = self.scenario
