@@ -116,15 +116,13 @@ def _det2(A: np.ndarray) -> np.ndarray:
     return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
 
 
+_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
+
+
 def _inv2(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse and determinant of a stack of 2x2 matrices (..., 2, 2)."""
-    det = _det2(A)
-    inv = np.empty_like(A)
-    inv[..., 0, 0] = A[..., 1, 1]
-    inv[..., 1, 1] = A[..., 0, 0]
-    inv[..., 0, 1] = -A[..., 0, 1]
-    inv[..., 1, 0] = -A[..., 1, 0]
-    return inv / det[..., None, None], det
+    """Inverse and determinant of a stack of 2x2 matrices (..., 2, 2), by the adjugate."""
+    det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
+    return A[..., ::-1, ::-1] * _ADJ_SIGN / det[..., None, None], det
 
 
 def _sym(A: np.ndarray) -> np.ndarray:

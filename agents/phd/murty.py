@@ -120,8 +120,8 @@ def murty(
             break
         # Partition the cell minus its best assignment a: child k forbids (r_k, a[r_k]) and fixes r_0..r_{k-1}.
         rows, cols, a = node.free_rows, node.free_cols, node.assignment
-        col_free = np.ones(m, dtype=bool)
-        col_free[np.setdiff1d(np.arange(m), cols)] = False
+        col_free = np.zeros(m, dtype=bool)
+        col_free[cols] = True
         for k in range(rows.size):
             r = rows[k]
             if k > 0:

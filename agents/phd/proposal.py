@@ -201,9 +201,9 @@ def rank_hypotheses(
         return np.empty((0, J), dtype=np.int64), np.empty(0)
     miss = L[np.arange(J), n + np.arange(J)]
     finite = np.isfinite(L[:, :n])
-    rows = np.flatnonzero(finite.any(axis=1))
-    fixed = np.setdiff1d(np.arange(J), rows)
-    const = float(miss[fixed].sum())
+    has_meas = finite.any(axis=1)
+    rows = np.flatnonzero(has_meas)
+    const = float(miss[~has_meas].sum())
     if not np.isfinite(const):
         return np.empty((0, J), dtype=np.int64), np.empty(0)
     cols = np.flatnonzero(finite[rows].any(axis=0))
@@ -243,8 +243,9 @@ def ipl_moments(
         mu_z  = h(m_i, xbar) + H_x (mu - xbar)                 (43b)
         S     = H_x Sigma H_x^T + H_m P_i H_m^T + R            (42b, 43c)
         K     = Sigma H_x^T S^-1                               (43d, Algorithm 1 line 7)
-        mu   += K (z_j - mu_z)          (bearing wrapped)
-        Sigma = (I - K H_x) Sigma (I - K H_x)^T + K (H_m P_i H_m^T + R) K^T   (Joseph form of Sigma - K S K^T)
+        mu   += K (z_j - mu_z)                                 (bearing of z_j - h wrapped)
+        Sigma -= K S K^T                                       (as in Algorithm 1, symmetrised; a loss of positive
+                                                                definiteness is caught by the Cholesky check below)
 
     After the iteration the posterior becomes the next linearisation density. The iteration of hypothesis t stops
     when ``KL(new || previous) < tol`` (the new iterate is kept), or, if the new covariance is not positive definite
@@ -274,39 +275,49 @@ def ipl_moments(
     Pbar = np.tile(P_pred, (T, 1, 1))
     n_iter = np.zeros(T, dtype=np.int64)
     running = np.ones(T, dtype=bool)
-    used_rows = np.flatnonzero((assoc >= 0).any(axis=0)) if T else np.empty(0, dtype=np.int64)
+    prior_pd = bool(_is_pd3(P_pred[None])[0])
     for _ in range(int(iterations)):
-        if not running.any():
-            break
         run = np.flatnonzero(running)
-        mu = np.tile(x_pred, (run.size, 1))  # restart from the prior (Algorithm 1 line 3)
-        Sig = np.tile(P_pred, (run.size, 1, 1))
+        if run.size == 0:
+            break
+        Tr = run.size
+        A = assoc[run]
+        rows = np.flatnonzero((A >= 0).any(axis=0))  # components assigned in some running hypothesis
+        Rr = rows.size
         lin = xbar[run]
-        for i in used_rows:
-            sel = np.flatnonzero(assoc[run, i] >= 0)
-            if sel.size == 0:
-                continue
-            zj = z[assoc[run[sel], i]]
-            z_lin, Hx, Hm = _measure_pairs(lin[sel], np.broadcast_to(means[i], (sel.size, 2)))
-            Rn = Hm @ covs[i] @ np.swapaxes(Hm, 1, 2) + R  # (42b): E{G_m P G_m^T} + R
-            S_sel = Sig[sel]
-            HxT = np.swapaxes(Hx, 1, 2)
-            PHt = S_sel @ HxT
-            S = Hx @ PHt + Rn  # (43c)
-            S_inv, _ = _inv2(S)
-            K = PHt @ S_inv
-            nu = zj - z_lin
-            nu[:, 1] = wrap_angle(nu[:, 1])
-            nu -= np.einsum("kab,kb->ka", Hx, mu[sel] - lin[sel])  # z - mu_z, (43b)
-            mu[sel] += np.einsum("kab,kb->ka", K, nu)
-            IKH = np.eye(3) - K @ Hx
-            Sig[sel] = _sym(IKH @ S_sel @ np.swapaxes(IKH, 1, 2) + K @ Rn @ np.swapaxes(K, 1, 2))
+        mu = np.tile(x_pred, (Tr, 1))  # restart from the prior (Algorithm 1 line 3)
+        Sig = np.tile(P_pred, (Tr, 1, 1))
+        if Rr:
+            # Linearise every (hypothesis, component) pair at once: the linearisation point xbar is fixed within an
+            # iteration, so h, H_x, H_m and the folded noise do not depend on the sequential updates.
+            Ar = A[:, rows]
+            assigned = (Ar >= 0).astype(float)  # (Tr, Rr); unassigned pairs get a zero gain (no update)
+            z_lin, Hx, Hm = _measure_pairs(np.repeat(lin, Rr, axis=0), np.tile(means[rows], (Tr, 1)))
+            Hx = Hx.reshape(Tr, Rr, 2, 3)
+            Hm = Hm.reshape(Tr, Rr, 2, 2)
+            Rn = Hm @ covs[rows][None] @ np.swapaxes(Hm, -1, -2) + R  # (42b): E{G_m P G_m^T} + R
+            nu0 = z[np.maximum(Ar, 0)] - z_lin.reshape(Tr, Rr, 2)
+            nu0[..., 1] = wrap_angle(nu0[..., 1])
+            HxT = np.swapaxes(Hx, -1, -2)
+            everywhere = (assigned > 0).all(axis=0).tolist()
+            dlin = (mu - lin)[..., None]
+            for k in range(Rr):  # partitioned updates, in component order
+                H = Hx[:, k]
+                PHt = Sig @ HxT[:, k]  # Sigma_xz = Sigma H^T (43d)
+                S_inv, _ = _inv2(H @ PHt + Rn[:, k])  # Sigma_zz = H Sigma H^T + H_m P_i H_m^T + R (43c)
+                K = PHt @ S_inv
+                if not everywhere[k]:
+                    K = K * assigned[:, k, None, None]
+                nu = nu0[:, k, :, None] - H @ dlin  # z - mu_z (43b)
+                dlin = dlin + K @ nu  # mu += K (z - mu_z), tracked as mu - xbar
+                Sig = _sym(Sig - K @ np.swapaxes(PHt, 1, 2))  # Sigma - K Sigma_zz K^T (Algorithm 1 line 7)
+            mu = lin + dlin[..., 0]
         ok = _is_pd3(Sig)
         # failed Cholesky: keep the previous iterate and stop
         running[run[~ok]] = False
         good = run[ok]
         if good.size:
-            kl = gaussian_kl(mu[ok], Sig[ok], xbar[good], Pbar[good]) if _is_pd3(Pbar[good]).all() else None
+            kl = gaussian_kl(mu[ok], Sig[ok], xbar[good], Pbar[good]) if prior_pd else None
             xbar[good] = mu[ok]
             Pbar[good] = Sig[ok]
             n_iter[good] += 1

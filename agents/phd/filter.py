@@ -1,0 +1,380 @@
+"""PHD-SLAM for N particles: the whole filter step (spec steps a-i), PHD-SLAM 1.0, 2.0b and 3.0 by settings.
+
+Kaltiokallio et al., "A Multihypotheses Importance Density for SLAM in Cluttered Scenarios", IEEE T-RO 40, 2024,
+Algorithms 2 and 3; ``../shared/specs/phd-slam-3.md`` for the choices of the reference implementation.
+
+Per particle and step: (a) births from the previous step's unused measurements at the previous pose, pose prediction;
+(b-e) the multi-hypothesis importance density and a pose sampled from it with its weight correction (or, for
+PHD-SLAM 1.0, a pose sampled from the motion model); (f) the GM-PHD map update at the sampled pose, whose
+``sum_j log D_j`` is the measurement term of the particle weight; (g) pruning, merging and active/passive marking.
+Then (h) the estimate of the heaviest particle and (i) systematic resampling when the ESS is low.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from agents.phd.gmphd import (
+    GaussianMixtureMap,
+    birth_components,
+    detection_probability,
+    map_estimate,
+    phd_update,
+    prune_and_merge,
+    update_activity,
+)
+from agents.phd.proposal import importance_density, sample_importance
+from agents.phd.resampling import effective_sample_size, normalize_log_weights, systematic_resample
+from slam_gym.models import velocity_motion
+from slam_gym.problem import CLUTTER, NEW
+
+__all__ = ["PhdSettings", "PhdSlam", "VARIANTS"]
+
+
+@dataclass(frozen=True)
+class PhdSettings:
+    """Settings of :class:`PhdSlam`; the defaults are the paper's synthetic-world values (PHD-SLAM 3.0).
+
+    Use :meth:`variant` for PHD-SLAM 1.0 / 2.0b / 3.0 and ``dataclasses.replace`` for overrides.
+    """
+
+    n_particles: int = 1  #: N
+    max_hypotheses: int = 50  #: Gamma, data associations from Murty (0: motion-model proposal, PHD-SLAM 1.0)
+    hypothesis_ratio: float = 1e-3  #: T_gamma: keep hypotheses while gamma_t / gamma_1 >= this (0: no limit)
+    append_all_missed: bool = True  #: append the all-missed (prior) component to the mixture (Gamma = Gamma~ + 1)
+    ipl_iterations: int = 5  #: L, IPL iterations per hypothesis
+    ipl_tolerance: float = 1e-3  #: epsilon, KL divergence convergence threshold
+    control_noise_std: tuple[float, float] = (0.8, math.radians(0.5))  #: sqrt diag Q_u [m/s], [rad/s]
+    pose_noise_var: tuple[float, float, float] = (1e-9, 1e-9, 1e-18)  #: diag Q_n [m^2, m^2, rad^2], once per prediction
+    measurement_noise_std: tuple[float, float] = (0.8, math.radians(0.3))  #: sqrt diag R [m], [rad]
+    p_detect: float = 0.95  #: p_D inside the field of view (0 outside)
+    clutter_intensity: float = 5.0 / (0.5 * math.pi * 150.0**2)  #: lambda_c, a per-area density [1/m^2]
+    birth_weight: float = 1e-6  #: P_B, weight of a new component
+    gate: float = 41.4465  #: squared Mahalanobis gate (strict <)
+    prune_weight: float = 1e-6  #: components with weight below this are pruned
+    merge_threshold: float = 50.0  #: squared Mahalanobis distance for merging
+    map_weight: float = 0.05**2  #: eta_T, a component is in the map estimate when its weight exceeds this
+    max_range: float = 150.0  #: field of view [m]
+    half_fov: float = math.pi / 2  #: field of view, |bearing| <= half_fov [rad]
+    range_buffer: float = 10.0  #: active-component buffer beyond max_range [m]
+    angle_buffer: float = math.radians(10.0)  #: active-component buffer beyond half_fov [rad]
+    resample_ess_fraction: float = 0.2  #: resample when ESS <= this * N
+
+    def __post_init__(self):
+        def bad(name, why):
+            raise ValueError(f"PhdSettings.{name} {why}, got {getattr(self, name)!r}")
+
+        for name in ("n_particles", "max_hypotheses", "ipl_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                bad(name, "must be an integer")
+        if self.n_particles < 1:
+            bad("n_particles", "must be >= 1")
+        if self.max_hypotheses < 0:
+            bad("max_hypotheses", "must be >= 0")
+        if self.ipl_iterations < 0:
+            bad("ipl_iterations", "must be >= 0")
+        if not isinstance(self.append_all_missed, bool):
+            bad("append_all_missed", "must be a bool")
+        for name, size, strict in (
+            ("control_noise_std", 2, True),
+            ("pose_noise_var", 3, False),
+            ("measurement_noise_std", 2, True),
+        ):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (size,) or not np.all(np.isfinite(v)) or np.any(v <= 0 if strict else v < 0):
+                bad(name, f"must be {size} finite {'positive' if strict else 'non-negative'} numbers")
+        checks = {
+            "hypothesis_ratio": 0.0 <= self.hypothesis_ratio <= 1.0,
+            "ipl_tolerance": self.ipl_tolerance >= 0.0,
+            "p_detect": 0.0 <= self.p_detect <= 1.0,
+            "clutter_intensity": 0.0 < self.clutter_intensity < math.inf,
+            "birth_weight": 0.0 < self.birth_weight < math.inf,
+            "gate": self.gate > 0.0,
+            "prune_weight": 0.0 <= self.prune_weight < math.inf,
+            "merge_threshold": self.merge_threshold >= 0.0,
+            "map_weight": 0.0 <= self.map_weight < math.inf,
+            "max_range": 0.0 < self.max_range < math.inf,
+            "half_fov": 0.0 < self.half_fov <= math.pi,
+            "range_buffer": 0.0 <= self.range_buffer < math.inf,
+            "angle_buffer": 0.0 <= self.angle_buffer <= math.pi,
+            "resample_ess_fraction": 0.0 <= self.resample_ess_fraction <= 1.0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                bad(name, "is out of range")
+
+    @classmethod
+    def variant(cls, name: str, **overrides) -> PhdSettings:
+        """Settings of a named variant (``phd1``, ``phd2b``, ``phd3``) with keyword overrides; unknown keys refused."""
+        if name not in VARIANTS:
+            raise ValueError(f"unknown PHD-SLAM variant {name!r}; known: {sorted(VARIANTS)}")
+        known = {f.name for f in fields(cls)}
+        unknown = set(overrides) - known
+        if unknown:
+            raise ValueError(f"PhdSettings has no field(s) {sorted(unknown)}")
+        return replace(cls(), **{**VARIANTS[name], **overrides})
+
+    # Matrices and logs derived from the fields.
+    @property
+    def Q_u(self) -> np.ndarray:
+        return np.diag(np.square(self.control_noise_std))
+
+    @property
+    def Q_n(self) -> np.ndarray:
+        return np.diag(np.asarray(self.pose_noise_var, dtype=float))
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.diag(np.square(self.measurement_noise_std))
+
+
+#: Named variants: PHD-SLAM 1.0 samples from the motion model (Gamma = 0, L = 0); 2.0b uses the best assignment only.
+VARIANTS: dict[str, dict] = {
+    "phd1": {"max_hypotheses": 0, "ipl_iterations": 0},
+    "phd2b": {"max_hypotheses": 1},
+    "phd3": {},
+}
+
+
+def _log(x: float) -> float:
+    return math.log(x) if x > 0 else -math.inf
+
+
+@dataclass
+class _Particle:
+    pose: np.ndarray  # (3,)
+    cov: np.ndarray  # (3, 3); zero after sampling
+    gm: GaussianMixtureMap
+    birth_z: np.ndarray  # (b, 2) unused measurements of the previous step
+    association: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    n_components: int = 0  # mixture components of the last importance density
+
+
+class PhdSlam:
+    """Rao-Blackwellised PHD-SLAM with the multi-hypothesis importance density (PHD-SLAM 3.0), or 1.0 / 2.0b.
+
+    Parameters
+    ----------
+    settings : :class:`PhdSettings`
+
+    Use ``reset(start_pose, rng)`` then ``step(controls, dts, z)`` once per measurement frame.
+    """
+
+    def __init__(self, settings: PhdSettings | None = None):
+        self.settings = PhdSettings() if settings is None else settings
+        if not isinstance(self.settings, PhdSettings):
+            raise ValueError(f"settings must be a PhdSettings, got {type(self.settings).__name__}")
+        s = self.settings
+        self._R = s.R
+        self._Q_u = s.Q_u
+        self._Q_n = s.Q_n
+        self._log_birth = _log(s.birth_weight)
+        self._log_prune = _log(s.prune_weight)
+        self._log_map = _log(s.map_weight)
+        self._log_ratio = _log(s.hypothesis_ratio) if s.hypothesis_ratio > 0 else None
+        self._particles: list[_Particle] = []
+        self._log_weights = np.empty(0)
+        self._rng: np.random.Generator | None = None
+        self._next_id = 0
+
+    # ---------------------------------------------------------------------------------------------------------
+    def reset(self, start_pose: np.ndarray, rng: np.random.Generator) -> None:
+        """Start all N particles at ``start_pose`` (3,) with zero covariance and an empty map.
+
+        ``rng`` is the filter's only source of randomness (pose sampling, resampling).
+        """
+        pose = np.asarray(start_pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"start_pose must be 3 finite numbers [x, y, heading], got {start_pose!r}")
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self._rng = rng
+        self._next_id = 0
+        N = self.settings.n_particles
+        self._particles = [
+            _Particle(pose.copy(), np.zeros((3, 3)), GaussianMixtureMap.empty(), np.empty((0, 2))) for _ in range(N)
+        ]
+        self._log_weights = np.full(N, -math.log(N))
+
+    @property
+    def log_weights(self) -> np.ndarray:
+        """(N,) normalised particle log weights."""
+        return self._log_weights.copy()
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 3) particle poses."""
+        return np.array([p.pose for p in self._particles]).reshape(-1, 3)
+
+    @property
+    def maps(self) -> list[GaussianMixtureMap]:
+        """The GM-PHD map of every particle."""
+        return [p.gm for p in self._particles]
+
+    # ---------------------------------------------------------------------------------------------------------
+    def step(self, controls: np.ndarray, dts: np.ndarray, z: np.ndarray) -> dict:
+        """One filter step (spec steps a-i).
+
+        Parameters
+        ----------
+        controls : (s, 2) odometry [v [m/s], w [rad/s]] since the last frame, applied in order (zero-order hold);
+            s = 0 means no motion (the first frame: no propagation)
+        dts : (s,) duration of each control [s]
+        z : (n, 2) the measurement frame [range m, bearing rad]
+
+        Returns
+        -------
+        dict with
+            ``pose`` (3,) and ``map`` (K, 2), ``map_ids`` (K,): the estimate of the heaviest particle;
+            ``association`` (n,) int64: per measurement, in the hypothesis the heaviest particle sampled from, the id
+            of the map component it was assigned to, ``NEW`` (-1) when no component gated it (it seeds a birth) or
+            ``CLUTTER`` (-2) when it was gated but left unassigned. Without a hypothesis (PHD-SLAM 1.0, or the
+            all-missed component drawn) each measurement takes its most probable origin under the PHD update;
+            ``best_particle`` int, ``log_weights`` (N,) normalised before resampling, ``ess`` float,
+            ``resampled`` bool, ``n_components`` int (mixture size of the heaviest particle's proposal).
+        """
+        if self._rng is None:
+            raise ValueError("PhdSlam.step called before reset(start_pose, rng)")
+        controls = np.asarray(controls, dtype=float).reshape(-1, 2) if np.size(controls) else np.empty((0, 2))
+        dts = np.asarray(dts, dtype=float).reshape(-1)
+        z = np.asarray(z, dtype=float)
+        if z.size == 0:
+            z = np.empty((0, 2))
+        if z.ndim != 2 or z.shape[1] != 2:
+            raise ValueError(f"z must have shape (n, 2), got {z.shape}")
+        if dts.shape[0] != controls.shape[0]:
+            raise ValueError(f"dts must have one entry per control: {controls.shape[0]} controls, {dts.shape[0]} dts")
+        for name, a in (("controls", controls), ("dts", dts), ("z", z)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be finite")
+        if np.any(dts < 0):
+            raise ValueError("dts must be non-negative")
+
+        increments = np.array([self._step_particle(p, controls, dts, z) for p in self._particles])
+        lw = self._log_weights + increments
+        w = normalize_log_weights(lw)
+        with np.errstate(divide="ignore"):
+            lw = np.log(w)
+        best = int(np.argmax(lw))
+        bp = self._particles[best]
+        m, ids = map_estimate(bp.gm, self._log_map)
+        out = {
+            "pose": bp.pose.copy(),
+            "map": m,
+            "map_ids": ids,
+            "association": bp.association.copy(),
+            "best_particle": best,
+            "log_weights": lw.copy(),
+            "n_components": bp.n_components,
+        }
+        N = lw.size
+        ess = effective_sample_size(lw)
+        resampled = N > 1 and ess <= self.settings.resample_ess_fraction * N
+        if resampled:
+            idx = systematic_resample(w, self._rng)
+            # maps and arrays are never written in place, so copies of the particle record suffice
+            self._particles = [replace(self._particles[i]) for i in idx]
+            lw = np.full(N, -math.log(N))
+        self._log_weights = lw
+        out["ess"] = ess
+        out["resampled"] = bool(resampled)
+        return out
+
+    # ---------------------------------------------------------------------------------------------------------
+    def _step_particle(self, p: _Particle, controls: np.ndarray, dts: np.ndarray, z: np.ndarray) -> float:
+        """Steps a-g for one particle, in place on its record; returns its log-weight increment."""
+        s = self.settings
+        # (a) births from last step's unused measurements, placed with the previous pose
+        gm = p.gm
+        if p.birth_z.shape[0]:
+            bm, bP, blw = birth_components(p.pose, p.birth_z, self._R, self._log_birth)
+            nb = bm.shape[0]
+            births = GaussianMixtureMap(
+                blw, bm, bP, np.ones(nb, dtype=bool), np.arange(self._next_id, self._next_id + nb, dtype=np.int64)
+            )
+            self._next_id += nb
+            gm = GaussianMixtureMap.concatenate(gm, births)
+        # (a) pose prediction: P += Q_n once, then x = f(x, u), P = F_x P F_x^T + F_u Q_u F_u^T per control
+        x, P = p.pose, p.cov
+        if controls.shape[0]:
+            P = P + self._Q_n
+            for u, dt in zip(controls, dts):
+                x, F_x, F_u = velocity_motion(x, u, dt)
+                P = F_x @ P @ F_x.T + F_u @ self._Q_u @ F_u.T
+            P = 0.5 * (P + P.T)
+        x_pred, P_pred = x, P
+        prior_ok = controls.shape[0] > 0 and _is_pd(P_pred)
+
+        act = np.flatnonzero(gm.active)
+        a_means = gm.means[act]
+        log_corr = 0.0
+        hyp = None  # (assoc over active components) of the drawn mixture component, None without hypotheses
+        p.n_components = 1
+        if not prior_ok:
+            x = x_pred.copy()  # first frame (or a degenerate prior): no sampling
+        elif s.max_hypotheses > 0 and act.size:
+            # (b-e) multi-hypothesis importance density, sample, weight correction
+            pd_pred = detection_probability(x_pred, a_means, s.p_detect, s.max_range, s.half_fov)
+            dens = importance_density(
+                x_pred,
+                P_pred,
+                a_means,
+                gm.covs[act],
+                gm.log_weights[act],
+                pd_pred,
+                z,
+                self._R,
+                s.clutter_intensity,
+                max_hypotheses=s.max_hypotheses,
+                min_log_ratio=self._log_ratio,
+                iterations=s.ipl_iterations,
+                tol=s.ipl_tolerance,
+                gate=s.gate,
+                append_all_missed=s.append_all_missed,
+            )
+            x, t, log_corr = sample_importance(dens, self._rng)
+            p.n_components = dens.mu.shape[0]
+            if (dens.assoc[t] >= 0).any():
+                hyp = dens.assoc[t]
+        else:
+            # motion model as the importance density (PHD-SLAM 1.0): prior and proposal cancel in the weight
+            x = x_pred + np.linalg.cholesky(P_pred) @ self._rng.standard_normal(3)
+
+        # (f) GM-PHD update at the sampled pose; p_D at each component mean seen from that pose
+        pd = detection_probability(x, gm.means, s.p_detect, s.max_range, s.half_fov)
+        up = phd_update(gm, x, z, self._R, pd, s.clutter_intensity, s.gate)
+
+        # association of each measurement, in component ids
+        n = z.shape[0]
+        assoc = np.where(up.unused, NEW, CLUTTER).astype(np.int64)
+        a_ids = gm.ids[act]
+        if hyp is not None:
+            ii = np.flatnonzero(hyp >= 0)
+            assoc[hyp[ii]] = a_ids[ii]
+        elif n and act.size:
+            k = np.argmax(up.log_assoc, axis=0)
+            win = up.log_assoc[k, np.arange(n)] > up.log_clutter
+            assoc[win] = a_ids[k[win]]
+        p.association = assoc
+
+        # (g) reduction and activity at the new pose
+        gm = prune_and_merge(up.gm, self._log_prune, s.merge_threshold)
+        gm = update_activity(gm, x, s.max_range + s.range_buffer, s.half_fov + s.angle_buffer, self._log_map)
+
+        p.pose = x
+        p.cov = np.zeros((3, 3))  # after sampling the pose covariance is zero
+        p.gm = gm
+        p.birth_z = z[up.unused]
+        return log_corr + up.log_likelihood
+
+
+def _is_pd(P: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return False
+    return True
