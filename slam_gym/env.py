@@ -17,6 +17,7 @@ from .sources import ORIGIN_CLUTTER, SimulatedSource
 __all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation"]
 
 _RESET_OPTIONS = ("landmarks",)
+_BIG = 1e6  # bound of the observation's unbounded quantities (values are clipped to it)
 
 
 def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_truth: np.ndarray) -> np.ndarray:
@@ -93,6 +94,9 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
             cmask[:n, :k] = valid
             amask[:n, :k] = valid
     P = problem.state_cov[np.ix_(problem.pose_index, problem.pose_index)]
+    for a in (meas, innov, Sflat, d2):
+        np.clip(a, -_BIG, _BIG, out=a)
+    meas[:, 1] = np.clip(meas[:, 1], -np.pi, np.pi)
     obs = {
         "meas": meas,
         "meas_mask": meas_mask,
@@ -102,7 +106,7 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "cand_confirmed": conf,
         "cand_mask": cmask,
         "action_mask": amask,
-        "pose_std": np.sqrt(np.maximum(np.diag(P), 0.0)).astype(np.float32),
+        "pose_std": np.minimum(np.sqrt(np.maximum(np.diag(P), 0.0)), _BIG).astype(np.float32),
         "map_size": np.array([problem.landmark_confirmed.sum(), (~problem.landmark_confirmed).sum()], np.float32),
     }
     return obs, cand_cols
@@ -188,18 +192,20 @@ class SlamGymEnv(gym.Env):
         self.M, self.K = M, K
         self.sensor = SensorGeometry(max_range=sc.max_range, half_fov=sc.half_fov)
         f32 = np.float32
-        inf = np.inf
+        big = _BIG
+        meas_low = np.tile(np.array([0.0, -np.pi, 0.0], f32), (M, 1))
+        meas_high = np.tile(np.array([_BIG, np.pi, sc.max_deferral], f32), (M, 1))
         self.observation_space = spaces.Dict({
-            "meas": spaces.Box(-inf, inf, (M, 3), f32),
+            "meas": spaces.Box(meas_low, meas_high, (M, 3), f32),
             "meas_mask": spaces.Box(0, 1, (M,), np.int8),
-            "cand_innov": spaces.Box(-inf, inf, (M, K, 2), f32),
-            "cand_S": spaces.Box(-inf, inf, (M, K, 3), f32),
-            "cand_d2": spaces.Box(0.0, inf, (M, K), f32),
+            "cand_innov": spaces.Box(-big, big, (M, K, 2), f32),
+            "cand_S": spaces.Box(-big, big, (M, K, 3), f32),
+            "cand_d2": spaces.Box(0.0, big, (M, K), f32),
             "cand_confirmed": spaces.Box(0, 1, (M, K), np.int8),
             "cand_mask": spaces.Box(0, 1, (M, K), np.int8),
             "action_mask": spaces.Box(0, 1, (M, K + 3), np.int8),
-            "pose_std": spaces.Box(0.0, inf, (3,), f32),
-            "map_size": spaces.Box(0.0, inf, (2,), f32),
+            "pose_std": spaces.Box(0.0, big, (3,), f32),
+            "map_size": spaces.Box(0.0, big, (2,), f32),
         })
         self.action_space = spaces.MultiDiscrete(np.full(M, K + 3, dtype=np.int64))
         self.backend = EkfSlamBackend(
@@ -276,8 +282,9 @@ class SlamGymEnv(gym.Env):
             self._observed.update(int(t) for t in frame.origin if t >= 0)
             self._frame = frame
             self.true_path.append(frame.true_pose.copy())
+        obs = self._observe()  # before the info: truth_action refers to this observation's candidates
         info = self._info(step_counts=counts, correct=correct)
-        return self._observe(), float(reward), self._terminated, False, info
+        return obs, float(reward), self._terminated, False, info
 
     # ---- agent-visible accessors ------------------------------------------------------------------------------
     @property

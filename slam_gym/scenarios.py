@@ -213,7 +213,6 @@ PRESETS: dict[str, Scenario] = {
         episode_steps=4000,
         motion="velocity",
         control_noise=(0.8, float(np.deg2rad(0.5))),
-        pose_noise=(np.sqrt(1e-9), np.sqrt(1e-9), 1e-9),
         range_noise=0.8,
         bearing_noise=float(np.deg2rad(0.3)),
         max_range=150.0,

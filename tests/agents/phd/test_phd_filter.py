@@ -79,6 +79,8 @@ def test_step_input_checks():
     f.reset(np.zeros(3), np.random.default_rng(0))
     with pytest.raises(ValueError, match="z must have shape"):
         f.step(np.empty((0, 2)), np.empty(0), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="controls must have shape"):
+        f.step(np.ones((2, 3)), np.ones(2), np.empty((0, 2)))
     with pytest.raises(ValueError, match="one entry per control"):
         f.step(np.ones((2, 2)), np.ones(1), np.empty((0, 2)))
     with pytest.raises(ValueError, match="finite"):

@@ -1,0 +1,125 @@
+"""The ``slam-gym`` command line: ``list`` and ``run`` (more subcommands register themselves here)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from .metrics import METRIC_COLUMNS
+
+
+def parse_kv(items: list[str], what: str) -> dict:
+    """``KEY=VALUE`` pairs; values parsed as JSON where they parse (numbers, lists, true/false), else strings."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"slam-gym: {what} must look like KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _agents():
+    try:
+        import agents
+    except ImportError as exc:  # pragma: no cover - the distribution ships both packages
+        raise SystemExit(f"slam-gym: the 'agents' package is not importable: {exc}") from exc
+    return agents
+
+
+def cmd_list(args) -> int:
+    import slam_gym
+
+    print("environments:")
+    for env_id in slam_gym.env_ids():
+        print(f"  {env_id}")
+    print("agents:")
+    for name in _agents().names():
+        print(f"  {name}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import slam_gym
+    from .evaluation import run_episode
+
+    if args.env not in slam_gym.env_ids():
+        raise SystemExit(f"slam-gym: unknown env id {args.env!r}; registered: {slam_gym.env_ids()}")
+    if args.episodes < 1:
+        raise SystemExit("slam-gym: --episodes must be at least 1")
+    env_kwargs = parse_kv(args.env_kwarg, "--env-kwarg")
+    agent_kwargs = parse_kv(args.agent_kwarg, "--agent-kwarg")
+    try:
+        env = gym.make(args.env, **env_kwargs)
+        agent = _agents().make(args.agent, **agent_kwargs)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        raise SystemExit(f"slam-gym: {exc}") from exc
+    rows = []
+    bar = tqdm(range(args.episodes), desc=f"{args.agent} on {args.env}", unit="episode", file=sys.stderr,
+               disable=args.quiet)
+    for k in bar:
+        seed = args.seed + k
+        row = run_episode(env, agent, seed)
+        rows.append({"env_id": args.env, "agent": args.agent, "seed": seed, **row})
+        bar.set_postfix(pos_rmse=f"{row['pos_rmse']:.3g}", tpr=f"{row['assoc_tpr']:.3g}")
+    bar.close()
+    env.close()
+    if args.json:
+        json.dump([{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()}
+                   for r in rows], sys.stdout, indent=1)
+        sys.stdout.write("\n")
+        return 0
+    cols = ["seed", "steps", *METRIC_COLUMNS]
+    print("  ".join(f"{c:>16}" for c in cols))
+    for r in rows:
+        print("  ".join(f"{_fmt(r[c]):>16}" for c in cols))
+    return 0
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.4g}"
+    return str(v)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="slam-gym", description="SLAM data association as a Gymnasium environment")
+    sub = p.add_subparsers(dest="command", required=True)
+    sp = sub.add_parser("list", help="list env ids and agent names")
+    sp.set_defaults(func=cmd_list)
+    sp = sub.add_parser("run", help="run an agent on an env for some seeded episodes")
+    sp.add_argument("--env", required=True, help="env id, e.g. SlamGym/MdaCircle-v0")
+    sp.add_argument("--agent", required=True, help="agent name (see `slam-gym list`) or module:Class")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode k uses seed + k)")
+    sp.add_argument("--episodes", type=int, default=1)
+    sp.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                    help="scenario parameter, e.g. clutter_density=0.01 (repeatable)")
+    sp.add_argument("--agent-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                    help="agent setting (repeatable)")
+    sp.add_argument("--json", action="store_true", help="print one JSON list with one object per episode")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=cmd_run)
+    for register in _EXTRA_COMMANDS:
+        register(sub)
+    return p
+
+
+#: callables ``f(subparsers)`` adding more subcommands (leaderboard, train)
+_EXTRA_COMMANDS: list = []
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,229 @@
+"""The Gymnasium env: API conformance, determinism, decision rules, bad input, truth hygiene."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import agents
+import slam_gym
+from slam_gym import CLUTTER, DEFER, NEW, Decisions
+from slam_gym.datasets import DataNotFoundError
+
+SIM_IDS = sorted(slam_gym.SIMULATED_ENVS)
+SHORT = {"episode_steps": 30}
+NEAR_START = {"landmarks": [[5.0, -18.0], [6.0, -16.5], [8.0, -22.0], [10.0, -19.0], [12.0, -17.0]]}
+
+
+@pytest.mark.parametrize("env_id", slam_gym.env_ids())
+def test_check_env_warnings_as_errors(env_id, data_dir):
+    env = gym.make(env_id, **({"episode_steps": 30} if env_id in SIM_IDS else {}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped, skip_render_check=False)
+
+
+def rollout(env, seed, n=25):
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    rewards = []
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(env.action_space.sample(mask=_mask_tuple(env)))
+        out.append(obs)
+        rewards.append(r)
+        if term:
+            break
+    return out, rewards
+
+
+def _mask_tuple(env):
+    m = env.unwrapped.action_masks().reshape(env.unwrapped.M, -1)
+    return tuple(row.astype(np.int8) for row in m)
+
+
+@pytest.mark.parametrize("env_id", SIM_IDS)
+def test_same_seed_same_episode_different_seed_different_world(env_id, data_dir):
+    a, b = gym.make(env_id, **SHORT), gym.make(env_id, **SHORT)
+    oa, ra = rollout(a, 7)
+    ob, rb = rollout(b, 7)
+    assert ra == rb
+    for x, y in zip(oa, ob):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    oc, _ = rollout(gym.make(env_id, **SHORT), 8)
+    assert any(not np.array_equal(x["meas"], y["meas"]) for x, y in zip(oa, oc))
+    if env_id != "SlamGym/PhdSynthetic-v0":  # the PHD world is fixed; its noise and clutter change with the seed
+        la, lc = a.unwrapped.source.landmarks.copy(), gym.make(env_id, **SHORT).unwrapped
+        lc.reset(seed=8)
+        assert not np.array_equal(la, lc.source.landmarks)
+
+
+def test_observation_size_does_not_grow_with_the_map():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=80).unwrapped
+    obs, _ = env.reset(seed=0)
+    shapes = {k: v.shape for k, v in obs.items()}
+    for _ in range(79):
+        n = env.problem.n_measurements
+        obs, *_ = env.step(Decisions(np.full(n, NEW)))
+    assert env.problem.n_landmarks > 20
+    assert {k: v.shape for k, v in obs.items()} == shapes
+
+
+def test_codes_map_to_candidates_new_clutter_defer():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=40, clutter_density=0.0).unwrapped
+    env.reset(seed=1, options=NEAR_START)
+    oracle = agents.make("oracle")
+    for _ in range(5):  # build a map
+        env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    p = env.problem
+    d = oracle.act(p, truth=env.oracle_view())
+    codes = env.encode(d)
+    K = env.K
+    for i, di in enumerate(d):
+        if di >= 0:
+            assert codes[i] < K and env._cand_cols[i, codes[i]] == p.column(di)
+        else:
+            assert codes[i] == {NEW: K, CLUTTER: K + 1, DEFER: K + 2}[int(di)]
+    mask = env.action_masks().reshape(env.M, K + 3)
+    assert mask[np.arange(env.M), codes].all()
+    n_before = env.backend.lm_ids.size
+    env.step(codes)  # the same decisions through the Gym action
+    assert env.backend.lm_ids.size >= n_before
+
+
+def test_contradictory_decisions_follow_the_documented_rules():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=40, clutter_density=0.0, max_deferral=1).unwrapped
+    env.reset(seed=3, options=NEAR_START)
+    oracle = agents.make("oracle")
+    for _ in range(4):
+        env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    p = env.problem
+    assert p.n_measurements >= 2 and p.n_landmarks >= 2
+    # every measurement claims the same landmark: one keeps it, the others become CLUTTER (conflicts), except that
+    # measurements outside that landmark's gate count as gated_out.
+    lid = int(p.landmark_ids[0])
+    _, _, _, _, info = env.step(Decisions(np.full(p.n_measurements, lid)))
+    gated = p.gated[:, 0]
+    assert info["gated_out"] == int((~gated).sum())
+    assert info["conflicts"] == max(int(gated.sum()) - 1, 0)
+    # an empty candidate slot is CLUTTER and counted
+    p = env.problem
+    act = np.full(env.M, env.K + 1)
+    act[: p.n_measurements] = env.K - 1
+    empty = (env._cand_cols[: p.n_measurements, env.K - 1] < 0).sum()
+    _, _, _, _, info = env.step(act)
+    assert info["invalid"] == empty
+    # DEFER past the limit is forced to CLUTTER
+    p = env.problem
+    env.step(Decisions(np.full(p.n_measurements, DEFER)))
+    p = env.problem
+    old = int((~p.can_defer).sum())
+    assert old > 0
+    _, _, _, _, info = env.step(Decisions(np.full(p.n_measurements, DEFER)))
+    assert info["forced"] == old
+
+
+def test_bad_actions_raise_and_leave_the_env_usable():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=30).unwrapped
+    env.reset(seed=0)
+    state = (env.backend.x.copy(), env.backend.frame, env.problem.n_measurements)
+    M, K = env.M, env.K
+    bad = [
+        (np.zeros(M - 1, dtype=np.int64), "shape"),
+        (np.zeros(M, dtype=np.float64), "integer"),
+        (np.full(M, K + 3), r"\[0, 7\)"),
+        (np.full(M, -1), r"\[0, 7\)"),
+        (Decisions(np.zeros(env.problem.n_measurements + 1, dtype=np.int64)), "one per pending"),
+        (Decisions(np.full(env.problem.n_measurements, 999)), "unknown decisions"),
+    ]
+    for action, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            env.step(action)
+        assert env.backend.frame == state[1] and env.problem.n_measurements == state[2]
+        np.testing.assert_array_equal(env.backend.x, state[0])
+    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+
+
+def test_bad_reset_options_and_scenario_parameters():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=30).unwrapped
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(seed=0, options={"landmark": []})
+    with pytest.raises(ValueError, match="landmarks"):
+        env.reset(seed=0, options={"landmarks": np.zeros((3, 3))})
+    obs, _ = env.reset(seed=0, options={"landmarks": [[5.0, -15.0], [0.0, 0.0]]})  # still usable
+    np.testing.assert_array_equal(env.source.landmarks, [[5.0, -15.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match="unknown scenario parameter.*clutter_densty"):
+        gym.make("SlamGym/MdaCircle-v0", clutter_densty=0.1)
+    with pytest.raises(ValueError, match="Scenario.p_detect"):
+        gym.make("SlamGym/MdaCircle-v0", p_detect=1.5)
+    with pytest.raises(ValueError, match="Scenario.max_deferral"):
+        gym.make("SlamGym/MdaCircle-v0", max_deferral=-1)
+
+
+def test_missing_data_file_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("SLAM_GYM_DATA", str(tmp_path))
+    with pytest.raises(DataNotFoundError, match="Environment_SLAM.mat") as exc:
+        gym.make("SlamGym/PhdSynthetic-v0")
+    assert "PHD-SLAM-3.0" in str(exc.value)  # says where to download it
+
+
+def test_info_is_truth_free_unless_asked():
+    plain = gym.make("SlamGym/MdaCircle-v0", episode_steps=5)
+    _, info = plain.reset(seed=0)
+    assert not {"origin", "truth_action", "correct", "episode_metrics"} & set(info)
+    for _ in range(5):
+        _, _, term, _, info = plain.step(plain.action_space.sample())
+    assert term and info["episode_metrics"] is None
+    truthful = gym.make("SlamGym/MdaCircle-v0", episode_steps=5, expose_truth=True)
+    _, info = truthful.reset(seed=0)
+    assert info["origin"].shape == (truthful.unwrapped.problem.n_measurements,)
+    assert info["truth_action"].shape == (truthful.unwrapped.M,)
+    obs, r, *_ = truthful.step(info["truth_action"])
+    assert r > 0
+
+
+def test_oracle_codes_score_full_reward():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=50, expose_truth=True)
+    _, info = env.reset(seed=4)
+    done = False
+    correct = []
+    while not done:
+        _, r, done, _, info = env.step(info["truth_action"])
+        correct.extend(info["correct"])
+    # the oracle misses only landmark returns that fall outside their landmark's gate (or beyond K candidates)
+    assert np.mean(correct) > 0.97
+    m = info["episode_metrics"]
+    assert m["assoc_tnr"] == 1.0 and m["assoc_tpr"] > 0.95
+
+
+def test_reward_scores_decisions_against_truth():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=10, expose_truth=True).unwrapped
+    _, info = env.reset(seed=0)
+    origin = info["origin"]
+    n = origin.size
+    d = np.where(origin >= 0, NEW, CLUTTER)  # the correct first-frame decisions
+    _, r, *_ = env.step(Decisions(d))
+    assert r == pytest.approx(n)
+    origin = env.oracle_view()[0]
+    d = np.full(origin.size, DEFER)
+    _, r, _, _, info = env.step(Decisions(d))
+    assert r == pytest.approx(-env.scenario.defer_cost * origin.size)
+    origin = env.oracle_view()[0]
+    wrong = np.where(origin >= 0, CLUTTER, NEW)
+    _, r, *_ = env.step(Decisions(wrong))
+    n_lm, n_false = int((origin >= 0).sum()), int((origin < 0).sum())
+    assert r == pytest.approx(-n_lm - 0.5 * n_false)
+
+
+def test_render_rgb_array():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=10, render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+    assert img.std() > 5  # something is drawn
