@@ -12,3 +12,9 @@ proposal   cost matrix, partitioned IPL moments, the multi-hypothesis importance
 resampling effective sample size and systematic resampling (i)
 filter     ``PhdSlam`` and ``PhdSettings``: the whole filter for N particles (a-i)
 """
+
+from agents.phd.filter import VARIANTS, PhdSettings, PhdSlam
+from agents.phd.gmphd import GaussianMixtureMap
+from agents.phd.murty import murty
+
+__all__ = ["PhdSlam", "PhdSettings", "VARIANTS", "GaussianMixtureMap", "murty"]

@@ -47,6 +47,7 @@ class PhdSettings:
     append_all_missed: bool = True  #: append the all-missed (prior) component to the mixture (Gamma = Gamma~ + 1)
     ipl_iterations: int = 5  #: L, IPL iterations per hypothesis
     ipl_tolerance: float = 1e-3  #: epsilon, KL divergence convergence threshold
+    ipl_joint_update: bool = False  #: one stacked update per IPL iteration instead of Algorithm 1's sequence (same result)
     control_noise_std: tuple[float, float] = (0.8, math.radians(0.5))  #: sqrt diag Q_u [m/s], [rad/s]
     pose_noise_var: tuple[float, float, float] = (1e-9, 1e-9, 1e-18)  #: diag Q_n [m^2, m^2, rad^2], once per prediction
     measurement_noise_std: tuple[float, float] = (0.8, math.radians(0.3))  #: sqrt diag R [m], [rad]
@@ -77,8 +78,9 @@ class PhdSettings:
             bad("max_hypotheses", "must be >= 0")
         if self.ipl_iterations < 0:
             bad("ipl_iterations", "must be >= 0")
-        if not isinstance(self.append_all_missed, bool):
-            bad("append_all_missed", "must be a bool")
+        for name in ("append_all_missed", "ipl_joint_update"):
+            if not isinstance(getattr(self, name), bool):
+                bad(name, "must be a bool")
         for name, size, strict in (
             ("control_noise_std", 2, True),
             ("pose_noise_var", 3, False),
@@ -239,7 +241,11 @@ class PhdSlam:
         """
         if self._rng is None:
             raise ValueError("PhdSlam.step called before reset(start_pose, rng)")
-        controls = np.asarray(controls, dtype=float).reshape(-1, 2) if np.size(controls) else np.empty((0, 2))
+        controls = np.asarray(controls, dtype=float)
+        if controls.size == 0:
+            controls = np.empty((0, 2))
+        if controls.ndim != 2 or controls.shape[1] != 2:
+            raise ValueError(f"controls must have shape (s, 2), got {controls.shape}")
         dts = np.asarray(dts, dtype=float).reshape(-1)
         z = np.asarray(z, dtype=float)
         if z.size == 0:
@@ -333,6 +339,7 @@ class PhdSlam:
                 min_log_ratio=self._log_ratio,
                 iterations=s.ipl_iterations,
                 tol=s.ipl_tolerance,
+                joint=s.ipl_joint_update,
                 gate=s.gate,
                 append_all_missed=s.append_all_missed,
             )

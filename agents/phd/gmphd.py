@@ -132,7 +132,9 @@ def _sym(A: np.ndarray) -> np.ndarray:
 def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
     """log sum exp along an axis; -inf where every entry is -inf."""
     a = np.asarray(a, dtype=float)
-    amax = np.max(a, axis=axis, keepdims=True) if a.size else np.zeros_like(a)
+    if a.size == 0:
+        return np.sum(a, axis=axis) - np.inf  # log of an empty sum
+    amax = np.max(a, axis=axis, keepdims=True)
     amax = np.where(np.isfinite(amax), amax, 0.0)
     with np.errstate(divide="ignore"):
         out = np.log(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax

@@ -120,12 +120,29 @@ def murty(
             break
         # Partition the cell minus its best assignment a: child k forbids (r_k, a[r_k]) and fixes r_0..r_{k-1}.
         rows, cols, a = node.free_rows, node.free_cols, node.assignment
+        if min_log_ratio is not None and rows.size:
+            # Children that cannot reach the cutoff cost c_1 - min_log_ratio are never kept: skip them unsolved.
+            # Lower bound of child k = cost of its fixed rows + best alternative of r_k + row minima of r_{k+1}...
+            # (each row at its cheapest column, ignoring that columns are exclusive).
+            sub = node.matrix[np.ix_(rows, cols)]
+            row_min = sub.min(axis=1)
+            sub[np.arange(rows.size), np.searchsorted(cols, a[rows])] = np.inf
+            alt_min = sub.min(axis=1)
+            row_cost = cost[rows, a[rows]]
+            fixed = (c - row_cost.sum()) + np.concatenate([[0.0], np.cumsum(row_cost)[:-1]])
+            rest = np.concatenate([np.cumsum(row_min[::-1])[::-1][1:], [0.0]])
+            cutoff = out_cost[0] - min_log_ratio
+            hopeless = fixed + alt_min + rest > cutoff + 1e-9 * (1.0 + abs(cutoff))
+        else:
+            hopeless = np.zeros(rows.size, dtype=bool)
         col_free = np.zeros(m, dtype=bool)
         col_free[cols] = True
         for k in range(rows.size):
             r = rows[k]
             if k > 0:
                 col_free[a[rows[k - 1]]] = False  # r_{k-1} is fixed to its column in this and later children
+            if hopeless[k]:
+                continue
             child_cols = np.flatnonzero(col_free)
             row_costs = node.matrix[r, child_cols]
             # Quick infeasibility check: row r needs some finite column other than a[r].

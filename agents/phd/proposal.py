@@ -232,6 +232,7 @@ def ipl_moments(
     R: np.ndarray,
     iterations: int = 5,
     tol: float = 1e-3,
+    joint: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Moments of every mixture component by partitioned IPL (Algorithm 1, eq. 42-43), vectorised over hypotheses.
 
@@ -252,6 +253,12 @@ def ipl_moments(
     (its Cholesky factorisation fails), with the previous iterate. With one iteration this is the EKF update at the
     prior mean; iterated to convergence it is the iterated EKF (Gauss-Newton) fixed point.
 
+    Within an iteration the linearisation point is fixed, so the linearised measurements are linear-Gaussian and
+    conditionally independent: the sequence of 2-D updates equals one joint update with the stacked measurement
+    (``joint=True``: one batched solve of size 2k per hypothesis instead of k sequential steps). The two agree to
+    rounding (tested to 1e-10); the partitioned form is Algorithm 1 as published, the joint form is faster in numpy
+    for the few landmarks of a frame.
+
     Parameters
     ----------
     x_pred : (3,) predicted pose, P_pred : (3, 3) its covariance
@@ -261,6 +268,7 @@ def ipl_moments(
     R : (2, 2) measurement noise covariance
     iterations : L >= 0 (0 returns the prior for every hypothesis)
     tol : KL convergence threshold (epsilon)
+    joint : one stacked update per iteration instead of the partitioned sequence (same result)
 
     Returns
     -------
@@ -298,20 +306,10 @@ def ipl_moments(
             Rn = Hm @ covs[rows][None] @ np.swapaxes(Hm, -1, -2) + R  # (42b): E{G_m P G_m^T} + R
             nu0 = z[np.maximum(Ar, 0)] - z_lin.reshape(Tr, Rr, 2)
             nu0[..., 1] = wrap_angle(nu0[..., 1])
-            HxT = np.swapaxes(Hx, -1, -2)
-            everywhere = (assigned > 0).all(axis=0).tolist()
-            dlin = (mu - lin)[..., None]
-            for k in range(Rr):  # partitioned updates, in component order
-                H = Hx[:, k]
-                PHt = Sig @ HxT[:, k]  # Sigma_xz = Sigma H^T (43d)
-                S_inv, _ = _inv2(H @ PHt + Rn[:, k])  # Sigma_zz = H Sigma H^T + H_m P_i H_m^T + R (43c)
-                K = PHt @ S_inv
-                if not everywhere[k]:
-                    K = K * assigned[:, k, None, None]
-                nu = nu0[:, k, :, None] - H @ dlin  # z - mu_z (43b)
-                dlin = dlin + K @ nu  # mu += K (z - mu_z), tracked as mu - xbar
-                Sig = _sym(Sig - K @ np.swapaxes(PHt, 1, 2))  # Sigma - K Sigma_zz K^T (Algorithm 1 line 7)
-            mu = lin + dlin[..., 0]
+            if joint:
+                mu, Sig = _joint_update(x_pred, P_pred, lin, Hx, Rn, nu0, assigned)
+            else:
+                mu, Sig = _partitioned_update(mu, Sig, lin, Hx, Rn, nu0, assigned)
         ok = _is_pd3(Sig)
         # failed Cholesky: keep the previous iterate and stop
         running[run[~ok]] = False
@@ -324,6 +322,49 @@ def ipl_moments(
             if kl is not None:
                 running[good[kl < tol]] = False
     return xbar, Pbar, n_iter
+
+
+def _partitioned_update(mu, Sig, lin, Hx, Rn, nu0, assigned):
+    """One IPL iteration as Algorithm 1: a 2-D Kalman update per component, in order, vectorised over hypotheses.
+
+    mu (T, 3), Sig (T, 3, 3) the prior; lin (T, 3) the linearisation mean; Hx (T, k, 2, 3), Rn (T, k, 2, 2) the
+    Jacobians and folded noise at lin; nu0 (T, k, 2) = z - h(m, lin) (bearing wrapped); assigned (T, k) 0/1.
+    """
+    HxT = np.swapaxes(Hx, -1, -2)
+    everywhere = (assigned > 0).all(axis=0).tolist()
+    dlin = (mu - lin)[..., None]
+    for k in range(Hx.shape[1]):  # partitioned updates, in component order
+        H = Hx[:, k]
+        PHt = Sig @ HxT[:, k]  # Sigma_xz = Sigma H^T (43d)
+        S_inv, _ = _inv2(H @ PHt + Rn[:, k])  # Sigma_zz = H Sigma H^T + H_m P_i H_m^T + R (43c)
+        K = PHt @ S_inv
+        if not everywhere[k]:
+            K = K * assigned[:, k, None, None]  # an unassigned pair gets no update
+        nu = nu0[:, k, :, None] - H @ dlin  # z - mu_z (43b)
+        dlin = dlin + K @ nu  # mu += K (z - mu_z), tracked as mu - xbar
+        Sig = _sym(Sig - K @ np.swapaxes(PHt, 1, 2))  # Sigma - K Sigma_zz K^T (Algorithm 1 line 7)
+    return lin + dlin[..., 0], Sig
+
+
+def _joint_update(x_pred, P_pred, lin, Hx, Rn, nu0, assigned):
+    """The same iteration as one stacked Kalman update per hypothesis (arguments as for _partitioned_update).
+
+    Unassigned pairs get a zero Jacobian, a zero residual and unit noise, which leaves the update unchanged.
+    """
+    T, k = assigned.shape
+    H = (Hx * assigned[..., None, None]).reshape(T, 2 * k, 3)
+    Rb = np.zeros((T, k, 2, k, 2))
+    ar = np.arange(k)
+    Rn_eff = np.where(assigned[..., None, None] > 0, Rn, np.eye(2))
+    Rb[:, ar, :, ar, :] = np.moveaxis(Rn_eff, 1, 0)
+    Rb = Rb.reshape(T, 2 * k, 2 * k)
+    nu = (nu0 * assigned[..., None]).reshape(T, 2 * k) - (H @ (x_pred - lin)[..., None])[..., 0]
+    HP = H @ P_pred  # (T, 2k, 3)
+    S = HP @ np.swapaxes(H, 1, 2) + Rb
+    X = np.linalg.solve(S, np.concatenate([HP, nu[..., None]], axis=2))  # S^-1 [H P, nu]
+    mu = x_pred + np.sum(HP * X[:, :, 3:], axis=1)  # x + P H^T S^-1 nu
+    Sig = _sym(P_pred - np.swapaxes(HP, 1, 2) @ X[:, :, :3])  # P - P H^T S^-1 H P
+    return mu, Sig
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -404,6 +445,7 @@ def importance_density(
     min_log_ratio: float | None = float(np.log(1e-3)),
     iterations: int = 5,
     tol: float = 1e-3,
+    joint: bool = False,
     gate: float = GATE_CHI2_2DOF,
     append_all_missed: bool = True,
 ) -> ImportanceDensity:
@@ -419,7 +461,7 @@ def importance_density(
     J = means.shape[0]
     L = association_log_likelihoods(x_pred, P_pred, means, covs, log_weights, p_d, z, R, clutter_intensity, gate)
     assoc, _ = rank_hypotheses(L, z.shape[0], max_hypotheses, min_log_ratio)
-    mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol)
+    mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
     lw = mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
     if append_all_missed or assoc.shape[0] == 0:
         with np.errstate(divide="ignore"):

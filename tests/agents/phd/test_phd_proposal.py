@@ -304,3 +304,21 @@ def test_sampling_singular_component_keeps_predicted_mean():
     x, t, corr = sample_importance(dens, rng)
     np.testing.assert_array_equal(x, x_pred)
     assert t == 0 and corr == 0.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ipl_joint_form_equals_partitioned(seed):
+    """The stacked (joint) iteration gives the partitioned result, hypotheses with missed components included."""
+    x, P, means, covs, lw, p_d, z = scene(seed, J=6, n_clutter=3, spread=3.0 if seed % 2 else 30.0)
+    P = P * (1 + 20 * (seed % 3))
+    L = association_log_likelihoods(x, P, means, covs, lw, p_d, z, R, LAMBDA_C)
+    assoc, _ = rank_hypotheses(L, len(z), 8, None)
+    partial = assoc[0].copy()
+    partial[::2] = -1
+    assoc = np.vstack([assoc, partial, np.full_like(partial, -1)])  # some and all components missed
+    for iters, tol in ((1, 0.0), (5, 0.0), (5, 1e-3)):
+        a = ipl_moments(x, P, means, covs, z, assoc, R, iters, tol, joint=False)
+        b = ipl_moments(x, P, means, covs, z, assoc, R, iters, tol, joint=True)
+        np.testing.assert_allclose(a[0], b[0], atol=1e-10, rtol=0)
+        np.testing.assert_allclose(a[1], b[1], atol=1e-10, rtol=0)
+        np.testing.assert_array_equal(a[2], b[2])
