@@ -21,7 +21,6 @@ keeps the covariance right for that sub-optimal gain).
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, LinAlgError
 
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
@@ -86,7 +85,8 @@ class EkfSlamBackend:
         self.lm_idx = np.zeros((0, 2), dtype=np.int64)
         self.lm_confirmed = np.zeros(0, dtype=bool)
         self.lm_hits = np.zeros(0, dtype=np.int64)
-        self.lm_born = np.zeros(0, dtype=np.int64)
+        self.lm_born = np.zeros(0, dtype=np.int64)  # frame of the measurement that started each landmark
+        self._frame_hits: dict[int, set] = {}  # landmark ids hit so far by each frame that still has pending rows
         self.clones: dict[int, np.ndarray] = {}
         self.next_id = 0
         self.pz = np.zeros((0, 2))
@@ -130,9 +130,10 @@ class EkfSlamBackend:
         return int(self.pz.shape[0])
 
     def _pose_index_of(self, frames: np.ndarray) -> np.ndarray:
-        out = np.empty((frames.shape[0], 3), dtype=np.int64)
-        for i, f in enumerate(frames):
-            out[i] = np.arange(3) if f == self.frame else self.clones[int(f)]
+        """(n, 3) state indices of the pose each frame's measurements were taken from (current pose or clone)."""
+        out = np.tile(np.arange(3), (frames.shape[0], 1))
+        for f, idx in self.clones.items():
+            out[frames == f] = idx
         return out
 
     # ---- the association problem -------------------------------------------------------------------------------
@@ -208,7 +209,6 @@ class EkfSlamBackend:
             raise ValueError("DEFER given for a measurement at the deferral limit")
         pose_idx = self._pose_index_of(self.pframe)
         tentative_before = ~self.lm_confirmed.copy()
-        born_before = self.lm_born < self.frame
         p_detect = self.problem().p_detect
         # 1. confirmed associations update the whole state, in one batch
         conf = self.lm_confirmed[cols] if cols.size else np.zeros(0, dtype=bool)
@@ -223,13 +223,13 @@ class EkfSlamBackend:
         self.lm_hits = np.where(hit, self.lm_hits + 1, self.lm_hits)
         newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
         self.lm_confirmed = self.lm_confirmed | newly_confirmed
-        frame_complete = not np.any(defer & (self.pframe == self.frame))
-        drop = tentative_before & born_before & ~hit & (p_detect > 0) & frame_complete
+        drop = self._missed_tentative(assoc, cols, defer, tentative_before, p_detect)
         confirmed_ids = self.lm_ids[newly_confirmed].copy()
         deleted_ids = self.lm_ids[drop].copy()
         # 4. new tentative landmarks, from the posterior pose of each measurement's frame
         new_rows = np.flatnonzero(d == NEW)
-        created = self._add_landmarks(self.pz[new_rows], pose_idx[new_rows]) if new_rows.size else np.zeros(0, np.int64)
+        created = (self._add_landmarks(self.pz[new_rows], pose_idx[new_rows], self.pframe[new_rows]) if new_rows.size
+                   else np.zeros(0, np.int64))
         if np.any(drop):
             self._remove_landmarks(np.flatnonzero(drop))
         # 5. pending measurements: keep the deferred ones; drop clones nobody needs
@@ -241,6 +241,36 @@ class EkfSlamBackend:
         return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
 
     # ---- filter mechanics --------------------------------------------------------------------------------------
+    def _missed_tentative(self, assoc, cols, defer, tentative, p_detect):
+        """(L,) bool: tentative landmarks missed in a frame whose decisions this step completes.
+
+        A frame is complete once none of its measurements is pending any more (the current frame also when it has
+        none). A tentative landmark started before such a frame, predicted in view from that frame's pose and not
+        associated with any of its measurements (at this step or an earlier one) is deleted. Without deferral this
+        is "missed in the current frame"; with deferral each frame is judged when its last decision is made.
+        """
+        L = self.lm_ids.shape[0]
+        drop = np.zeros(L, dtype=bool)
+        for f, c in zip(self.pframe[assoc], cols):
+            self._frame_hits.setdefault(int(f), set()).add(int(self.lm_ids[c]))
+        frames = set(int(f) for f in np.unique(self.pframe[~defer]))
+        frames.add(int(self.frame))
+        lm_mean = self.landmark_means
+        for f in sorted(frames):
+            if np.any(defer & (self.pframe == f)):
+                continue  # not complete yet
+            hits = self._frame_hits.pop(f, set())
+            if not L:
+                continue
+            if f == self.frame:
+                in_view = p_detect > 0
+            else:
+                zp = self.sensor_model.measure(self.x[self.clones[f]], lm_mean)[0]
+                in_view = self.sensor.contains(zp) & (self.p_detect_fn(zp[:, 0]) > 0)
+            hit = np.array([int(j) in hits for j in self.lm_ids], dtype=bool)
+            drop |= tentative & (self.lm_born < f) & ~hit & in_view
+        return drop
+
     def _add_pending(self, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)
         self.pz = np.concatenate([self.pz, z])
@@ -285,12 +315,14 @@ class EkfSlamBackend:
         nu = self.sensor_model.residual(z, z_pred).reshape(-1)
         P = self.P
         M = np.einsum("dka,kia->dki", P[:, idx], H).reshape(d, 2 * k)  # P H^T
-        S = np.einsum("kia,kac->kic", H, M[idx]).reshape(2 * k, 2 * k) + np.kron(np.eye(k), self.R)
+        R_blk = self._R_block(k)
+        S = np.einsum("kia,kac->kic", H, M[idx]).reshape(2 * k, 2 * k) + R_blk
         S = 0.5 * (S + S.T)
         try:
-            K = cho_solve(cho_factor(S, lower=True), M.T).T  # M S^-1, (d, 2k)
-        except LinAlgError as exc:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError as exc:
             raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite") from exc
+        K = np.linalg.solve(L.T, np.linalg.solve(L, M.T)).T  # Kalman gain P H^T S^-1 through S = L L^T, (d, 2k)
         if restrict:
             rows = np.zeros(d, dtype=bool)
             rows[self.lm_idx[cols].reshape(-1)] = True
@@ -298,9 +330,15 @@ class EkfSlamBackend:
         self.x += K @ nu
         B = P - K @ M.T
         BHt = np.einsum("dka,kia->dki", B[:, idx], H).reshape(d, 2 * k)
-        KR = (K.reshape(d, k, 2) @ self.R).reshape(d, 2 * k)
-        P_new = B - BHt @ K.T + KR @ K.T
+        P_new = B - BHt @ K.T + (K @ R_blk) @ K.T
         self.P = 0.5 * (P_new + P_new.T)
+
+    def _R_block(self, k: int) -> np.ndarray:
+        """blockdiag(R, ..., R) for k measurements (cached: the same few sizes recur every step)."""
+        cache = self.__dict__.setdefault("_R_blocks", {})
+        if k not in cache:
+            cache[k] = np.kron(np.eye(k), self.R)
+        return cache[k]
 
     def _augment(self, x_new, cross, block):
         """Append states with mean x_new (m,), cross-covariance (m, d) and covariance block (m, m)."""
@@ -319,7 +357,7 @@ class EkfSlamBackend:
         self.clones[frame] = self._augment(self.x[pidx].copy(), self.P[pidx].copy(), self.P[:3, :3].copy())
         self._problem = None
 
-    def _add_landmarks(self, z, pose_idx):
+    def _add_landmarks(self, z, pose_idx, frames=None):
         """Initialise landmarks (MDA eq. 26-28) from measurements z (k, 2) taken at poses pose_idx (k, 3)."""
         k = z.shape[0]
         m = np.empty((k, 2))
@@ -341,7 +379,8 @@ class EkfSlamBackend:
         self.lm_idx = np.concatenate([self.lm_idx, new_idx])
         self.lm_confirmed = np.concatenate([self.lm_confirmed, np.full(k, self.confirm_after == 0)])
         self.lm_hits = np.concatenate([self.lm_hits, np.zeros(k, dtype=np.int64)])
-        self.lm_born = np.concatenate([self.lm_born, np.full(k, self.frame, dtype=np.int64)])
+        born = np.full(k, self.frame, dtype=np.int64) if frames is None else np.asarray(frames, dtype=np.int64)
+        self.lm_born = np.concatenate([self.lm_born, born])
         return ids
 
     def _remove_landmarks(self, cols):
