@@ -319,13 +319,25 @@ class SlamGymEnv(gym.Env):
         lm_truth = np.array([self._lm_truth.get(int(j), ORIGIN_CLUTTER) for j in p.landmark_ids], dtype=np.int64)
         return self._origin.copy(), lm_truth
 
+    def true_pose(self) -> np.ndarray:
+        """(3,) true pose of the current frame (NaN where the source has none). Harness only."""
+        return self._frame.true_pose.copy()
+
+    def map_truth(self) -> np.ndarray | None:
+        """(m, 2) true landmarks the final map is scored against (GOSPA), or None without map truth. Harness only.
+
+        ``gospa_truth="observed"``: the landmarks detected at least once in the episode; ``"all"``: every landmark.
+        """
+        lm = self.source.landmarks
+        if lm is None:
+            return None
+        if self.scenario.gospa_truth == "observed":
+            return lm[sorted(t for t in self._observed if t < lm.shape[0])]
+        return lm
+
     def episode_metrics(self) -> dict:
         """The metric columns of the episode so far (truth-based; for the evaluation harness)."""
-        lm = self.source.landmarks
-        if self.scenario.gospa_truth == "observed":
-            truth = lm[sorted(t for t in self._observed if t < lm.shape[0])] if lm is not None else None
-        else:
-            truth = lm
+        truth = self.map_truth()
         est = self.backend.landmark_means[self.backend.lm_confirmed]
         out = self.metrics.result(truth, est if truth is not None else None)
         out.update({f"n_{k}": v for k, v in self.counts.items()})
