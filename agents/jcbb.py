@@ -1,0 +1,250 @@
+"""Joint compatibility branch and bound (JCBB).
+
+Neira and Tardos, "Data association in stochastic mapping using the joint compatibility test", IEEE T-RA 17(6),
+2001. The interpretation tree runs over the pending measurements that have at least one gated candidate (in the
+problem's order); at each level a measurement is paired with one of its gated landmarks (nearest first) or with
+nobody (the "star" branch). A node is kept only when its whole hypothesis H is *jointly compatible*::
+
+    D2_H = nu_H^T S_H^-1 nu_H <= chi2_{2k, p}          (k pairings, 2k dof)
+
+with the stacked innovation nu_H and its full covariance S_H = H P H^T + blockdiag(R), including every
+cross-correlation between the poses (current pose or the clones of deferred frames) and the landmarks involved
+(the same quantity as :meth:`AssociationProblem.joint_innovation`). D2_H is computed incrementally: with the lower
+Cholesky factor L of S_H and w = L^-1 nu_H, a new pairing q with cross-covariance C = cov(nu_H, nu_q) gives::
+
+    L21 = (L^-1 C)^T,  L22 = chol(S_q - L21 L21^T),  w_q = L22^-1 (nu_q - L21 w),  D2_{H+q} = D2_H + |w_q|^2
+
+(The agent keeps L^-1 rather than L, extended block by block, so that each step is a small matrix product.)
+The search keeps the hypothesis with the most pairings, ties broken by the smaller joint NIS (as in the paper). The
+bound prunes a branch that cannot reach more pairings than the best so far, or the same number with a smaller NIS
+(D2 never decreases along a branch). Each node's hypothesis is jointly compatible, so the result is the best among
+hypotheses whose every prefix (in measurement order) is jointly compatible: the hypotheses the tree can reach.
+
+p is the probability behind the individual gate (``problem.gate``) unless ``joint_probability`` is given. An
+optional node or time budget stops the search early with the best hypothesis found so far; the agent counts such
+steps in its statistics. Within one frame a landmark is paired at most once. Unpaired measurements become NEW or
+CLUTTER by the rule of :mod:`agents._common`. JCBB never defers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from slam_gym.problem import AssociationProblem
+
+from ._common import (UNDECIDED, check_problem, finish_decisions, is_int, is_number, joint_thresholds,
+                      make_settings, validate_fields)
+
+__all__ = ["JCBBSettings", "JcbbResult", "JCBBAgent", "jcbb", "jcbb_search"]
+
+
+@dataclass(frozen=True)
+class JCBBSettings:
+    """Settings of :class:`JCBBAgent` / :func:`jcbb`.
+
+    Attributes
+    ----------
+    joint_probability : probability of the joint chi-square test (None: the gate's probability)
+    max_nodes : stop after this many tree nodes (None: no limit), keeping the best hypothesis so far
+    max_time_ms : stop after this much search time [ms] (None: no limit)
+    new_landmarks, birth_density : the NEW / CLUTTER rule of agents._common
+    """
+
+    joint_probability: float | None = None
+    max_nodes: int | None = None
+    max_time_ms: float | None = None
+    new_landmarks: bool = True
+    birth_density: float | None = None
+
+    def __post_init__(self):
+        validate_fields(self, [
+            ("joint_probability", self.joint_probability is None
+             or (is_number(self.joint_probability) and 0.0 < self.joint_probability < 1.0),
+             "must be None or a number in (0, 1)"),
+            ("max_nodes", self.max_nodes is None or is_int(self.max_nodes, 1), "must be None or an integer >= 1"),
+            ("max_time_ms", self.max_time_ms is None or is_number(self.max_time_ms, 0.0, strict_low=True),
+             "must be None or a number > 0"),
+            ("new_landmarks", isinstance(self.new_landmarks, bool), "must be True or False"),
+            ("birth_density", self.birth_density is None or is_number(self.birth_density, 0.0),
+             "must be None or a finite number >= 0"),
+        ])
+
+
+@dataclass(frozen=True)
+class JcbbResult:
+    """The hypothesis JCBB found.
+
+    pairs : (k, 2) int, (measurement index, landmark column) of each pairing, in measurement order
+    nis : joint NIS of the hypothesis (0 for the empty one)
+    nodes : interpretation-tree nodes visited
+    truncated : True when the node or time budget stopped the search
+    """
+
+    pairs: np.ndarray
+    nis: float
+    nodes: int
+    truncated: bool
+
+
+class _Stop(Exception):
+    pass
+
+
+def jcbb_search(problem: AssociationProblem, joint_probability: float | None = None, max_nodes: int | None = None,
+                max_time_ms: float | None = None) -> JcbbResult:
+    """Run the branch and bound on a problem; see the module docstring."""
+    check_problem(problem, "jcbb")
+    n = problem.n_measurements
+    gated = problem.gated if problem.n_landmarks else np.zeros((n, 0), dtype=bool)
+    meas = [i for i in range(n) if gated[i].any()]
+    M = len(meas)
+    if M == 0:
+        return JcbbResult(np.zeros((0, 2), dtype=np.int64), 0.0, 0, False)
+    cands = [problem.candidates(i) for i in meas]
+    thr = joint_thresholds(problem, M, joint_probability)
+    P = problem.state_cov
+    R = problem.R
+    frames = problem.z_frame
+
+    # per-level storage (a DFS touches one level at a time)
+    Linv = np.zeros((2 * M, 2 * M))  # inverse of the lower Cholesky factor of S_H (lower triangular)
+    w = np.zeros(2 * M)
+    idx_stack = np.zeros((M, 5), dtype=np.int64)
+    H_stack = np.zeros((M, 2, 5))
+    pair_stack = np.zeros((M, 2), dtype=np.int64)
+    used: set[tuple[int, int]] = set()
+
+    best = {"k": 0, "nis": 0.0, "pairs": np.zeros((0, 2), dtype=np.int64)}
+    count = {"nodes": 0}
+    t0 = time.perf_counter()
+    limit_s = None if max_time_ms is None else max_time_ms / 1000.0
+
+    def extend(k, i, c):
+        """Joint NIS increment of pairing (i, c) given the k pairings on the stack; None if S is not PD."""
+        idx_q = np.concatenate([problem.z_pose_index[i], problem.landmark_index[c]])
+        H_q = np.concatenate([problem.H_pose[i, c], problem.H_landmark[i, c]], axis=1)  # (2, 5)
+        S_q = H_q @ P[np.ix_(idx_q, idx_q)] @ H_q.T + R
+        nu_q = problem.innovation[i, c]
+        if k:
+            Pc = P[idx_stack[:k, :, None], idx_q[None, None, :]]  # (k, 5, 5)
+            C = np.einsum("kab,kbc,dc->kad", H_stack[:k], Pc, H_q).reshape(2 * k, 2)
+            L21 = (Linv[: 2 * k, : 2 * k] @ C).T  # (2, 2k) = (L^-1 C)^T
+            M22 = S_q - L21 @ L21.T
+            r = nu_q - L21 @ w[: 2 * k]
+        else:
+            L21 = np.zeros((2, 0))
+            M22 = S_q
+            r = nu_q
+        a = M22[0, 0]
+        if not a > 0:
+            return None
+        l11 = np.sqrt(a)
+        l21 = M22[1, 0] / l11
+        b = M22[1, 1] - l21 * l21
+        if not b > 0:
+            return None
+        l22 = np.sqrt(b)
+        w0 = r[0] / l11
+        w1 = (r[1] - l21 * w0) / l22
+        L22inv = np.array([[1.0 / l11, 0.0], [-l21 / (l11 * l22), 1.0 / l22]])
+        return idx_q, H_q, L21, L22inv, np.array([w0, w1]), w0 * w0 + w1 * w1
+
+    def rec(pos, k, nis):
+        count["nodes"] += 1
+        if max_nodes is not None and count["nodes"] > max_nodes:
+            raise _Stop
+        if limit_s is not None and (count["nodes"] & 63) == 0 and time.perf_counter() - t0 > limit_s:
+            raise _Stop
+        if pos == M:
+            if k > best["k"] or (k == best["k"] and nis < best["nis"]):
+                best.update(k=k, nis=nis, pairs=pair_stack[:k].copy())
+            return
+        remaining = M - pos  # measurements still to place, this one included
+        i = meas[pos]
+        f = int(frames[i])
+        if k + remaining >= best["k"]:
+            for c in cands[pos]:
+                c = int(c)
+                if (f, c) in used:
+                    continue
+                ext = extend(k, i, c)
+                if ext is None:
+                    continue
+                idx_q, H_q, L21, L22inv, wq, dn = ext
+                nis_q = nis + dn
+                if nis_q > thr[k + 1]:
+                    continue
+                reach = k + remaining  # most pairings this branch can reach
+                if reach < best["k"] or (reach == best["k"] and nis_q >= best["nis"]):
+                    continue
+                s = 2 * k
+                # inverse of [[L, 0], [L21, L22]] is [[L^-1, 0], [-L22^-1 L21 L^-1, L22^-1]]
+                Linv[s:s + 2, :s] = -L22inv @ (L21 @ Linv[:s, :s])
+                Linv[s:s + 2, s:s + 2] = L22inv
+                w[s:s + 2] = wq
+                idx_stack[k] = idx_q
+                H_stack[k] = H_q
+                pair_stack[k] = (i, c)
+                used.add((f, c))
+                rec(pos + 1, k + 1, nis_q)
+                used.discard((f, c))
+        reach = k + remaining - 1
+        if reach > best["k"] or (reach == best["k"] and nis < best["nis"]):
+            rec(pos + 1, k, nis)
+
+    truncated = False
+    try:
+        rec(0, 0, 0.0)
+    except _Stop:
+        truncated = True
+    return JcbbResult(best["pairs"], float(best["nis"]), count["nodes"], truncated)
+
+
+def _decisions(problem: AssociationProblem, result: JcbbResult, s: JCBBSettings) -> np.ndarray:
+    out = np.full(problem.n_measurements, UNDECIDED, dtype=np.int64)
+    if result.pairs.size:
+        out[result.pairs[:, 0]] = problem.landmark_ids[result.pairs[:, 1]]
+    return finish_decisions(problem, out, s.new_landmarks, s.birth_density)
+
+
+def jcbb(problem: AssociationProblem, **settings) -> np.ndarray:
+    """JCBB decisions (n,) for a problem: landmark ids, NEW or CLUTTER. Settings: :class:`JCBBSettings`."""
+    s = make_settings(JCBBSettings, "jcbb", settings)
+    r = jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms)
+    return _decisions(problem, r, s)
+
+
+class JCBBAgent:
+    """Joint compatibility branch and bound (``jcbb``); see the module docstring.
+
+    Reference: J. Neira and J. D. Tardos, IEEE Trans. Robot. Autom. 17(6):890-897, 2001.
+    Statistics: ``steps``, ``nodes`` (total tree nodes), ``max_nodes_step``, ``truncated_steps`` (budget hits).
+    """
+
+    name = "jcbb"
+
+    def __init__(self, **settings):
+        self.settings = make_settings(JCBBSettings, "jcbb", settings)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self._steps = 0
+        self._nodes = 0
+        self._max_nodes = 0
+        self._truncated = 0
+
+    def act(self, problem: AssociationProblem) -> np.ndarray:
+        s = self.settings
+        r = jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms)
+        self._steps += 1
+        self._nodes += r.nodes
+        self._max_nodes = max(self._max_nodes, r.nodes)
+        self._truncated += int(r.truncated)
+        return _decisions(problem, r, s)
+
+    def stats(self) -> dict:
+        return {"steps": self._steps, "nodes": self._nodes, "max_nodes_step": self._max_nodes,
+                "truncated_steps": self._truncated}

@@ -1,0 +1,150 @@
+"""JCBB against brute-force search for the largest jointly compatible hypothesis; the close-landmarks scene."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import agents
+from agents.jcbb import JCBBSettings, jcbb, jcbb_search
+from agents.nn import nn
+from scenes import env_problems, single_frame_problem
+from slam_gym.models import CartesianSensor, RangeBearingSensor
+from slam_gym.problem import CLUTTER
+
+
+def brute_force(problem, probability=None):
+    """Every hypothesis (each measurement with candidates: one gated landmark or none, a landmark at most once per
+    frame) whose every node on the JCBB path is jointly compatible; the most pairings, then the smallest NIS."""
+    p = chi2.cdf(problem.gate, 2) if probability is None else probability
+    meas = [i for i in range(problem.n_measurements) if problem.gated[i].any()]
+    options = [[None] + [int(c) for c in problem.candidates(i)] for i in meas]
+    best = (0, 0.0, [])
+    for choice in itertools.product(*options):
+        pairs = [(i, c) for i, c in zip(meas, choice) if c is not None]
+        keys = [(int(problem.z_frame[i]), c) for i, c in pairs]
+        if len(set(keys)) < len(keys):
+            continue
+        ok = True
+        for k in range(1, len(pairs) + 1):  # the nodes where JCBB adds a pairing
+            nu, S = problem.joint_innovation(pairs[:k])
+            if nu @ np.linalg.solve(S, nu) > chi2.ppf(p, 2 * k):
+                ok = False
+                break
+        if not ok:
+            continue
+        nis = 0.0
+        if pairs:
+            nu, S = problem.joint_innovation(pairs)
+            nis = float(nu @ np.linalg.solve(S, nu))
+        if len(pairs) > best[0] or (len(pairs) == best[0] and nis < best[1]):
+            best = (len(pairs), nis, pairs)
+    return best
+
+
+def _small(problems, max_meas=7, max_options=20000):
+    out = []
+    for p in problems:
+        if p.n_landmarks == 0:
+            continue
+        meas = [i for i in range(p.n_measurements) if p.gated[i].any()]
+        n_opt = np.prod([1 + p.candidates(i).size for i in meas]) if meas else 1
+        if 2 <= len(meas) <= max_meas and n_opt <= max_options:
+            out.append(p)
+    return out
+
+
+def _check_equal(p, **kw):
+    r = jcbb_search(p, **kw)
+    k, nis, pairs = brute_force(p, kw.get("joint_probability"))
+    assert r.pairs.shape[0] == k
+    assert sorted(map(tuple, r.pairs.tolist())) == sorted(pairs)
+    assert r.nis == pytest.approx(nis, rel=1e-9, abs=1e-12)
+    assert not r.truncated
+
+
+def test_equals_brute_force_on_env_problems():
+    # loose odometry, noisy returns and dense clutter make wide, overlapping gates
+    probs = env_problems("SlamGym/MdaCircle-v0", 40, seed=3, clutter_density=0.1, control_noise=(1.0, 0.15),
+                         n_landmarks=60, range_noise=0.3, bearing_noise=0.02)
+    small = _small(probs, max_meas=8)
+    assert len(small) >= 8
+    for p in small:
+        _check_equal(p)
+
+
+@pytest.mark.parametrize("sensor", ["cartesian", "range_bearing"])
+def test_equals_brute_force_on_random_scenes(sensor):
+    rng = np.random.default_rng(7)
+    sm = CartesianSensor() if sensor == "cartesian" else RangeBearingSensor()
+    checked = 0
+    for _ in range(60):
+        L = rng.integers(2, 6)
+        lms = rng.uniform([4, -4], [12, 4], size=(L, 2))
+        pose_cov = np.diag([0.3, 0.3, 0.01]) * rng.uniform(0.2, 2.0)
+        true_pose = rng.multivariate_normal(np.zeros(3), pose_cov)
+        seen = lms[rng.random(L) < 0.8]
+        zt, _, _ = sm.measure(true_pose, seen)
+        if sensor == "cartesian":
+            zc = rng.uniform([2, -6], [14, 6], size=(rng.integers(0, 3), 2))
+            R = np.eye(2) * 0.01
+        else:
+            zc = np.column_stack([rng.uniform(4, 13, 3), rng.uniform(-0.5, 0.5, 3)])[: rng.integers(0, 3)]
+            R = np.diag([0.01, 1e-4])
+        z = np.concatenate([zt + rng.multivariate_normal(np.zeros(2), R, zt.shape[0]), zc])
+        p = single_frame_problem(np.zeros(3), pose_cov, lms, np.eye(2) * 0.02, z, R, sensor_model=sm)
+        if _small([p]):
+            _check_equal(p)
+            _check_equal(p, joint_probability=0.95)
+            checked += 1
+    assert checked >= 20
+
+
+def test_incremental_nis_equals_joint_innovation():
+    probs = _small(env_problems("SlamGym/MdaCircle-v0", 30, seed=5, clutter_density=0.05))
+    for p in probs:
+        r = jcbb_search(p)
+        if r.pairs.shape[0]:
+            nu, S = p.joint_innovation(r.pairs)
+            assert r.nis == pytest.approx(float(nu @ np.linalg.solve(S, nu)), rel=1e-10)
+
+
+def close_landmarks_scene():
+    """Two landmarks 1 m apart and a third one; the pose estimate is 0.6 m off laterally (within its covariance).
+    Every measurement is shifted by -0.6 m: B's lands nearer A's prediction than A's does."""
+    lms = np.array([[10.0, 0.0], [10.0, 1.0], [10.0, -5.0]])
+    true_pose = np.array([0.0, 0.6, 0.0])
+    z, _, _ = CartesianSensor().measure(true_pose, lms)
+    return single_frame_problem(np.zeros(3), np.diag([0.01, 0.25, 1e-6]), lms, np.eye(2) * 1e-4, z,
+                                np.eye(2) * 0.01, sensor_model=CartesianSensor())
+
+
+def test_close_landmarks_fool_nn_not_jcbb():
+    p = close_landmarks_scene()
+    d_nn = nn(p)
+    assert d_nn[1] == 0  # B's measurement taken by A (nearest)
+    assert d_nn[0] == CLUTTER  # and A's left over
+    np.testing.assert_array_equal(jcbb(p), [0, 1, 2])
+
+
+def test_budget_is_reported():
+    probs = _small(env_problems("SlamGym/MdaCircle-v0", 30, seed=5, clutter_density=0.05))
+    a = agents.make("jcbb", max_nodes=2)
+    hits = 0
+    for p in probs:
+        d = a.act(p)
+        assert d.shape == (p.n_measurements,)
+        hits += jcbb_search(p, max_nodes=2).truncated
+    assert a.stats()["truncated_steps"] == hits > 0
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError, match="JCBBSettings.max_nodes"):
+        JCBBSettings(max_nodes=0)
+    with pytest.raises(ValueError, match="JCBBSettings.joint_probability"):
+        JCBBSettings(joint_probability=1.5)
+    with pytest.raises(ValueError, match="unknown setting"):
+        agents.make("jcbb", max_node=3)
