@@ -35,14 +35,24 @@ _REGISTRY: dict[str, str | Callable[..., Any]] = {}
 
 def register(name: str, factory: str | Callable[..., Any], *, overwrite: bool = False) -> None:
     """Register an agent under ``name``: a callable returning the agent, or a lazy ``"module:Class"`` string."""
-    if name in _REGISTRY and not overwrite:
+    if (name in _REGISTRY or name in _entry_points()) and not overwrite:
         raise ValueError(f"agent {name!r} is already registered")
     _REGISTRY[name] = factory
 
 
+ENTRY_POINT_GROUP = "slam_gym.agents"
+
+
+def _entry_points() -> dict[str, str]:
+    from importlib import metadata
+
+    return {ep.name: ep.value for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
 def names() -> list[str]:
-    """Registered agent names."""
-    return sorted(_REGISTRY)
+    """Agent names: the ``slam_gym.agents`` entry points (the built-in agents are declared there, in
+    pyproject.toml, and other distributions may add theirs) and those registered in this process."""
+    return sorted(set(_REGISTRY) | set(_entry_points()))
 
 
 def _load(ref: str):
@@ -52,8 +62,11 @@ def _load(ref: str):
 
 def make(name: str, **kwargs) -> Agent:
     """A new agent by registered name (or ``"module:Class"``) with keyword settings."""
+    eps = _entry_points()
     if name in _REGISTRY:
         factory = _REGISTRY[name]
+    elif name in eps:
+        factory = eps[name]
     elif ":" in name:
         try:
             factory = _load(name)

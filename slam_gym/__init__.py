@@ -25,9 +25,25 @@ for _env_id, _preset in SIMULATED_ENVS.items():
         register(id=_env_id, entry_point="slam_gym.env:SlamGymEnv", kwargs={"scenario": _preset})
 
 
+from .leaderboard import evaluate  # noqa: E402  (after the registrations it needs)
+
+
 def env_ids() -> list[str]:
     """Every registered slam-gym env id."""
     return sorted(k for k in registry if k.startswith("SlamGym/"))
 
 
-__all__ = ["NEW", "CLUTTER", "DEFER", "AssociationProblem", "Decisions", "SIMULATED_ENVS", "env_ids"]
+__all__ = ["NEW", "CLUTTER", "DEFER", "AssociationProblem", "Decisions", "SIMULATED_ENVS", "env_ids", "evaluate"]
+
+#: env id -> entry point of the recorded data sets; they register without the data, and ``gym.make`` then raises
+#: :class:`~slam_gym.datasets.DataNotFoundError` saying what to download where
+RECORDED_ENVS = {
+    "SlamGym/VictoriaPark-v0": "slam_gym.recorded:VictoriaParkEnv",
+    "SlamGym/Mrclam-v0": "slam_gym.recorded:MrclamEnv",
+}
+
+for _env_id, _entry in RECORDED_ENVS.items():
+    if _env_id not in registry:
+        register(id=_env_id, entry_point=_entry)
+
+__all__ += ["RECORDED_ENVS"]

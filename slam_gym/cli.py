@@ -84,6 +84,29 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_leaderboard(args) -> int:
+    from .leaderboard import ResultsFileError, load_grid, run_leaderboard
+
+    try:
+        grid = load_grid(preset=None if args.config else args.preset, config=args.config)
+        if args.rank_by:
+            from dataclasses import replace
+
+            from .metrics import METRIC_COLUMNS
+
+            if args.rank_by not in METRIC_COLUMNS:
+                raise ValueError(f"unknown metric {args.rank_by!r}; valid: {list(METRIC_COLUMNS)}")
+            grid = replace(grid, rank_by=args.rank_by)
+        result = run_leaderboard(grid, args.out, backend=args.backend, workers=args.workers, address=args.address,
+                                 progress=not args.quiet)
+    except (ValueError, ResultsFileError) as exc:
+        raise SystemExit(f"slam-gym: {exc}") from exc
+    print(result["markdown"])
+    print(f"\nwritten to {args.out}: results.jsonl, results.csv, leaderboard.md"
+          + (f", {len(result['plots'])} plots" if result["plots"] else ""), file=sys.stderr)
+    return 0
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
@@ -107,6 +130,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON list with one object per episode")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_run)
+    sp = sub.add_parser("leaderboard", help="run a grid of agents x envs x seeds and write the leaderboard")
+    sp.add_argument("--preset", default="quick", help="quick (default) or paper")
+    sp.add_argument("--config", help="a TOML grid file instead of a preset")
+    sp.add_argument("--out", default="results", help="output folder (resumed if it holds a results file)")
+    sp.add_argument("--backend", default="local", choices=["local", "ray"])
+    sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    sp.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
+    sp.add_argument("--rank-by", default=None, help="metric that orders the tables (default: missed_assoc_pct)")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=cmd_leaderboard)
     for register in _EXTRA_COMMANDS:
         register(sub)
     return p

@@ -1,0 +1,600 @@
+"""The leaderboard: a grid of agents x env ids x parameter sweeps x seeds, run durably, summarised.
+
+- Each finished episode is appended to ``results.jsonl`` in the output folder as one line, flushed and fsynced, the
+  moment it completes; a restarted run with the same folder skips finished episodes. The file starts with a header
+  line; a file without it (foreign) or with a line that does not parse (corrupt) is refused and left untouched.
+- The tables are built from the records in grid order, so they are the same whichever backend ran the episodes and
+  however often the run was interrupted (up to the measured time, ``ms_per_step``).
+- Outputs: ``results.csv`` (tidy long table: one row per episode and metric), ``results.parquet`` (wide, when pyarrow
+  is installed), ``leaderboard.md`` (one table per env and sweep value: mean and 95 % bootstrap interval, ranked),
+  PNG plots of each metric against each swept parameter.
+- Backends: ``local`` (a process pool, ``workers`` processes) and ``ray`` (an existing cluster by address, or a local
+  Ray started for the run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import sys
+import time
+import tomllib
+import traceback
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .metrics import METRIC_COLUMNS
+
+__all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names", "evaluate", "run_leaderboard",
+           "ResultsFileError", "summarise", "ENTRY_POINT_GROUP"]
+
+ENTRY_POINT_GROUP = "slam_gym.agents"  #: agents from other distributions register here (name = "module:Class")
+RESULTS_FILE = "results.jsonl"
+_HEADER_KEY = "slam_gym_results"
+_FORMAT = 1
+LOWER_IS_BETTER = {"assoc_tpr": False, "assoc_tnr": False, "missed_assoc_pct": True, "pos_rmse": True,
+                   "heading_rmse": True, "gospa": True, "nees": None, "ms_per_step": True}
+
+
+class ResultsFileError(RuntimeError):
+    """A results file that is not ours, or is damaged: refused, never overwritten."""
+
+
+# ---- agents -------------------------------------------------------------------------------------------------------
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def agent_names() -> list[str]:
+    """Agent names known to the leaderboard: the ``slam_gym.agents`` entry points (the built-in ones are there)."""
+    return sorted(_entry_points())
+
+
+def resolve_agent(name: str, **kwargs):
+    """A new agent from an entry-point name or a ``module:Class`` reference, with keyword settings."""
+    eps = _entry_points()
+    if name in eps:
+        factory = eps[name].load()
+    elif ":" in name:
+        module, _, attr = name.partition(":")
+        try:
+            import importlib
+
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ValueError(f"cannot import agent {name!r}: {exc}") from exc
+    else:
+        raise ValueError(f"unknown agent {name!r}; known: {agent_names()} (or give 'module:Class')")
+    return factory(**kwargs)
+
+
+# ---- the grid ------------------------------------------------------------------------------------------------------
+def _canon(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One episode: an agent with settings on an env with parameters and a seed."""
+
+    env_id: str
+    agent: str
+    seed: int
+    env_kwargs: dict = field(default_factory=dict)
+    agent_kwargs: dict = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        """Stable identity of the episode (used to skip finished ones)."""
+        return hashlib.sha256(_canon(dataclasses.asdict(self)).encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Blocks of tasks in a fixed order; ``rank_by`` orders the Markdown tables."""
+
+    tasks: tuple[Task, ...]
+    sweeps: dict  # env id -> names of its swept parameters
+    rank_by: str = "missed_assoc_pct"
+
+
+_SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
+
+#: presets: lists of grid blocks in the TOML file's form
+PRESETS: dict[str, dict] = {
+    # every available agent on the simulated envs, short episodes: a few minutes on a 2-core machine
+    "quick": {
+        "rank_by": "missed_assoc_pct",
+        "grid": [
+            {"env": "SlamGym/MdaCircle-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 300}},
+            {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
+            {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
+            {"env": "SlamGym/PhdSynthetic-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 300}},
+        ],
+    },
+    # the grids of the papers' figures and tables
+    "paper": {
+        "rank_by": "missed_assoc_pct",
+        "grid": [
+            {"env": "SlamGym/MdaDense-v0", "agents": ["nn", "jcbb", "mda"], "seeds": 20,
+             "sweep": {"clutter_density": [0.0025, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03]}},
+            {"env": "SlamGym/MdaDynamic-v0", "agents": ["nn", "jcbb", "mda"], "seeds": 20,
+             "sweep": {"moving_object_density": [0.001, 0.005, 0.01, 0.015]}},
+            {"env": "SlamGym/PhdSynthetic-v0", "agents": ["phd1", "phd2b", "phd3"], "seeds": 100},
+        ],
+    },
+}
+
+#: agents left out of ``"*"`` (the truth-fed ones stay in as references)
+_EXCLUDE_FROM_STAR = ("random",)
+
+
+def _available_agents() -> list[str]:
+    out = []
+    for name, ep in sorted(_entry_points().items()):
+        if name in _EXCLUDE_FROM_STAR:
+            continue
+        try:
+            ep.load()
+        except ImportError:  # an optional extra (e.g. torch) is missing
+            continue
+        out.append(name)
+    return out
+
+
+def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None) -> Grid:
+    """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused."""
+    import slam_gym
+
+    if (preset is None) == (config is None):
+        raise ValueError("give exactly one of a preset or a config file")
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; known: {sorted(PRESETS)}")
+        spec = PRESETS[preset]
+    else:
+        path = Path(config)
+        try:
+            spec = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"cannot read the grid file {path}: {exc}") from exc
+    unknown = set(spec) - {"grid", "rank_by"}
+    if unknown:
+        raise ValueError(f"unknown grid key(s) {sorted(unknown)}; valid: ['grid', 'rank_by']")
+    rank_by = spec.get("rank_by", "missed_assoc_pct")
+    if rank_by not in METRIC_COLUMNS:
+        raise ValueError(f"unknown metric {rank_by!r}; valid: {list(METRIC_COLUMNS)}")
+    known_envs = slam_gym.env_ids()
+    tasks: list[Task] = []
+    sweeps: dict[str, list] = {}
+    for b, block in enumerate(spec.get("grid", [])):
+        extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
+        if extra:
+            raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
+                             "env_kwargs, agent_kwargs, sweep")
+        env_id = block.get("env")
+        if env_id not in known_envs:
+            raise ValueError(f"grid block {b}: unknown env id {env_id!r}; registered: {known_envs}")
+        if env_ids is not None and env_id not in env_ids:
+            continue
+        agents = block.get("agents", "*")
+        agents = _available_agents() if agents == "*" else list(agents)
+        known = agent_names()
+        for a in agents:
+            if a not in known and ":" not in a:
+                raise ValueError(f"grid block {b}: unknown agent {a!r}; known: {known} (or 'module:Class')")
+        seeds = block.get("seeds", 1)
+        seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+        sweep = block.get("sweep", {})
+        names = sorted(sweep)
+        sweeps.setdefault(env_id, [])
+        sweeps[env_id] = sorted(set(sweeps[env_id]) | set(names))
+        combos = [{}]
+        for n in names:
+            combos = [{**c, n: v} for c in combos for v in sweep[n]]
+        agent_kwargs = block.get("agent_kwargs", {})
+        for combo in combos:
+            env_kwargs = {**block.get("env_kwargs", {}), **combo}
+            for a in agents:
+                for s in seeds:
+                    tasks.append(Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {}))))
+    if not tasks:
+        raise ValueError("the grid has no episodes")
+    return Grid(tuple(tasks), sweeps, rank_by)
+
+
+# ---- running one episode ----------------------------------------------------------------------------------------
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for dist in ("slam-gym", "numpy", "scipy", "gymnasium"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def _agent_params(agent, kwargs: dict) -> dict:
+    settings = getattr(agent, "settings", None)
+    if dataclasses.is_dataclass(settings):
+        return json.loads(_canon(dataclasses.asdict(settings)))
+    return json.loads(_canon(kwargs))
+
+
+def _episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env) -> dict:
+    from .evaluation import run_episode
+
+    row = run_episode(env, agent, seed)
+    return {"agent": agent_name, "agent_params": _agent_params(agent, agent_kwargs), "env_id": env_id,
+            "env_params": env_kwargs, "seed": seed, **row, "versions": _versions()}
+
+
+def run_task(task: Task) -> dict:
+    """Play one task; an exception is recorded in the row (``error``), never raised."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import gymnasium as gym
+
+    import slam_gym  # noqa: F401  (registers the ids in a fresh worker)
+
+    t0 = time.perf_counter()
+    try:
+        env = gym.make(task.env_id, **task.env_kwargs)
+        agent = resolve_agent(task.agent, **task.agent_kwargs)
+        row = _episode_row(agent, task.agent, task.agent_kwargs, task.env_id, task.env_kwargs, task.seed, env)
+        env.close()
+        row["error"] = None
+    except Exception as exc:  # an episode that raises is recorded and does not stop the grid
+        row = {"agent": task.agent, "agent_params": task.agent_kwargs, "env_id": task.env_id,
+               "env_params": task.env_kwargs, "seed": task.seed, **{c: float("nan") for c in METRIC_COLUMNS},
+               "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5),
+               "versions": _versions()}
+    row["key"] = task.key
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, **env_kwargs):
+    """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
+
+    Parameters
+    ----------
+    agent_or_name : an agent object (the :class:`agents.Agent` protocol) or a registered name / ``module:Class``
+    env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
+    seeds : an int (seeds 0..n-1) or an iterable of ints
+    agent_kwargs : settings when the agent is given by name
+    env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
+
+    Returns
+    -------
+    pandas.DataFrame with agent, agent_params, env_id, env_params, seed, the metric columns, the agent's statistics
+    (``agent_*``), ``steps``, ``estimator`` and package versions.
+    """
+    import gymnasium as gym
+    import pandas as pd
+
+    import slam_gym
+
+    if env_id not in slam_gym.env_ids():
+        raise ValueError(f"unknown env id {env_id!r}; registered: {slam_gym.env_ids()}")
+    seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+    agent_kwargs = dict(agent_kwargs or {})
+    if isinstance(agent_or_name, str):
+        name, agent = agent_or_name, resolve_agent(agent_or_name, **agent_kwargs)
+    else:
+        agent = agent_or_name
+        name = getattr(agent, "name", type(agent).__name__)
+    env = gym.make(env_id, **env_kwargs)
+    rows = [_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
+    env.close()
+    df = pd.DataFrame(rows)
+    for col in ("agent_params", "env_params", "versions"):
+        df[col] = df[col].map(_canon)
+    return df
+
+
+# ---- the durable results file -------------------------------------------------------------------------------------
+def _read_results(path: Path) -> dict[str, dict]:
+    """Finished rows by task key; raises ResultsFileError for a foreign or damaged file."""
+    if not path.exists():
+        return {}
+    rows: dict[str, dict] = {}
+    with path.open("rb") as fh:
+        data = fh.read()
+    if not data:
+        raise ResultsFileError(f"{path} is empty: not a slam-gym results file; move it away or choose another --out")
+    lines = data.split(b"\n")
+    if lines[-1] == b"":
+        lines.pop()
+    else:
+        raise ResultsFileError(f"{path}: the last line is incomplete (line {len(lines)}); the file is damaged. "
+                               "It was left untouched; repair or remove it, or choose another --out")
+    try:
+        header = json.loads(lines[0])
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        header = None
+    if not isinstance(header, dict) or header.get(_HEADER_KEY) != _FORMAT:
+        raise ResultsFileError(f"{path} is not a slam-gym results file (no header line); it was left untouched. "
+                               "Choose another --out or move the file away")
+    for n, line in enumerate(lines[1:], start=2):
+        try:
+            row = json.loads(line)
+            key = row["key"]
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+            raise ResultsFileError(f"{path}: line {n} is not a results record; the file is damaged and was left "
+                                   "untouched. Repair or remove it, or choose another --out") from None
+        rows[key] = row
+    return rows
+
+
+class _Appender:
+    """Appends one JSON line per record with a single write, flushed and fsynced (durable as it completes)."""
+
+    def __init__(self, path: Path):
+        new = not path.exists()
+        self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        if new:
+            self.write({_HEADER_KEY: _FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S")})
+
+    def write(self, record: dict) -> None:
+        line = (json.dumps(record, default=_json_default, allow_nan=True) + "\n").encode()
+        os.write(self.fd, line)
+        os.fsync(self.fd)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    return str(o)
+
+
+# ---- backends -----------------------------------------------------------------------------------------------------
+def _run_local(tasks: list[Task], workers: int, on_result) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing as mp
+
+    old = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    os.environ.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")  # inherited by the spawned workers
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(run_task, t) for t in tasks]
+            for fut in as_completed(futures):
+                on_result(fut.result())
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_ray(tasks: list[Task], workers: int, address: str | None, on_result) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("the ray backend needs Ray: pip install 'slam-gym[ray]'") from exc
+    started = False
+    if not ray.is_initialized():
+        env_vars = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        if address:
+            kwargs = {"address": address}  # a cluster's workers import agents from their own environment
+        else:
+            kwargs = {"num_cpus": workers, "include_dashboard": False}
+            # a local Ray's workers see the driver's import path, so module:Class agents load as in the pool
+            env_vars["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and os.path.isdir(p))
+        ray.init(ignore_reinit_error=True, log_to_driver=False, runtime_env={"env_vars": env_vars}, **kwargs)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_task)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                on_result(ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---- summaries ------------------------------------------------------------------------------------------------------
+def bootstrap_ci(values: np.ndarray, n_boot: int = 1000, level: float = 0.95, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean, from a fixed-seed generator (tables are reproducible)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return (float("nan"), float("nan"))
+    if v.size == 1:
+        return (float(v[0]), float(v[0]))
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, v.size, (n_boot, v.size))].mean(axis=1)
+    a = (1 - level) / 2
+    return (float(np.quantile(means, a)), float(np.quantile(means, 1 - a)))
+
+
+def _iqm(values) -> float | None:
+    try:
+        from rliable import metrics as rl_metrics  # optional
+    except ImportError:
+        return None
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(rl_metrics.aggregate_iqm(v[:, None])) if v.size else float("nan")
+
+
+def _rows_in_grid_order(grid: Grid, rows: dict[str, dict]) -> list[dict]:
+    return [rows[t.key] for t in grid.tasks if t.key in rows]
+
+
+def summarise(grid: Grid, rows: list[dict]):
+    """(long DataFrame, summary DataFrame): the tidy table and per (env, sweep value, agent) statistics."""
+    import pandas as pd
+
+    id_cols = ["env_id", "env_params", "agent", "agent_params", "seed"]
+    records = []
+    for r in rows:
+        base = {"env_id": r["env_id"], "env_params": _canon(r.get("env_params", {})), "agent": r["agent"],
+                "agent_params": _canon(r.get("agent_params", {})), "seed": r["seed"]}
+        for m in METRIC_COLUMNS:
+            v = r.get(m)
+            records.append({**base, "metric": m, "value": float("nan") if v is None else float(v),
+                            "error": r.get("error")})
+    long = pd.DataFrame(records, columns=id_cols + ["metric", "value", "error"])
+    summary = []
+    for (env_id, env_params, agent, metric), g in long.groupby(["env_id", "env_params", "agent", "metric"],
+                                                              sort=False):
+        vals = g["value"].to_numpy()
+        lo, hi = bootstrap_ci(vals)
+        finite = vals[np.isfinite(vals)]
+        summary.append({"env_id": env_id, "env_params": env_params, "agent": agent, "metric": metric,
+                        "mean": float(finite.mean()) if finite.size else float("nan"), "ci_low": lo, "ci_high": hi,
+                        "iqm": _iqm(vals), "episodes": int(len(vals)),
+                        "errors": int(g["error"].notna().sum())})
+    return long, pd.DataFrame(summary)
+
+
+def _fmt(v: float) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    a = abs(v)
+    return f"{v:.3g}" if a < 1000 else f"{v:.0f}"
+
+
+def markdown(grid: Grid, summary, timing: bool = True) -> str:
+    """One table per env and sweep value: mean [95 % CI] per metric, ranked by ``grid.rank_by``."""
+    lines = ["# slam-gym leaderboard", ""]
+    lines.append(f"Mean over seeds with a 95 % bootstrap interval; ranked by `{grid.rank_by}` "
+                 f"({'lower' if LOWER_IS_BETTER[grid.rank_by] else 'higher'} is better). "
+                 "`oracle` is fed ground truth: a reference, not a competitor.")
+    lines.append("")
+    metrics = [m for m in METRIC_COLUMNS if timing or m != "ms_per_step"]
+    for (env_id, env_params), g in summary.groupby(["env_id", "env_params"], sort=False):
+        lines.append(f"## {env_id}")
+        params = json.loads(env_params)
+        if params:
+            lines.append("")
+            lines.append("parameters: " + ", ".join(f"`{k}={v}`" for k, v in params.items()))
+        lines.append("")
+        table = g.pivot_table(index="agent", columns="metric", values=["mean", "ci_low", "ci_high"], sort=False,
+                              dropna=False)
+        means = table["mean"]
+        key = means[grid.rank_by] if grid.rank_by in means else means.iloc[:, 0]
+        order = key.sort_values(ascending=bool(LOWER_IS_BETTER[grid.rank_by]), na_position="last").index
+        eps = g.groupby("agent")["episodes"].max()
+        errs = g.groupby("agent")["errors"].max()
+        lines.append("| rank | agent | episodes | " + " | ".join(metrics) + " |")
+        lines.append("|---|---|---|" + "---|" * len(metrics))
+        for rank, agent in enumerate(order, start=1):
+            cells = []
+            for m in metrics:
+                mean = table["mean"].get(m, {}).get(agent, float("nan"))
+                lo = table["ci_low"].get(m, {}).get(agent, float("nan"))
+                hi = table["ci_high"].get(m, {}).get(agent, float("nan"))
+                cells.append(f"{_fmt(mean)} [{_fmt(lo)}, {_fmt(hi)}]" if np.isfinite(mean) else "-")
+            note = f" ({int(errs[agent])} failed)" if errs[agent] else ""
+            lines.append(f"| {rank} | {agent} | {int(eps[agent])}{note} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plots(grid: Grid, summary, out: Path) -> list[Path]:
+    """PNG per (env, swept parameter, metric): the metric against the parameter, one line per agent."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    written = []
+    for env_id, names in grid.sweeps.items():
+        s = summary[summary["env_id"] == env_id]
+        if s.empty:
+            continue
+        for name in names:
+            vals = s["env_params"].map(lambda p: json.loads(p).get(name))
+            for metric in ("missed_assoc_pct", "pos_rmse", "ms_per_step"):
+                sm = s[(s["metric"] == metric) & vals.notna()].assign(x=vals)
+                if sm.empty:
+                    continue
+                fig, ax = plt.subplots(figsize=(5, 3.5), dpi=100)
+                for agent, g in sm.groupby("agent", sort=False):
+                    g = g.sort_values("x")
+                    ax.errorbar(g["x"], g["mean"], yerr=[g["mean"] - g["ci_low"], g["ci_high"] - g["mean"]],
+                                marker="o", capsize=3, label=agent)
+                ax.set_xlabel(name)
+                ax.set_ylabel(metric)
+                ax.set_title(env_id, fontsize=9)
+                ax.grid(alpha=0.3)
+                ax.legend(fontsize=7)
+                fig.tight_layout()
+                path = out / f"{env_id.split('/')[-1]}_{name}_{metric}.png"
+                fig.savefig(path)
+                plt.close(fig)
+                written.append(path)
+    return written
+
+
+def write_tables(grid: Grid, rows: list[dict], out: Path) -> dict:
+    long, summary = summarise(grid, rows)
+    long.to_csv(out / "results.csv", index=False)
+    try:
+        import pandas as pd
+
+        wide = pd.DataFrame([{k: (_canon(v) if isinstance(v, dict) else v) for k, v in r.items()} for r in rows])
+        wide.to_parquet(out / "results.parquet", index=False)
+    except ImportError:
+        pass
+    md = markdown(grid, summary)
+    (out / "leaderboard.md").write_text(md + "\n")
+    pngs = plots(grid, summary, out)
+    return {"markdown": md, "summary": summary, "long": long, "plots": pngs}
+
+
+def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers: int | None = None,
+                    address: str | None = None, progress: bool = True) -> dict:
+    """Run (or resume) a grid into ``out``; write the tables; return them."""
+    from tqdm import tqdm
+
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown backend {backend!r}; valid: ['local', 'ray']")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / RESULTS_FILE
+    done = _read_results(path)  # refuses foreign or damaged files before anything is written
+    todo = [t for t in grid.tasks if t.key not in done]
+    workers = workers or max(1, os.cpu_count() or 1)
+    bar = tqdm(total=len(grid.tasks), initial=len(grid.tasks) - len(todo), unit="episode", desc="leaderboard",
+               file=sys.stderr, disable=not progress, smoothing=0.1)
+    appender = _Appender(path)
+
+    def on_result(row: dict) -> None:
+        appender.write(row)
+        done[row["key"]] = row
+        bar.update(1)
+        if row.get("error"):
+            bar.write(f"episode failed: {row['agent']} on {row['env_id']} seed {row['seed']}: {row['error']}")
+
+    try:
+        if todo:
+            if backend == "local":
+                _run_local(todo, workers, on_result)
+            else:
+                _run_ray(todo, workers, address, on_result)
+    finally:
+        appender.close()
+        bar.close()
+    return write_tables(grid, _rows_in_grid_order(grid, done), out)

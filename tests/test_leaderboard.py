@@ -1,0 +1,154 @@
+"""Leaderboard: backends agree, a killed run resumes to the same tables, damaged files are refused, errors named."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import slam_gym
+from slam_gym.leaderboard import ResultsFileError, load_grid, run_leaderboard
+
+GRID = """
+rank_by = "pos_rmse"
+[[grid]]
+env = "SlamGym/MdaCircle-v0"
+agents = ["oracle", "nn", "leaderboard_agents:AllClutter"]
+seeds = [0, 1]
+env_kwargs = {episode_steps = 40}
+sweep = {clutter_density = [0.005, 0.02]}
+"""
+
+
+def grid_file(tmp_path, text=GRID):
+    p = tmp_path / "grid.toml"
+    p.write_text(text)
+    return p
+
+
+def tables(out: Path):
+    """The final tables without the measured time (the only column that differs between runs)."""
+    long = pd.read_csv(out / "results.csv")
+    long = long[long["metric"] != "ms_per_step"].reset_index(drop=True)
+    md = [line for line in (out / "leaderboard.md").read_text().splitlines()]
+    return long, md
+
+
+def strip_time(md_lines):
+    out = []
+    for line in md_lines:
+        if line.startswith("| "):
+            line = " | ".join(line.split(" | ")[:-1])  # drop the ms_per_step cell
+        out.append(line)
+    return out
+
+
+def test_local_and_ray_backends_give_identical_tables(tmp_path):
+    pytest.importorskip("ray")
+    g = load_grid(config=grid_file(tmp_path))
+    a = run_leaderboard(g, tmp_path / "local", backend="local", workers=2, progress=False)
+    b = run_leaderboard(g, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    la, ma = tables(tmp_path / "local")
+    lb, mb = tables(tmp_path / "ray")
+    pd.testing.assert_frame_equal(la, lb)
+    assert strip_time(ma) == strip_time(mb)
+    assert len(la) == 12 * 7  # 2 densities x 3 agents x 2 seeds, 7 metrics without the time
+    assert a["plots"] and b["plots"]
+
+
+def test_killed_run_resumes_to_the_same_tables(tmp_path):
+    cfg = grid_file(tmp_path, GRID.replace("seeds = [0, 1]", "seeds = [0, 1, 2, 3]"))
+    whole = tmp_path / "whole"
+    run_leaderboard(load_grid(config=cfg), whole, workers=1, progress=False)
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
+    cmd = [sys.executable, "-m", "slam_gym.cli", "leaderboard", "--config", str(cfg), "--out", str(out),
+           "--workers", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    results = out / "results.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if results.exists() and results.read_text().count("\n") >= 4:  # header + 3 episodes
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its worker, mid-grid
+    proc.wait()
+    n_done = results.read_text().count("\n") - 1
+    assert 3 <= n_done < 24, n_done
+    assert not (out / "leaderboard.md").exists()
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(x) for x in results.read_text().splitlines()[1:]]
+    assert len(rows) == 24 and len({x["key"] for x in rows}) == 24  # nothing run twice, nothing lost
+    lw, mw = tables(whole)
+    lk, mk = tables(out)
+    pd.testing.assert_frame_equal(lw, lk)
+    assert strip_time(mw) == strip_time(mk)
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"not json at all\n", "not a slam-gym results file"),
+    (b'{"slam_gym_results": 1}\n{"key": "abc"}\n{"key": \n', "line 3"),
+    (b'{"slam_gym_results": 1}\n{"key": "abc"}', "incomplete"),
+    (b"", "empty"),
+])
+def test_damaged_or_foreign_results_file_is_refused_and_untouched(tmp_path, content, message):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.jsonl").write_bytes(content)
+    before = (out / "results.jsonl").stat()
+    with pytest.raises(ResultsFileError, match=message):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), out, workers=1, progress=False)
+    assert (out / "results.jsonl").read_bytes() == content
+    assert (out / "results.jsonl").stat().st_mtime_ns == before.st_mtime_ns
+    assert not (out / "results.csv").exists()
+
+
+def test_an_episode_that_raises_is_recorded_and_the_grid_goes_on(tmp_path):
+    cfg = grid_file(tmp_path, GRID.replace('"leaderboard_agents:AllClutter"', '"leaderboard_agents:Boom"'))
+    res = run_leaderboard(load_grid(config=cfg), tmp_path / "o", workers=2, progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "o" / "results.jsonl").read_text().splitlines()[1:]]
+    errors = [r for r in rows if r["error"]]
+    assert len(rows) == 12 and len(errors) == 4
+    assert all("boom on purpose" in r["error"] for r in errors)
+    assert "(2 failed)" in res["markdown"]
+
+
+@pytest.mark.parametrize("grid, message", [
+    ('[[grid]]\nenv = "SlamGym/Nope-v0"\nagents = ["nn"]\n', "unknown env id 'SlamGym/Nope-v0'; registered"),
+    ('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nope"]\n', "unknown agent 'nope'; known: \\["),
+    ('rank_by = "accuracy"\n[[grid]]\nenv = "SlamGym/MdaCircle-v0"\n', "unknown metric 'accuracy'; valid"),
+    ('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nseed = 3\n', "unknown key"),
+])
+def test_unknown_names_are_clear_errors(tmp_path, grid, message):
+    with pytest.raises(ValueError, match=message):
+        load_grid(config=grid_file(tmp_path, grid))
+
+
+def test_unknown_preset_and_cli_errors(capsys):
+    with pytest.raises(ValueError, match=r"unknown preset 'fast'; known: \['paper', 'quick'\]"):
+        load_grid(preset="fast")
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit, match="unknown metric"):
+        main(["leaderboard", "--rank-by", "speed", "--out", "/nonexistent/never"])
+
+
+def test_evaluate_api_returns_one_row_per_episode():
+    df = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=[3, 4], episode_steps=30)
+    assert list(df["seed"]) == [3, 4]
+    for col in ("agent", "agent_params", "env_id", "env_params", "pos_rmse", "missed_assoc_pct", "ms_per_step",
+                "versions", "steps"):
+        assert col in df.columns
+    assert json.loads(df["env_params"][0]) == {"episode_steps": 30}
+    assert (df["steps"] == 30).all()
+    from leaderboard_agents import AllClutter
+
+    df2 = slam_gym.evaluate(AllClutter(), "SlamGym/MdaCircle-v0", seeds=1, episode_steps=10)
+    assert df2["agent"][0] == "all-clutter" and df2["assoc_tpr"][0] == 0.0
