@@ -201,9 +201,10 @@ class EkfSlamBackend:
         d = np.asarray(decisions, dtype=np.int64)
         if d.shape != (self.n_pending,):
             raise ValueError(f"expected {self.n_pending} decisions, got shape {d.shape}")
-        col_of = {int(j): c for c, j in enumerate(self.lm_ids)}
         assoc = np.flatnonzero(d >= 0)
-        cols = np.array([col_of[int(j)] for j in d[assoc]], dtype=np.int64)
+        cols = np.searchsorted(self.lm_ids, d[assoc])  # ids are kept in increasing order
+        if cols.size and (cols.max() >= self.lm_ids.size or np.any(self.lm_ids[cols] != d[assoc])):
+            raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(self.lm_ids))}")
         defer = d == DEFER
         if np.any(defer & ((self.frame - self.pframe) >= self.max_deferral)):
             raise ValueError("DEFER given for a measurement at the deferral limit")

@@ -241,7 +241,7 @@ class SlamGymEnv(gym.Env):
         self.backend.reset(self.source.initial_pose, frame=frame.index, time=frame.time, z=frame.z)
         self._frame = frame
         self._origin = frame.origin.copy()
-        self._lm_truth: dict[int, int] = {}
+        self._truth_of_id = np.zeros(0, dtype=np.int64)  # truth of each back-end landmark id (its first return)
         self._observed = set(int(t) for t in frame.origin if t >= 0)
         self.metrics = EpisodeMetrics()
         self.counts = dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0, deferred=0)
@@ -265,10 +265,12 @@ class SlamGymEnv(gym.Env):
         self.counts["deferred"] += int(np.sum(decisions == DEFER))
         origin = self._origin
         result = self.backend.apply(decisions)
-        for lid, row in zip(result["created"], result["new_rows"]):
-            self._lm_truth[int(lid)] = int(origin[row])
-        for lid in result["deleted"]:
-            self._lm_truth.pop(int(lid), None)
+        created = result["created"]
+        if created.size:
+            grow = int(created.max()) + 1 - self._truth_of_id.size
+            if grow > 0:
+                self._truth_of_id = np.concatenate([self._truth_of_id, np.full(grow, ORIGIN_CLUTTER, np.int64)])
+            self._truth_of_id[created] = origin[result["new_rows"]]
         self._origin = origin[decisions == DEFER]
         self.metrics.add_pose(self._frame.true_pose, self.backend.pose, self.backend.pose_cov)
         self.est_path.append(self.backend.pose)
@@ -316,7 +318,7 @@ class SlamGymEnv(gym.Env):
         """Truth for the oracle agent and for training labels: origin (n,) of each pending measurement and the truth
         (L,) of each map landmark column. Not agent-visible: only the ``oracle`` agent is handed this."""
         p = self.problem
-        lm_truth = np.array([self._lm_truth.get(int(j), ORIGIN_CLUTTER) for j in p.landmark_ids], dtype=np.int64)
+        lm_truth = self._truth_of_id[p.landmark_ids]
         return self._origin.copy(), lm_truth
 
     def true_pose(self) -> np.ndarray:
@@ -385,7 +387,7 @@ class SlamGymEnv(gym.Env):
             d = problem.validate(action).copy()
             lm = np.flatnonzero(d >= 0)
             if lm.size:
-                cols = np.array([problem.column(j) for j in d[lm]])
+                cols = problem.columns(d[lm])
                 out = ~problem.gated[lm, cols]
                 counts["gated_out"] = int(out.sum())
                 d[lm[out]] = CLUTTER
@@ -414,7 +416,7 @@ class SlamGymEnv(gym.Env):
         # one landmark per frame
         lm = np.flatnonzero(d >= 0)
         if lm.size > 1:
-            cols = np.array([problem.column(j) for j in d[lm]])
+            cols = problem.columns(d[lm])
             key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1 if problem.n_landmarks else 1) + d[lm]
             order = np.lexsort((problem.d2[lm, cols], key))
             dup = np.zeros(lm.size, dtype=bool)
@@ -426,15 +428,16 @@ class SlamGymEnv(gym.Env):
     def _score(self, problem: AssociationProblem, d: np.ndarray):
         """Reward and per-decision correctness against truth; metrics updated for the decided measurements."""
         origin = self._origin
-        mapped_truth = set(self._lm_truth.values())
+        alive = self._truth_of_id[self.backend.lm_ids]
+        mapped_truth = alive[alive >= 0]
         decided = d != DEFER
         t = origin[decided]
         dd = d[decided]
         is_lm = t >= 0
-        mapped = np.array([int(x) in mapped_truth for x in t], dtype=bool) & is_lm
+        mapped = np.isin(t, mapped_truth) & is_lm
         assoc = dd >= 0
-        lm_of = np.array([self._lm_truth.get(int(j), ORIGIN_CLUTTER) if j >= 0 else ORIGIN_CLUTTER for j in dd],
-                         dtype=np.int64)
+        lm_of = np.where(assoc, self._truth_of_id[np.maximum(dd, 0)] if self._truth_of_id.size else ORIGIN_CLUTTER,
+                         ORIGIN_CLUTTER)
         correct = np.where(assoc, is_lm & (lm_of == t),
                            np.where(dd == NEW, is_lm & ~mapped, ~is_lm))
         self.metrics.add_decisions(is_lm, correct, mapped, assoc)

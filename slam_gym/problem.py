@@ -173,6 +173,16 @@ class AssociationProblem:
         except KeyError:
             raise KeyError(f"landmark id {landmark_id} is not in the map (ids: {sorted(self._column)})") from None
 
+    def columns(self, landmark_ids) -> np.ndarray:
+        """Columns of many landmark ids at once (ids are kept in increasing order); KeyError names unknown ids."""
+        ids = np.asarray(landmark_ids, dtype=np.int64)
+        cols = np.searchsorted(self.landmark_ids, ids)
+        ok = (cols < self.n_landmarks) & (self.landmark_ids[np.minimum(cols, max(self.n_landmarks - 1, 0))] == ids
+                                          if self.n_landmarks else np.zeros(ids.shape, bool))
+        if not np.all(ok):
+            raise KeyError(f"landmark ids {ids[~ok].tolist()} are not in the map")
+        return cols
+
     def candidates(self, i: int) -> np.ndarray:
         """Columns of the landmarks gated with measurement i, nearest (smallest d2) first."""
         cols = np.flatnonzero(self.d2[i] <= self.gate)

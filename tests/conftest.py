@@ -30,9 +30,9 @@ def data_dir() -> Path:
     return d
 
 
-@pytest.fixture(autouse=True)
-def _data_env(monkeypatch):
-    """Tests see the shared data directory through SLAM_GYM_DATA unless the caller set one."""
+def pytest_configure(config):
+    """Tests see the shared data directory through SLAM_GYM_DATA unless the caller set one (before any fixture,
+    module-scoped ones included)."""
     d = find_data_dir()
-    if d is not None and "SLAM_GYM_DATA" not in os.environ:
-        monkeypatch.setenv("SLAM_GYM_DATA", str(d))
+    if d is not None:
+        os.environ.setdefault("SLAM_GYM_DATA", str(d))

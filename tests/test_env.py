@@ -227,3 +227,15 @@ def test_render_rgb_array():
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     assert img.std() > 5  # something is drawn
+
+
+def test_vector_env_rollout_with_masks():
+    envs = gym.make_vec("SlamGym/MdaCircle-v0", num_envs=2, vectorization_mode="sync", episode_steps=15)
+    obs, _ = envs.reset(seed=[0, 1])
+    assert obs["meas"].shape == (2, envs.single_observation_space["meas"].shape[0], 3)
+    for _ in range(20):  # runs through the automatic reset at the end of an episode
+        masks = obs["action_mask"].astype(bool)
+        act = np.where(masks[..., -2], masks.shape[-1] - 2, 0)  # CLUTTER everywhere: always allowed
+        obs, rew, term, trunc, info = envs.step(act)
+        assert rew.shape == (2,)
+    envs.close()
