@@ -145,8 +145,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _register_train(sub) -> None:
+    """``slam-gym train ...``: every argument goes to ``baselines.train``, imported only when the command runs
+    (it needs torch, which ``slam_gym`` never imports)."""
+    sp = sub.add_parser("train", help="train a learned policy (needs the 'learn' extra); train --help for more",
+                        add_help=False, prefix_chars="\x00")  # no option of its own: all pass through
+    sp.add_argument("args", nargs=argparse.REMAINDER)
+    sp.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args) -> int:
+    try:
+        from baselines.train import main as train_main
+    except ImportError as exc:
+        raise SystemExit(f"slam-gym train needs the learn extra (pip install 'slam-gym[learn]'): {exc}") from exc
+    return train_main(args.args, prog="slam-gym train")
+
+
 #: callables ``f(subparsers)`` adding more subcommands (leaderboard, train)
-_EXTRA_COMMANDS: list = []
+_EXTRA_COMMANDS: list = [_register_train]
 
 
 def main(argv: list[str] | None = None) -> int:

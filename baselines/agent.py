@@ -1,0 +1,111 @@
+"""Learned association agents: a shipped checkpoint of :class:`baselines.network.AssociationNet`, played on CPU.
+
+They follow the agent protocol (``reset``, ``act(problem)``) and see only the association problem: each call
+builds the observation with :func:`slam_gym.env.encode_observation` (plus the rival feature), takes the best allowed
+option of every pending measurement and maps the codes back to decisions through the candidate columns. Loading
+needs torch only (the checkpoints are plain state dicts; SB3 is not imported).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from slam_gym.env import encode_observation
+from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
+
+from .features import RIVAL_KEY, rival_features
+
+__all__ = ["LearnedAgent", "ImitationAgent", "PPOAgent", "CHECKPOINT_DIR", "checkpoint_path"]
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+
+
+def checkpoint_path(algo: str, checkpoint: str) -> Path:
+    """A shipped checkpoint by scenario name (``"MdaDense"``, ``"MdaDynamic"``) or a file path."""
+    p = Path(checkpoint)
+    if p.suffix == ".pt":
+        if not p.is_file():
+            raise ValueError(f"checkpoint file {p} does not exist")
+        return p
+    p = CHECKPOINT_DIR / f"{algo}_{checkpoint}.pt"
+    if not p.is_file():
+        shipped = sorted(q.stem for q in CHECKPOINT_DIR.glob("*.pt"))
+        raise ValueError(f"no shipped {algo} checkpoint for {checkpoint!r} ({p}); shipped: {shipped}")
+    return p
+
+
+class LearnedAgent:
+    """Plays a checkpoint greedily.
+
+    Parameters
+    ----------
+    checkpoint : a scenario name of a shipped checkpoint ("MdaDense", "MdaDynamic") or a ``.pt`` path
+    threads : torch intra-op threads (set process-wide; 1 keeps a shared machine usable and is the fastest for
+        these small problems)
+    """
+
+    algo = "imitation"
+    name = "learned"
+
+    def __init__(self, checkpoint: str = "MdaDense", threads: int | None = 1):
+        import torch
+
+        from .network import load_checkpoint
+
+        if threads is not None:
+            if not (isinstance(threads, int) and threads >= 1):
+                raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+            torch.set_num_threads(threads)
+        self._torch = torch
+        self.checkpoint = str(checkpoint_path(self.algo, checkpoint))
+        self.net, self.meta = load_checkpoint(self.checkpoint)
+        self.M, self.K = self.net.cfg.max_measurements, self.net.cfg.n_candidates
+
+    def reset(self, seed: int | None = None) -> None:
+        pass  # deterministic and stateless
+
+    def codes(self, problem: AssociationProblem) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) action codes of the pending measurements (within the M slots) and the (M, K) candidate columns."""
+        from .network import obs_to_torch
+
+        obs, cols = encode_observation(problem, self.M, self.K)
+        obs[RIVAL_KEY] = rival_features(obs, cols)
+        n = min(problem.n_measurements, self.M)
+        if n == 0:
+            return np.zeros(0, dtype=np.int64), cols
+        short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
+        with self._torch.no_grad():
+            logits, _ = self.net(obs_to_torch(short))
+        return logits[0].argmax(-1).numpy(), cols
+
+    def act(self, problem: AssociationProblem) -> np.ndarray:
+        codes, cols = self.codes(problem)
+        K = self.K
+        out = np.full(problem.n_measurements, CLUTTER, dtype=np.int64)  # beyond the M slots: CLUTTER
+        n = codes.shape[0]
+        if n == 0:
+            return out
+        rows = np.arange(n)
+        is_cand = codes < K
+        col = cols[rows, np.minimum(codes, K - 1)]
+        ids = problem.landmark_ids[np.maximum(col, 0)] if problem.n_landmarks else np.full(n, CLUTTER)
+        special = np.select([codes == K, codes == K + 2], [NEW, DEFER], CLUTTER)
+        out[:n] = np.where(is_cand & (col >= 0), ids, special)
+        out[:n][(out[:n] == DEFER) & ~problem.can_defer[:n]] = CLUTTER
+        return out
+
+
+class ImitationAgent(LearnedAgent):
+    """The imitation (behaviour cloning + DAgger) policy; see :mod:`baselines.imitation`."""
+
+    algo = "imitation"
+    name = "learned-imitation"
+
+
+class PPOAgent(LearnedAgent):
+    """The MaskablePPO policy (fine-tuned from the imitation policy); see :mod:`baselines.ppo`."""
+
+    algo = "ppo"
+    name = "learned-ppo"

@@ -1,0 +1,104 @@
+"""Shared training plumbing (torch): making the envs, stacking observations, the greedy held-out evaluation,
+the CSV log."""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from .features import RivalFeatureWrapper
+from .network import AssociationNet, obs_to_torch
+
+__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "EVAL_SEED_BASE", "TRAIN_SEED_LIMIT",
+           "TEST_SEEDS"]
+
+#: training episodes use seeds below this
+TRAIN_SEED_LIMIT = 10_000
+#: the held-out test seeds of the reported comparisons (never used in training or for choosing a checkpoint)
+TEST_SEEDS = range(10_000, 10_050)
+#: the evaluations logged during training use seeds from here (validation; no checkpoint is chosen by them)
+EVAL_SEED_BASE = 20_000
+
+
+def make_env(env_id: str, env_kwargs: dict | None = None, expose_truth: bool = False) -> gym.Env:
+    """The env id with the rival feature added (what the networks read)."""
+    import slam_gym  # noqa: F401  (registers the ids)
+
+    return RivalFeatureWrapper(gym.make(env_id, expose_truth=expose_truth, **(env_kwargs or {})))
+
+
+def stack_obs(obs_list: list[dict]) -> dict:
+    """A list of observation dicts as one dict of stacked arrays."""
+    return {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+
+
+def trim(obs: dict, n: int) -> dict:
+    """Keep the first n measurement slots (exact: padded slots never reach the valid ones)."""
+    out = {}
+    for k, v in obs.items():
+        out[k] = v[:, :n] if k not in ("pose_std", "map_size") else v
+    return out
+
+
+def act_batch(net: AssociationNet, obs: dict, deterministic: bool = True, generator=None) -> np.ndarray:
+    """(B, M) action codes for a stacked numpy observation."""
+    M = obs["meas_mask"].shape[1]
+    n = max(1, int(obs["meas_mask"].sum(1).max()))
+    with torch.no_grad():
+        logits, _ = net(obs_to_torch(trim(obs, n)))
+        if deterministic:
+            codes = logits.argmax(-1)
+        else:
+            probs = torch.softmax(logits, -1).reshape(-1, logits.shape[-1])
+            codes = torch.multinomial(probs, 1, generator=generator).reshape(logits.shape[:2])
+    out = np.full((obs["meas"].shape[0], M), net.cfg.n_candidates + 1, dtype=np.int64)  # CLUTTER in empty slots
+    out[:, :n] = codes.numpy()
+    return out
+
+
+def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> dict:
+    """Greedy play on held-out seeds; mean of the episode metrics (missed_assoc_pct, assoc_tpr, ...)."""
+    env = make_env(env_id, env_kwargs, expose_truth=True)
+    rows = []
+    was_training = net.training
+    net.eval()
+    for s in seeds:
+        obs, _ = env.reset(seed=int(s))
+        done = False
+        ret = 0.0
+        while not done:
+            a = act_batch(net, stack_obs([obs]))[0]
+            obs, r, term, trunc, info = env.step(a)
+            ret += r
+            done = term or trunc
+        m = info["episode_metrics"]
+        rows.append({"missed_assoc_pct": m["missed_assoc_pct"], "assoc_tpr": m["assoc_tpr"],
+                     "assoc_tnr": m["assoc_tnr"], "return": ret})
+    env.close()
+    net.train(was_training)
+    return {f"eval_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
+class CsvLog:
+    """Appends rows (dicts) to a CSV file; the header is the first row's keys plus any later new keys' order."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fields: list[str] | None = None
+        self.rows: list[dict] = []
+        self.t0 = time.perf_counter()
+
+    def write(self, row: dict) -> None:
+        row = {"wall_s": round(time.perf_counter() - self.t0, 2), **row}
+        self.rows.append(row)
+        fields = list(dict.fromkeys(k for r in self.rows for k in r))
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(self.rows)

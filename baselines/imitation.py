@@ -1,0 +1,253 @@
+"""Imitation of the truth decisions: behaviour cloning on the env's ``truth_action``, then DAgger.
+
+Each iteration plays ``n_envs`` envs for ``rollout_steps`` steps. In every step of every env, with probability
+``beta`` the *expert* (the oracle's codes, ``info["truth_action"]``) acts, else the *learner* (the network's greedy
+choice); either way the visited observation is stored with the expert's codes as its label. ``beta`` falls
+linearly from ``beta_start`` to ``beta_end`` over the first ``beta_decay_frac`` of training, so later data comes from
+the states the learner itself reaches (its own mistakes: a wrong association shifts the pose, a missed landmark is
+mapped twice) and it learns what the expert does there (Ross, Gordon and Bagnell, "A reduction of imitation learning
+and structured prediction to no-regret online learning", AISTATS 2011). The aggregated data set is a ring buffer;
+after each iteration ``grad_steps`` minibatch steps of masked cross-entropy are taken on it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .common import EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, act_batch, evaluate_net, make_env, stack_obs, trim
+from .network import AssociationNet, NetConfig, load_checkpoint, obs_to_torch, save_checkpoint
+
+__all__ = ["ImitationConfig", "train_imitation", "expert_codes", "BIRTH_RULES"]
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """Hyperparameters of :func:`train_imitation` (the YAML keys of ``baselines/hyperparams/imitation.yml``).
+
+    Attributes
+    ----------
+    total_steps : env steps in all (over all envs)
+    n_envs : envs played in lockstep (one batched forward per step)
+    rollout_steps : steps per env per iteration
+    grad_steps : minibatch updates per iteration
+    batch_size : env steps (observations) per minibatch
+    lr : Adam learning rate
+    buffer_size : observations kept (ring buffer)
+    beta_start, beta_end, beta_decay_frac : expert-action probability schedule (DAgger)
+    assoc_weight : loss weight of the slots whose label is a candidate landmark (the ones missed_assoc_pct counts)
+    birth_rule : "ungated_new" (default): the expert starts a landmark (NEW) from every measurement without a gated
+        candidate, false returns included, as NN and JCBB do; "truth": the oracle's codes unchanged (CLUTTER for
+        such false returns). One frame cannot tell a new landmark's first return from clutter, so a learner of the
+        "truth" labels learns CLUTTER there and never builds a map (seen in a first run: assoc_tpr 0).
+    eval_every : env steps between held-out evaluations (0: only at the end)
+    eval_episodes : held-out episodes per evaluation (seeds from EVAL_SEED_BASE)
+    net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks)
+    env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, ...)
+    """
+
+    total_steps: int = 20000
+    n_envs: int = 4
+    rollout_steps: int = 100
+    grad_steps: int = 50
+    batch_size: int = 32
+    lr: float = 1e-3
+    buffer_size: int = 20000
+    beta_start: float = 1.0
+    beta_end: float = 0.0
+    beta_decay_frac: float = 0.5
+    assoc_weight: float = 2.0
+    birth_rule: str = "ungated_new"
+    eval_every: int = 5000
+    eval_episodes: int = 3
+    net: dict = field(default_factory=dict)
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("total_steps", "n_envs", "rollout_steps", "grad_steps", "batch_size", "buffer_size",
+                     "eval_episodes"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"ImitationConfig.{name}: must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.eval_every, int) and self.eval_every >= 0):
+            raise ValueError(f"ImitationConfig.eval_every: must be an integer >= 0, got {self.eval_every!r}")
+        for name in ("beta_start", "beta_end", "beta_decay_frac"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"ImitationConfig.{name}: must be in [0, 1], got {v!r}")
+        if self.birth_rule not in BIRTH_RULES:
+            raise ValueError(f"ImitationConfig.birth_rule: must be one of {BIRTH_RULES}, got {self.birth_rule!r}")
+        for name in ("lr", "assoc_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"ImitationConfig.{name}: must be a number > 0, got {v!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ImitationConfig":
+        valid = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - valid)
+        if unknown:
+            raise ValueError(f"unknown imitation hyperparameter(s) {unknown}; valid: {sorted(valid)}")
+        return cls(**d)
+
+
+BIRTH_RULES = ("ungated_new", "truth")
+
+
+def expert_codes(obs: dict, truth_action: np.ndarray, birth_rule: str = "ungated_new") -> np.ndarray:
+    """The expert's codes for an observation (batched or not): the oracle's, with the birth rule applied.
+
+    Parameters
+    ----------
+    obs : observation dict with ``cand_mask`` (..., M, K) and ``meas_mask`` (..., M)
+    truth_action : (..., M) the env's ``info["truth_action"]``
+    """
+    codes = np.array(truth_action, dtype=np.int64, copy=True)
+    if birth_rule == "ungated_new":
+        K = obs["cand_mask"].shape[-1]
+        ungated = (obs["cand_mask"].sum(-1) == 0) & (obs["meas_mask"] > 0)
+        codes[ungated & (codes == K + 1)] = K
+    return codes
+
+
+class _Buffer:
+    """Ring buffer of observations (dict of arrays) and their label codes."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.data: dict[str, np.ndarray] | None = None
+        self.n = 0
+        self.pos = 0
+
+    def add(self, obs: dict, labels: np.ndarray) -> None:
+        B = labels.shape[0]
+        if self.data is None:
+            self.data = {k: np.zeros((self.capacity, *v.shape[1:]), v.dtype) for k, v in obs.items()}
+            self.data["label"] = np.zeros((self.capacity, labels.shape[1]), np.int64)
+        idx = (self.pos + np.arange(B)) % self.capacity
+        for k, v in obs.items():
+            self.data[k][idx] = v
+        self.data["label"][idx] = labels
+        self.pos = int((self.pos + B) % self.capacity)
+        self.n = min(self.n + B, self.capacity)
+
+    def sample(self, rng: np.random.Generator, size: int) -> dict:
+        idx = rng.integers(0, self.n, size=size)
+        return {k: v[idx] for k, v in self.data.items()}
+
+
+def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float) -> tuple[torch.Tensor, dict]:
+    """Masked cross-entropy of the labels over the used slots; returns the loss and accuracy statistics."""
+    K = net.cfg.n_candidates
+    n = max(1, int(batch["meas_mask"].sum(1).max()))
+    labels = torch.as_tensor(batch["label"][:, :n])
+    obs = obs_to_torch(trim({k: v for k, v in batch.items() if k != "label"}, n))
+    logits, _ = net(obs)
+    used = obs["meas_mask"] > 0
+    # a label the mask forbids (cannot happen with the oracle's codes; guarded anyway) is not trained on
+    allowed = torch.gather(obs["action_mask"], -1, labels.unsqueeze(-1)).squeeze(-1) > 0
+    used = used & allowed
+    ce = nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1), reduction="none")
+    ce = ce.reshape(labels.shape)
+    w = torch.where(labels < K, assoc_weight, 1.0) * used
+    loss = (ce * w).sum() / w.sum().clamp_min(1.0)
+    with torch.no_grad():
+        pred = logits.argmax(-1)
+        ok = (pred == labels) & used
+        a = (labels < K) & used
+        stats = {"loss": float(loss), "acc": float(ok.sum() / used.sum().clamp_min(1)),
+                 "acc_assoc": float((ok & a).sum() / a.sum().clamp_min(1))}
+    return loss, stats
+
+
+def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0, init: str | None = None,
+                    progress: bool = True, meta: dict | None = None) -> AssociationNet:
+    """Train by behaviour cloning + DAgger; write ``out`` (checkpoint, overwritten as it goes) and ``out``.csv.
+
+    Training episodes use seeds ``(seed * 100003 + k) % TRAIN_SEED_LIMIT`` (k = 0, 1, ...); the logged evaluations
+    use EVAL_SEED_BASE + j (the shipped checkpoints were trained while that base was 10000; it only affects the log).
+    """
+    from tqdm import tqdm
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    log = CsvLog(out.with_suffix(".csv"))
+    envs = [make_env(env_id, cfg.env_kwargs, expose_truth=True) for _ in range(cfg.n_envs)]
+    if init:
+        net, _ = load_checkpoint(init)
+        net.train()
+    else:
+        net = AssociationNet(NetConfig.for_env(envs[0], **cfg.net))
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    buf = _Buffer(cfg.buffer_size)
+    episode = 0
+
+    def next_seed():
+        nonlocal episode
+        s = (seed * 100003 + episode) % TRAIN_SEED_LIMIT
+        episode += 1
+        return s
+
+    obs, labels = [], []
+    for e in envs:
+        o, info = e.reset(seed=next_seed())
+        obs.append(o)
+        labels.append(info["truth_action"])
+    steps = 0
+    next_eval = cfg.eval_every or cfg.total_steps
+    decay = max(1.0, cfg.beta_decay_frac * cfg.total_steps)
+    bar = tqdm(total=cfg.total_steps, desc=f"imitation {env_id}", unit="step", disable=not progress)
+    meta = dict(meta or {})
+    it = 0
+    while steps < cfg.total_steps:
+        beta = cfg.beta_start + (cfg.beta_end - cfg.beta_start) * min(1.0, steps / decay)
+        rew, n_rew = 0.0, 0
+        net.eval()
+        for _ in range(cfg.rollout_steps):
+            o = stack_obs(obs)
+            lab = expert_codes(o, np.stack(labels), cfg.birth_rule)
+            buf.add(o, lab)
+            learner = act_batch(net, o) if beta < 1.0 else lab
+            expert = rng.random(len(envs)) < beta
+            act = np.where(expert[:, None], lab, learner)
+            for j, e in enumerate(envs):
+                o2, r, term, trunc, info = e.step(act[j])
+                rew += r
+                n_rew += 1
+                if term or trunc:
+                    o2, info = e.reset(seed=next_seed())
+                obs[j], labels[j] = o2, info["truth_action"]
+            steps += len(envs)
+            bar.update(len(envs))
+        net.train()
+        stats = []
+        for _ in range(cfg.grad_steps):
+            loss, st = imitation_loss(net, buf.sample(rng, cfg.batch_size), cfg.assoc_weight)
+            opt.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            stats.append(st)
+        it += 1
+        row = {"iteration": it, "env_steps": steps, "episodes": episode, "beta": round(beta, 4),
+               "reward_per_step": rew / max(n_rew, 1), "buffer": buf.n,
+               **{k: float(np.mean([s[k] for s in stats])) for k in stats[0]}}
+        if steps >= next_eval or steps >= cfg.total_steps:
+            row.update(evaluate_net(net, env_id, cfg.env_kwargs, range(EVAL_SEED_BASE, EVAL_SEED_BASE + cfg.eval_episodes)))
+            next_eval += cfg.eval_every or cfg.total_steps
+            save_checkpoint(out, net, algo="imitation", env_id=env_id, env_steps=steps, **meta)
+        log.write(row)
+        bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc_assoc']:.3f}", beta=f"{beta:.2f}")
+    bar.close()
+    for e in envs:
+        e.close()
+    net.eval()
+    save_checkpoint(out, net, algo="imitation", env_id=env_id, env_steps=steps, **meta)
+    return net

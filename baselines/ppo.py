@@ -1,0 +1,250 @@
+"""MaskablePPO (sb3-contrib) with the association network as features extractor and policy head.
+
+:class:`AssociationExtractor` is an SB3 ``BaseFeaturesExtractor`` for the env's Dict observation: its features are
+the network's per-slot option logits, flattened (M (K + 3)), followed by its value estimate. The policy
+(:class:`MaskableAssociationPolicy`) passes the logits straight to the MultiDiscrete masked distribution (the action
+net is the identity, so the scores stay shared over slots and permutation-equivariant) and the value through a
+1 x 1 linear layer. After training, the network is saved as a plain torch checkpoint
+(:func:`baselines.network.save_checkpoint`), which the learned agents load without SB3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from .common import EVAL_SEED_BASE, CsvLog, evaluate_net
+from .features import RivalFeatureWrapper
+from .network import MASKED_LOGIT, AssociationNet, NetConfig, load_checkpoint, save_checkpoint
+
+from sb3_contrib import MaskablePPO  # noqa: E402
+from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
+
+__all__ = ["AssociationExtractor", "MaskableAssociationPolicy", "PPOConfig", "train_ppo", "make_vec_env"]
+
+
+class AssociationExtractor(BaseFeaturesExtractor):
+    """SB3 features extractor: ``[logits (M (K + 3)) | value (1)]`` of an :class:`AssociationNet`.
+
+    Keyword arguments are the :class:`NetConfig` fields other than M and K (read from the observation space), and
+    ``detach_value`` (default True): the critic's gradient trains only the value head.
+    """
+
+    def __init__(self, observation_space: spaces.Dict, detach_value: bool = True, **net_kwargs):
+        M, K = observation_space["cand_mask"].shape
+        super().__init__(observation_space, features_dim=M * (K + 3) + 1)
+        self.net = AssociationNet(NetConfig(max_measurements=M, n_candidates=K, **net_kwargs))
+        self.detach_value = bool(detach_value)
+
+    def forward(self, observations: dict) -> torch.Tensor:
+        K = self.net.cfg.n_candidates
+        B, M = observations["meas_mask"].shape
+        n = max(1, int(observations["meas_mask"].sum(1).max()))
+        short = {k: (v if k in ("pose_std", "map_size") else v[:, :n]) for k, v in observations.items()}
+        logits, value = self.net(short, detach_value=self.detach_value)
+        if n < M:  # empty slots: CLUTTER only
+            pad = torch.full((B, M - n, K + 3), MASKED_LOGIT, dtype=logits.dtype)
+            pad[..., K + 1] = 0.0
+            logits = torch.cat([logits, pad], dim=1)
+        return torch.cat([logits.reshape(B, -1), value.unsqueeze(-1)], dim=1)
+
+
+class _SplitLatent(nn.Module):
+    """The 'mlp extractor': logits to the actor, the value to the critic."""
+
+    def __init__(self, features_dim: int):
+        super().__init__()
+        self.latent_dim_pi = features_dim - 1
+        self.latent_dim_vf = 1
+
+    def forward(self, features):
+        return features[:, :-1], features[:, -1:]
+
+    def forward_actor(self, features):
+        return features[:, :-1]
+
+    def forward_critic(self, features):
+        return features[:, -1:]
+
+
+class MaskableAssociationPolicy(MaskableActorCriticPolicy):
+    """MaskablePPO policy whose logits are the association network's scores (no extra action layer)."""
+
+    def __init__(self, observation_space, action_space, lr_schedule, **kwargs):
+        kwargs.setdefault("features_extractor_class", AssociationExtractor)
+        kwargs["ortho_init"] = False  # keep the network's own (or the imitation) weights
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = _SplitLatent(self.features_dim)
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        self.action_net = nn.Identity()
+        self.value_net = nn.Linear(1, 1)
+        with torch.no_grad():
+            self.value_net.weight.fill_(1.0)
+            self.value_net.bias.zero_()
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    @property
+    def association_net(self) -> AssociationNet:
+        return self.features_extractor.net
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyperparameters of :func:`train_ppo` (the YAML keys of ``baselines/hyperparams/ppo.yml``).
+
+    Attributes
+    ----------
+    total_timesteps : env steps in all
+    n_envs : envs of the DummyVecEnv
+    n_steps, batch_size, n_epochs, learning_rate, gamma, gae_lambda, clip_range, ent_coef, vf_coef,
+    max_grad_norm, target_kl : MaskablePPO's arguments
+    eval_every : env steps between held-out evaluations (0: only at the end)
+    eval_episodes : held-out episodes per evaluation
+    net : NetConfig fields other than those the env fixes (ignored with an initial checkpoint)
+    env_kwargs : scenario parameters of the training envs
+    """
+
+    total_timesteps: int = 10000
+    n_envs: int = 4
+    n_steps: int = 64
+    batch_size: int = 64
+    n_epochs: int = 4
+    learning_rate: float = 1e-4
+    gamma: float = 0.9
+    gae_lambda: float = 0.9
+    clip_range: float = 0.1
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    eval_every: int = 4000
+    eval_episodes: int = 2
+    net: dict = field(default_factory=dict)
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"PPOConfig.{name}: must be an integer >= 1, got {v!r}")
+        for name in ("learning_rate", "clip_range"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"PPOConfig.{name}: must be a number > 0, got {v!r}")
+        for name in ("gamma", "gae_lambda"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 <= v <= 1):
+                raise ValueError(f"PPOConfig.{name}: must be in [0, 1], got {v!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PPOConfig":
+        valid = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - valid)
+        if unknown:
+            raise ValueError(f"unknown ppo hyperparameter(s) {unknown}; valid: {sorted(valid)}")
+        return cls(**d)
+
+
+def make_vec_env(env_id: str, n_envs: int, env_kwargs: dict | None = None, seed: int = 0,
+                 gamma: float = 0.9) -> VecNormalize:
+    """n_envs monitored envs with the rival feature, in one process (the shared machine has two cores), rewards
+    normalised (VecNormalize)."""
+    import slam_gym  # noqa: F401
+
+    def factory():
+        return RivalFeatureWrapper(Monitor(gym.make(env_id, **(env_kwargs or {}))))
+
+    venv = DummyVecEnv([factory] * n_envs)
+    venv.seed(seed)
+    # rewards are sums over a frame's measurements (tens per step): scale them for the critic
+    return VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+
+
+class _Progress(BaseCallback):
+    """tqdm bar, CSV log per rollout, held-out evaluation and checkpoint every ``eval_every`` steps."""
+
+    def __init__(self, env_id, cfg: PPOConfig, out: Path, log: CsvLog, meta: dict, progress: bool):
+        super().__init__()
+        self.env_id, self.cfg, self.out, self.log, self.meta, self.progress = env_id, cfg, out, log, meta, progress
+        self.next_eval = cfg.eval_every or cfg.total_timesteps
+        self.rollouts = 0
+        self._rew: list[float] = []
+
+    def _on_training_start(self):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=self.cfg.total_timesteps, desc=f"ppo {self.env_id}", unit="step",
+                        disable=not self.progress)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        self._rew.append(float(np.mean(self.training_env.get_original_reward())))
+        return True
+
+    def _on_rollout_end(self):
+        self.rollouts += 1
+        row = {"rollout": self.rollouts, "env_steps": self.num_timesteps,
+               "reward_per_step": float(np.mean(self._rew)) if self._rew else float("nan"),
+               **{k.replace("train/", ""): v for k, v in self.logger.name_to_value.items() if k.startswith("train/")}}
+        if self.num_timesteps >= self.next_eval:
+            net = self.model.policy.association_net
+            row.update(evaluate_net(net, self.env_id, self.cfg.env_kwargs,
+                                    range(EVAL_SEED_BASE, EVAL_SEED_BASE + self.cfg.eval_episodes)))
+            save_checkpoint(self.out, net, algo="ppo", env_id=self.env_id, env_steps=self.num_timesteps, **self.meta)
+            self.next_eval += self.cfg.eval_every or self.cfg.total_timesteps
+        self._rew.clear()
+        self.log.write(row)
+        self.bar.set_postfix(r=f"{row['reward_per_step']:.2f}")
+
+    def _on_training_end(self):
+        self.bar.close()
+
+
+def train_ppo(env_id: str, cfg: PPOConfig, out: Path, seed: int = 0, init: str | None = None,
+              progress: bool = True, meta: dict | None = None) -> AssociationNet:
+    """Train MaskablePPO; write ``out`` (plain torch checkpoint of the network) and ``out``.csv (the log)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs, seed, cfg.gamma)
+    net_kwargs = dict(cfg.net)
+    init_net = None
+    if init:
+        init_net, _ = load_checkpoint(init)
+        c = dataclasses.asdict(init_net.cfg)
+        net_kwargs = {k: c[k] for k in ("d_model", "n_heads", "n_blocks", "gate", "range_scale", "max_deferral")}
+    else:
+        base = venv.venv.envs[0].unwrapped
+        sc = base.scenario
+        net_kwargs = {"gate": float(sc.gate), "range_scale": float(sc.max_range), "max_deferral": int(sc.max_deferral),
+                      **net_kwargs}
+    model = MaskablePPO(
+        MaskableAssociationPolicy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
+        learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl,
+        policy_kwargs={"features_extractor_kwargs": net_kwargs}, seed=seed, device="cpu", verbose=0,
+    )
+    if init_net is not None:
+        model.policy.association_net.load_state_dict(init_net.state_dict())
+    log = CsvLog(out.with_suffix(".csv"))
+    meta = dict(meta or {}, init=init)
+    model.learn(cfg.total_timesteps, callback=_Progress(env_id, cfg, out, log, meta, progress))
+    net = model.policy.association_net
+    net.eval()
+    save_checkpoint(out, net, algo="ppo", env_id=env_id, env_steps=int(model.num_timesteps), **meta)
+    venv.close()
+    return net

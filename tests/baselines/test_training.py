@@ -1,0 +1,106 @@
+"""Training: imitation learns (beats the random agent), PPO runs and saves a pure-torch checkpoint, the YAML files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import agents  # noqa: E402
+import slam_gym  # noqa: E402
+from baselines.agent import ImitationAgent  # noqa: E402
+from baselines.imitation import ImitationConfig, expert_codes, train_imitation  # noqa: E402
+from baselines.network import load_checkpoint  # noqa: E402
+from baselines.train import ALGOS, HYPERPARAMS_DIR, load_hyperparams  # noqa: E402
+
+torch.set_num_threads(1)
+EASY = {"episode_steps": 80, "clutter_density": 0.01}
+ENV = "SlamGym/MdaCircle-v0"
+
+
+def test_learning_works_imitation_beats_random(tmp_path):
+    """A few hundred env steps of imitation on an easy scenario already play far better than random."""
+    cfg = ImitationConfig(total_steps=320, n_envs=4, rollout_steps=40, grad_steps=15, batch_size=16, lr=3e-3,
+                          buffer_size=1000, beta_decay_frac=0.5, eval_every=0, eval_episodes=1,
+                          net={"d_model": 16, "n_heads": 2, "n_blocks": 1}, env_kwargs=EASY)
+    ckpt = tmp_path / "imitation_easy.pt"
+    train_imitation(ENV, cfg, ckpt, seed=0, progress=False)
+    assert (tmp_path / "imitation_easy.csv").read_text().count("\n") == 1 + 320 // (4 * 40)
+    seeds = [10000, 10001]
+    learned = slam_gym.evaluate(ImitationAgent(checkpoint=str(ckpt)), ENV, seeds, **EASY)
+    rand = slam_gym.evaluate("random", ENV, seeds, **EASY)
+    assert learned.missed_assoc_pct.mean() < 0.5 * rand.missed_assoc_pct.mean()
+    assert learned.assoc_tpr.mean() > rand.assoc_tpr.mean() + 0.2
+
+
+def test_expert_birth_rule():
+    K = 4
+    obs = {"cand_mask": np.array([[0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 0, 0]]), "meas_mask": np.array([1, 1, 0])}
+    truth = np.array([K + 1, K + 1, K + 1])  # CLUTTER everywhere
+    np.testing.assert_array_equal(expert_codes(obs, truth, "ungated_new"), [K, K + 1, K + 1])
+    np.testing.assert_array_equal(expert_codes(obs, truth, "truth"), truth)
+
+
+def test_ppo_runs_and_saves_a_pure_torch_checkpoint(tmp_path):
+    pytest.importorskip("sb3_contrib")
+    from baselines.ppo import PPOConfig, train_ppo
+
+    cfg = PPOConfig(total_timesteps=64, n_envs=2, n_steps=32, batch_size=32, n_epochs=1, eval_every=0,
+                    eval_episodes=1, net={"d_model": 16, "n_heads": 2, "n_blocks": 1}, env_kwargs={"episode_steps": 20})
+    train_ppo(ENV, cfg, tmp_path / "ppo.pt", seed=0, progress=False)
+    net, meta = load_checkpoint(tmp_path / "ppo.pt")
+    assert meta["algo"] == "ppo" and net.cfg.d_model == 16
+    assert "eval_missed_assoc_pct" in (tmp_path / "ppo.csv").read_text()
+
+
+def test_ppo_extractor_matches_the_network():
+    """The SB3 policy's action logits are the network's scores (padded slots: CLUTTER only)."""
+    pytest.importorskip("sb3_contrib")
+    from baselines.common import make_env, stack_obs
+    from baselines.network import obs_to_torch
+    from baselines.ppo import AssociationExtractor
+
+    env = make_env(ENV, {"episode_steps": 5})
+    obs, _ = env.reset(seed=1)
+    ext = AssociationExtractor(env.observation_space, d_model=16, n_heads=2, n_blocks=1)
+    t = obs_to_torch(stack_obs([obs]))
+    feats = ext(t)
+    M, K = obs["cand_mask"].shape
+    assert feats.shape == (1, M * (K + 3) + 1)
+    logits, value = ext.net(t)
+    np.testing.assert_allclose(feats[0, :-1].detach().reshape(M, K + 3).numpy().argmax(1),
+                               logits[0].detach().numpy().argmax(1))
+    np.testing.assert_allclose(float(feats[0, -1].detach()), float(value[0].detach()), rtol=1e-5)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_yaml_entry_is_a_valid_config(algo):
+    import yaml
+
+    from baselines.imitation import ImitationConfig as IC
+
+    table = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    for env_id in table:
+        assert env_id in slam_gym.env_ids()
+        hp = load_hyperparams(algo, env_id)
+        if algo == "imitation":
+            IC.from_dict(hp)
+        else:
+            pytest.importorskip("sb3_contrib")
+            from baselines.ppo import PPOConfig
+
+            PPOConfig.from_dict(hp)
+
+
+def test_unknown_hyperparameters_and_env_ids_are_refused():
+    with pytest.raises(ValueError, match="unknown imitation hyperparameter"):
+        ImitationConfig.from_dict({"total_step": 3})
+    with pytest.raises(ValueError, match="no imitation hyperparameters"):
+        load_hyperparams("imitation", "SlamGym/Nope-v0")
+    with pytest.raises(ValueError, match="batch_size"):
+        ImitationConfig(batch_size=0)
+
+
+def test_learned_agents_are_registered():
+    assert {"learned-imitation", "learned-ppo"} <= set(agents.names())
