@@ -284,9 +284,12 @@ def _episode_frames(episode_steps) -> int | None:
 
 #: The MRCLAM camera and robots (data set 7; SOURCES.md, and checks against Vicon made for this module):
 #:
-#: - R: range 0.15 m, bearing 0.015 rad, the top of the residual spreads against Vicon (SOURCES.md: 0.05-0.12 m,
-#:   0.004-0.012 rad; robust per-robot spreads measured here 0.07-0.18 m, 0.006-0.018 rad), so that the worst robot is
-#:   covered; the ~3% gross outliers are left to the gate.
+#: - R: bearing 0.015 rad, the top of the bearing residual spreads against Vicon (SOURCES.md: 0.004-0.012 rad; robust
+#:   per-robot spreads measured here 0.006-0.018 rad). Range 0.25 m, above SOURCES.md's overall 0.05-0.12 m: the range
+#:   error is not uniform. Its robust spread grows with range (0.03-0.11 m at 1-2 m, 0.15-0.21 m at 4-6 m, 0.17-0.31 m
+#:   at 6-8 m) and it has a bearing-dependent bias (+0.05..0.14 m at the image centre, -0.1..-0.2 m at the edges);
+#:   with a constant R, 0.25 m weighs the far and edge detections right (the oracle's pose RMSE on robots 2, 4 and 5
+#:   drops from 0.49 / 0.83 / 0.48 m with 0.15 m to 0.15 / 0.59 / 0.29 m). The ~3% gross outliers are left to the gate.
 #: - Q: per command sample (100 Hz, held 10 ms, see :func:`zero_order_hold`), std 0.15 m/s and 0.5 rad/s, i.e.
 #:   0.015 m and 0.05 rad over 1 s, 0.16 rad over 10 s and 0.27 rad over 30 s: the spread of the delayed commands'
 #:   displacement and turn against Vicon (1 s: 0.010-0.013 m and 0.027-0.037 rad; 10 s: 0.11-0.15 rad; 30 s:
@@ -309,7 +312,7 @@ MRCLAM_SCENARIO = Scenario(
     episode_steps=1,  # replaced by the log's length
     motion="velocity",
     control_noise=(0.15, 0.5),
-    range_noise=0.15,
+    range_noise=0.25,
     bearing_noise=0.015,
     max_range=8.6,
     half_fov=0.6,
@@ -356,7 +359,7 @@ class MrclamSource(RecordedSource):
         detectable = [np.flatnonzero(v) for v in vis]
         self.robot, self.dataset = data.robot, data.dataset
         #: false returns in the data itself (other robots, misread barcodes) per frame: a model fact for the filter
-        self.recorded_false_rate = float(np.mean(origins < 0) * origins.size / times.size)
+        self.recorded_false_rate = float(np.count_nonzero(origins < 0) / times.size)
         super().__init__(sc, models.VelocityMotion(), models.RangeBearingSensor(), true_poses[0], times, seg_start,
                          controls, dts, det_start, data.meas[rows], origins, true_poses, data.landmarks, detectable)
 
