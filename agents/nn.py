@@ -9,11 +9,13 @@ Local (greedy) nearest neighbour
 
 Global nearest neighbour (``global_assignment=True``)
     Within each frame, the optimal 2-D assignment of measurements to landmarks (one measurement per landmark)
-    minimising the summed cost, where leaving a measurement unassociated costs ``miss_cost`` (default: the gate, so a
-    gated pair is never worse than a miss on its own), solved with ``scipy.optimize.linear_sum_assignment`` on the
-    n x (L + n) matrix [pair costs | diagonal of miss costs]; ungated pairs are forbidden.
+    minimising the summed cost, where leaving a measurement unassociated costs ``miss_cost`` as CLUTTER (default:
+    the gate, so a gated pair is never worse than a miss on its own) and ``new_cost`` as NEW (default: the same),
+    solved with ``scipy.optimize.linear_sum_assignment`` on the n x (L + n) matrix [pair costs | diagonal of
+    min(miss_cost, new_cost)]; ungated pairs are forbidden. An unassociated measurement takes the cheaper label.
 
-Measurements left without a landmark become NEW or CLUTTER by the rule of :mod:`agents._common`. NN never defers.
+Measurements left without a landmark become NEW or CLUTTER by the rule of :mod:`agents._common` (in the global
+variant: when ``miss_cost`` and ``new_cost`` are equal). NN never defers.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from slam_gym.problem import AssociationProblem
+from slam_gym.problem import CLUTTER, NEW, AssociationProblem
 
 from ._common import UNDECIDED, check_problem, finish_decisions, frame_groups, is_number, make_settings, validate_fields
 
@@ -41,7 +43,8 @@ class NNSettings:
     ----------
     global_assignment : optimal 2-D assignment per frame instead of greedy nearest-first
     metric : "mahalanobis" (d2) or "likelihood" (d2 + ln det S, the normalised distance)
-    miss_cost : cost of leaving a measurement unassociated in the global assignment (None: the gate)
+    miss_cost : cost of leaving a measurement unassociated (CLUTTER) in the global assignment (None: the gate)
+    new_cost : cost of starting a landmark from it (NEW) in the global assignment (None: equal to miss_cost)
     new_landmarks : start a tentative landmark from a measurement outside every gate (see agents._common)
     birth_density : intensity of unmapped landmarks [m^-2]; None: no clutter check on NEW
     """
@@ -49,6 +52,7 @@ class NNSettings:
     global_assignment: bool = False
     metric: str = "mahalanobis"
     miss_cost: float | None = None
+    new_cost: float | None = None
     new_landmarks: bool = True
     birth_density: float | None = None
 
@@ -57,6 +61,7 @@ class NNSettings:
             ("global_assignment", isinstance(self.global_assignment, bool), "must be True or False"),
             ("metric", self.metric in _METRICS, f"must be one of {_METRICS}"),
             ("miss_cost", self.miss_cost is None or is_number(self.miss_cost), "must be None or a finite number"),
+            ("new_cost", self.new_cost is None or is_number(self.new_cost), "must be None or a finite number"),
             ("new_landmarks", isinstance(self.new_landmarks, bool), "must be True or False"),
             ("birth_density", self.birth_density is None or is_number(self.birth_density, 0.0),
              "must be None or a finite number >= 0"),
@@ -84,13 +89,17 @@ def _decide(problem: AssociationProblem, s: NNSettings) -> np.ndarray:
                 continue
             if s.global_assignment:
                 miss = problem.gate if s.miss_cost is None else s.miss_cost
+                new = miss if s.new_cost is None else s.new_cost
                 m = rows.size
                 big = np.full((m, m), _FORBIDDEN)
-                np.fill_diagonal(big, miss)
+                np.fill_diagonal(big, min(miss, new))
                 C = np.concatenate([np.where(np.isfinite(cost), cost, _FORBIDDEN), big], axis=1)
                 r, c = linear_sum_assignment(C)
                 keep = (c < L) & np.isfinite(cost[r, np.minimum(c, L - 1)])
                 out[rows[r[keep]]] = problem.landmark_ids[c[keep]]
+                if new != miss:
+                    left = rows[np.setdiff1d(np.arange(m), r[keep])]
+                    out[left] = NEW if (new < miss and s.new_landmarks) else CLUTTER
             else:
                 ii, cc = np.nonzero(np.isfinite(cost))
                 order = np.lexsort((cc, ii, cost[ii, cc]))  # nearest first; ties by measurement, then landmark

@@ -82,6 +82,14 @@ def test_global_equals_brute_force(miss):
         assert got == pytest.approx(cost, abs=1e-9)
 
 
+def test_global_new_and_miss_costs():
+    p = scene([[10.0, 0.05], [10.0, 0.2], [3.0, 5.0]])  # z1 in landmark 0's gate but 0 goes to z0; z2 outside
+    assert p.gated[1, 0] and not p.gated[1, 1] and not p.gated[2].any()
+    np.testing.assert_array_equal(nn(p, global_assignment=True), [0, CLUTTER, NEW])  # equal costs: the shared rule
+    np.testing.assert_array_equal(nn(p, global_assignment=True, miss_cost=5.0, new_cost=4.0), [0, NEW, NEW])
+    np.testing.assert_array_equal(nn(p, global_assignment=True, miss_cost=4.0, new_cost=5.0), [0, CLUTTER, CLUTTER])
+
+
 def test_agent_and_function_agree_and_settings_validated():
     p = scene([[10.0, 0.05], [10.0, 0.9], [3.0, 5.0]])
     a = agents.make("nn", global_assignment=True)
