@@ -19,6 +19,7 @@ import numpy as np
 
 from agents.phd.gmphd import (
     GaussianMixtureMap,
+    _log0,
     birth_components,
     detection_probability,
     map_estimate,
@@ -31,7 +32,7 @@ from agents.phd.resampling import effective_sample_size, normalize_log_weights, 
 from slam_gym.models import velocity_motion
 from slam_gym.problem import CLUTTER, NEW
 
-__all__ = ["PhdSettings", "PhdSlam", "VARIANTS"]
+__all__ = ["PhdSettings", "PhdSlam", "VARIANTS", "predict_pose"]
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,9 @@ class _Particle:
     cov: np.ndarray  # (3, 3); zero after sampling
     gm: GaussianMixtureMap
     birth_z: np.ndarray  # (b, 2) unused measurements of the previous step
+    birth_from: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))  # (b,) their indices
     association: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    association_means: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))  # (n, 2) prior component means
     n_components: int = 0  # mixture components of the last importance density
 
 
@@ -162,14 +165,19 @@ class PhdSlam:
     Parameters
     ----------
     settings : :class:`PhdSettings`
+    motion : ``predict(pose (3,), control (2,), dt) -> (pose (3,), F_x (3, 3), F_u (3, 2))``, the motion model
+        (default: the velocity model of eq. 49, :func:`slam_gym.models.velocity_motion`)
 
     Use ``reset(start_pose, rng)`` then ``step(controls, dts, z)`` once per measurement frame.
     """
 
-    def __init__(self, settings: PhdSettings | None = None):
+    def __init__(self, settings: PhdSettings | None = None, motion=None):
         self.settings = PhdSettings() if settings is None else settings
         if not isinstance(self.settings, PhdSettings):
             raise ValueError(f"settings must be a PhdSettings, got {type(self.settings).__name__}")
+        if motion is not None and not callable(motion):
+            raise ValueError(f"motion must be callable (pose, control, dt) -> (pose, F_x, F_u), got {motion!r}")
+        self._motion = velocity_motion if motion is None else motion
         s = self.settings
         self._R = s.R
         self._Q_u = s.Q_u
@@ -182,6 +190,7 @@ class PhdSlam:
         self._log_weights = np.empty(0)
         self._rng: np.random.Generator | None = None
         self._next_id = 0
+        self._born: list[tuple[np.ndarray, np.ndarray]] = []  # this step's births: (ids, measurement indices)
 
     # ---------------------------------------------------------------------------------------------------------
     def reset(self, start_pose: np.ndarray, rng: np.random.Generator) -> None:
@@ -237,7 +246,13 @@ class PhdSlam:
             ``CLUTTER`` (-2) when it was gated but left unassigned. Without a hypothesis (PHD-SLAM 1.0, or the
             all-missed component drawn) each measurement takes its most probable origin under the PHD update;
             ``best_particle`` int, ``log_weights`` (N,) normalised before resampling, ``ess`` float,
-            ``resampled`` bool, ``n_components`` int (mixture size of the heaviest particle's proposal).
+            ``resampled`` bool, ``n_components`` int (mixture size of the heaviest particle's proposal);
+            ``association_means`` (n, 2): for each measurement with a component id in ``association``, that
+            component's mean in the heaviest particle's predicted map (before this step's update) [m], NaN otherwise;
+            ``component_ids`` (J,): ids of every component (active or passive) of the heaviest particle after the
+            step; ``born_ids`` (b,), ``born_from`` (b,): the components born in this step in any particle, and the
+            index of the previous step's measurement each was born from (component ids are unique across
+            particles, so they name the same birth in every descendant).
         """
         if self._rng is None:
             raise ValueError("PhdSlam.step called before reset(start_pose, rng)")
@@ -260,11 +275,11 @@ class PhdSlam:
         if np.any(dts < 0):
             raise ValueError("dts must be non-negative")
 
+        self._born = []
         increments = np.array([self._step_particle(p, controls, dts, z) for p in self._particles])
         lw = self._log_weights + increments
         w = normalize_log_weights(lw)
-        with np.errstate(divide="ignore"):
-            lw = np.log(w)
+        lw = _log0(w)
         best = int(np.argmax(lw))
         bp = self._particles[best]
         m, ids = map_estimate(bp.gm, self._log_map)
@@ -273,6 +288,10 @@ class PhdSlam:
             "map": m,
             "map_ids": ids,
             "association": bp.association.copy(),
+            "association_means": bp.association_means.copy(),
+            "component_ids": bp.gm.ids.copy(),
+            "born_ids": np.concatenate([b[0] for b in self._born]) if self._born else np.empty(0, dtype=np.int64),
+            "born_from": np.concatenate([b[1] for b in self._born]) if self._born else np.empty(0, dtype=np.int64),
             "best_particle": best,
             "log_weights": lw.copy(),
             "n_components": bp.n_components,
@@ -299,20 +318,13 @@ class PhdSlam:
         if p.birth_z.shape[0]:
             bm, bP, blw = birth_components(p.pose, p.birth_z, self._R, self._log_birth)
             nb = bm.shape[0]
-            births = GaussianMixtureMap(
-                blw, bm, bP, np.ones(nb, dtype=bool), np.arange(self._next_id, self._next_id + nb, dtype=np.int64)
-            )
+            bids = np.arange(self._next_id, self._next_id + nb, dtype=np.int64)
+            births = GaussianMixtureMap._trusted(blw, bm, bP, np.ones(nb, dtype=bool), bids)
             self._next_id += nb
+            self._born.append((bids, p.birth_from))
             gm = GaussianMixtureMap.concatenate(gm, births)
         # (a) pose prediction: P += Q_n once, then x = f(x, u), P = F_x P F_x^T + F_u Q_u F_u^T per control
-        x, P = p.pose, p.cov
-        if controls.shape[0]:
-            P = P + self._Q_n
-            for u, dt in zip(controls, dts):
-                x, F_x, F_u = velocity_motion(x, u, dt)
-                P = F_x @ P @ F_x.T + F_u @ self._Q_u @ F_u.T
-            P = 0.5 * (P + P.T)
-        x_pred, P_pred = x, P
+        x_pred, P_pred = predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
         prior_ok = controls.shape[0] > 0 and _is_pd(P_pred)
 
         act = np.flatnonzero(gm.active)
@@ -358,15 +370,19 @@ class PhdSlam:
         # association of each measurement, in component ids
         n = z.shape[0]
         assoc = np.where(up.unused, NEW, CLUTTER).astype(np.int64)
+        assoc_means = np.full((n, 2), np.nan)
         a_ids = gm.ids[act]
         if hyp is not None:
             ii = np.flatnonzero(hyp >= 0)
             assoc[hyp[ii]] = a_ids[ii]
+            assoc_means[hyp[ii]] = a_means[ii]
         elif n and act.size:
             k = np.argmax(up.log_assoc, axis=0)
             win = up.log_assoc[k, np.arange(n)] > up.log_clutter
             assoc[win] = a_ids[k[win]]
+            assoc_means[win] = a_means[k[win]]
         p.association = assoc
+        p.association_means = assoc_means
 
         # (g) reduction and activity at the new pose
         gm = prune_and_merge(up.gm, self._log_prune, s.merge_threshold)
@@ -376,7 +392,33 @@ class PhdSlam:
         p.cov = np.zeros((3, 3))  # after sampling the pose covariance is zero
         p.gm = gm
         p.birth_z = z[up.unused]
+        p.birth_from = np.flatnonzero(up.unused)
         return log_corr + up.log_likelihood
+
+
+def predict_pose(
+    pose: np.ndarray,
+    cov: np.ndarray,
+    controls: np.ndarray,
+    dts: np.ndarray,
+    Q_u: np.ndarray,
+    Q_n: np.ndarray,
+    motion=velocity_motion,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pose prediction of spec step a: ``P += Q_n`` once, then per control ``x = f(x, u)``,
+    ``P = F_x P F_x^T + F_u Q_u F_u^T`` (by default the velocity model, eq. 49). No controls: nothing changes.
+
+    pose (3,), cov (3, 3), controls (s, 2), dts (s,), Q_u (2, 2), Q_n (3, 3), ``motion(pose, u, dt) -> (pose, F_x,
+    F_u)``; returns the predicted pose (3,) and covariance (3, 3).
+    """
+    x, P = pose, cov
+    if controls.shape[0]:
+        P = P + Q_n
+        for u, dt in zip(controls, dts):
+            x, F_x, F_u = motion(x, u, dt)
+            P = F_x @ P @ F_x.T + F_u @ Q_u @ F_u.T
+        P = 0.5 * (P + P.T)
+    return x, P
 
 
 def _is_pd(P: np.ndarray) -> bool:

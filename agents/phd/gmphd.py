@@ -84,6 +84,17 @@ class GaussianMixtureMap:
         return int(self.log_weights.shape[0])
 
     @classmethod
+    def _trusted(cls, log_weights, means, covs, active, ids) -> GaussianMixtureMap:
+        """Internal constructor without the shape checks, for arrays consistent by construction (hot paths)."""
+        g = object.__new__(cls)
+        object.__setattr__(g, "log_weights", log_weights)
+        object.__setattr__(g, "means", means)
+        object.__setattr__(g, "covs", covs)
+        object.__setattr__(g, "active", active)
+        object.__setattr__(g, "ids", ids)
+        return g
+
+    @classmethod
     def empty(cls) -> GaussianMixtureMap:
         return cls(
             np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)), np.empty(0, dtype=bool), np.empty(0, dtype=np.int64)
@@ -91,7 +102,7 @@ class GaussianMixtureMap:
 
     def take(self, index) -> GaussianMixtureMap:
         """The components selected by an integer index array or a boolean mask (J,)."""
-        return GaussianMixtureMap(
+        return GaussianMixtureMap._trusted(
             self.log_weights[index], self.means[index], self.covs[index], self.active[index], self.ids[index]
         )
 
@@ -99,7 +110,10 @@ class GaussianMixtureMap:
     def concatenate(*maps: GaussianMixtureMap) -> GaussianMixtureMap:
         if not maps:
             return GaussianMixtureMap.empty()
-        return GaussianMixtureMap(
+        maps = [g for g in maps if len(g)] or maps[:1]
+        if len(maps) == 1:
+            return maps[0]  # arrays are never written in place, so sharing them is safe
+        return GaussianMixtureMap._trusted(
             np.concatenate([g.log_weights for g in maps]),
             np.concatenate([g.means for g in maps]),
             np.concatenate([g.covs for g in maps]),
@@ -129,6 +143,18 @@ def _sym(A: np.ndarray) -> np.ndarray:
     return 0.5 * (A + np.swapaxes(A, -1, -2))
 
 
+def _log0(x: np.ndarray) -> np.ndarray:
+    """log x with log 0 = -inf and no warning (cheaper than an errstate context on these small arrays)."""
+    x = np.asarray(x, dtype=float)
+    return np.log(x, out=np.full(x.shape, -np.inf), where=x > 0.0)
+
+
+def _log1m(p: np.ndarray) -> np.ndarray:
+    """log(1 - p) with log 0 = -inf at p = 1 and no warning."""
+    p = np.asarray(p, dtype=float)
+    return np.log1p(-p, out=np.full(p.shape, -np.inf), where=p < 1.0)
+
+
 def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
     """log sum exp along an axis; -inf where every entry is -inf."""
     a = np.asarray(a, dtype=float)
@@ -136,8 +162,7 @@ def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
         return np.sum(a, axis=axis) - np.inf  # log of an empty sum
     amax = np.max(a, axis=axis, keepdims=True)
     amax = np.where(np.isfinite(amax), amax, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax
+    out = _log0(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax
     return np.squeeze(out, axis=axis) if axis is not None else out.reshape(())
 
 
@@ -257,11 +282,10 @@ def phd_update(
     act = gm.take(a_idx)
     Ja = a_idx.size
     pd = p_d[a_idx]
-    with np.errstate(divide="ignore"):
-        log_pd = np.log(pd)
-        log_miss = np.log1p(-pd)
+    log_pd = _log0(pd)
+    log_miss = _log1m(pd)
 
-    missed = GaussianMixtureMap(act.log_weights + log_miss, act.means, act.covs, act.active, act.ids)
+    missed = GaussianMixtureMap._trusted(act.log_weights + log_miss, act.means, act.covs, act.active, act.ids)
     if Ja == 0 or n == 0:
         log_assoc = np.full((Ja, n), -np.inf)
         return PhdUpdate(
@@ -288,7 +312,7 @@ def phd_update(
     P_upd = _sym(IKH @ act.covs @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2))
 
     ii, jj = np.nonzero(gated)  # component-major, measurements ascending
-    detected = GaussianMixtureMap(
+    detected = GaussianMixtureMap._trusted(
         log_assoc[ii, jj],
         act.means[ii] + np.einsum("kab,kb->ka", K[ii], nu[ii, jj]),
         P_upd[ii],
@@ -354,7 +378,7 @@ def prune_and_merge(
     dm = mean[labels] - act.means
     spread = act.covs + dm[:, :, None] * dm[:, None, :]
     cov = (E @ (w[:, None] * spread.reshape(K, 4))).reshape(C, 2, 2) / W[:, None, None]
-    merged = GaussianMixtureMap(log_W, mean, _sym(cov), np.ones(C, dtype=bool), act.ids[leaders])
+    merged = GaussianMixtureMap._trusted(log_W, mean, _sym(cov), np.ones(C, dtype=bool), act.ids[leaders])
     return GaussianMixtureMap.concatenate(passive, merged)
 
 
@@ -373,7 +397,9 @@ def update_activity(
     """
     inside = in_field_of_view(pose, gm.means, max_range, half_fov)
     keep = inside | (gm.log_weights > delete_log_threshold)
-    return GaussianMixtureMap(gm.log_weights[keep], gm.means[keep], gm.covs[keep], inside[keep], gm.ids[keep])
+    return GaussianMixtureMap._trusted(
+        gm.log_weights[keep], gm.means[keep], gm.covs[keep], inside[keep], gm.ids[keep]
+    )
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _logsumexp
+from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
 
@@ -156,8 +156,7 @@ def association_log_likelihoods(
     if J == 0:
         return L
     p_d = np.asarray(p_d, dtype=float)
-    with np.errstate(divide="ignore"):
-        log_pd, log_miss = np.log(p_d), np.log1p(-p_d)
+    log_pd, log_miss = _log0(p_d), _log1m(p_d)
     L[np.arange(J), n + np.arange(J)] = log_miss + log_weights
     if n == 0:
         return L
@@ -392,8 +391,7 @@ def mixture_log_weights(
     assoc = np.asarray(assoc, dtype=np.int64)
     T, J = assoc.shape
     p_d = np.asarray(p_d, dtype=float)
-    with np.errstate(divide="ignore"):
-        log_pd, log_miss = np.log(p_d), np.log1p(-p_d)
+    log_pd, log_miss = _log0(p_d), _log1m(p_d)
     detected = assoc >= 0
     out = np.where(detected, 0.0, (log_miss + log_weights)[None, :]).sum(axis=1)
     tt, ii = np.nonzero(detected)
@@ -464,8 +462,7 @@ def importance_density(
     mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
     lw = mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
     if append_all_missed or assoc.shape[0] == 0:
-        with np.errstate(divide="ignore"):
-            miss = float(np.sum(np.log1p(-np.asarray(p_d, dtype=float)) + log_weights))
+        miss = float(np.sum(_log1m(p_d) + log_weights))
         mu = np.concatenate([mu, x_pred[None]])
         Sigma = np.concatenate([Sigma, P_pred[None]])
         lw = np.concatenate([lw, [miss]])

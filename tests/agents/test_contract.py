@@ -13,7 +13,7 @@ from scenes import make_problem, single_frame_problem
 from slam_gym.models import CartesianSensor
 from slam_gym.problem import DEFER, Decisions
 
-AGENTS = [a for a in agents.names() if a != "oracle"]
+AGENTS = [a for a in agents.names() if a not in ("oracle", "oracle-rbpf")]  # the oracles need truth
 CLASSICAL = ["nn", "jcbb", "mda", "ip"]
 ENVS = sorted(slam_gym.SIMULATED_ENVS)
 STEPS = 40

@@ -136,3 +136,41 @@ def test_phd1_motion_model_proposal_runs(world, frames):
     pos_err, _, _, outs = run(filt, world, frames[:60], np.random.default_rng(5))
     assert np.all(np.isfinite(pos_err))
     assert all(o["n_components"] == 1 for o in outs)
+
+
+def test_outputs_trace_births_and_assignments(world, frames):
+    """born_ids / born_from name the previous step's unused measurements; association_means are the prior means."""
+    filt = PhdSlam(PhdSettings.variant("phd3"))
+    _, _, _, outs = run(filt, world, frames[:40], np.random.default_rng(7))
+    seen: set[int] = set()
+    for prev, out in zip(outs, outs[1:]):
+        born = out["born_ids"].tolist()
+        assert not seen & set(born) and len(set(born)) == len(born)  # fresh ids
+        seen |= set(born)
+        # N = 1: the births come from the measurements the particle left unused (NEW) in the previous step
+        assert np.all(prev["association"][out["born_from"]] == NEW)
+        assert out["born_from"].size == np.sum(prev["association"] == NEW)
+        a = out["association"]
+        assert np.all(np.isfinite(out["association_means"][a >= 0]))
+        assert np.all(np.isnan(out["association_means"][a < 0]))
+        assert set(out["map_ids"].tolist()) <= set(out["component_ids"].tolist())
+    np.testing.assert_array_equal(outs[-1]["component_ids"], filt.maps[0].ids)
+
+
+def test_custom_motion_model_is_used(world, frames):
+    from slam_gym.models import velocity_motion
+
+    calls = []
+
+    def motion(pose, u, dt):
+        calls.append(dt)
+        return velocity_motion(pose, u, dt)
+
+    a = run(PhdSlam(PhdSettings.variant("phd3", n_particles=2), motion=motion), world, frames[:20],
+            np.random.default_rng(1))[3]
+    b = run(PhdSlam(PhdSettings.variant("phd3", n_particles=2)), world, frames[:20], np.random.default_rng(1))[3]
+    assert len(calls) == 2 * 19  # one control per step after the first, per particle
+    for oa, ob in zip(a, b):
+        np.testing.assert_array_equal(oa["pose"], ob["pose"])
+    with pytest.raises(ValueError, match="motion"):
+        PhdSlam(motion="velocity")
