@@ -173,33 +173,25 @@ class Scenario:
 
 _MDA_WAYPOINTS = ((15.0, 15.0), (85.0, 15.0), (85.0, 50.0), (15.0, 50.0), (15.0, 85.0), (85.0, 85.0))
 
+# MDA paper scenario II: 100 x 100 m, 100 random landmarks, the noise of scenario I; a fixed waypoint path.
+_MDA_DENSE = Scenario(
+    name="MdaDense",
+    n_landmarks=100,
+    world_box=(0.0, 100.0, 0.0, 100.0),
+    path="waypoints",
+    waypoints=_MDA_WAYPOINTS,
+    speed=3.0,
+    initial_pose=(15.0, 15.0, 0.0),
+    episode_steps=900,
+)
+
 PRESETS: dict[str, Scenario] = {
     # MDA paper scenario I: 20 m circle, ten random landmarks, clutter 0.02 m^-2.
     "MdaCircle": Scenario(name="MdaCircle"),
-    # MDA paper scenario II: 100 x 100 m, 100 random landmarks, the same noise; a fixed waypoint path.
-    "MdaDense": Scenario(
-        name="MdaDense",
-        n_landmarks=100,
-        world_box=(0.0, 100.0, 0.0, 100.0),
-        path="waypoints",
-        waypoints=_MDA_WAYPOINTS,
-        speed=3.0,
-        initial_pose=(15.0, 15.0, 0.0),
-        episode_steps=900,
-    ),
+    "MdaDense": _MDA_DENSE,
     # MDA paper scenario III: the scenario II world with moving objects (Brownian velocity) that occlude and return.
-    "MdaDynamic": Scenario(
-        name="MdaDynamic",
-        n_landmarks=100,
-        world_box=(0.0, 100.0, 0.0, 100.0),
-        path="waypoints",
-        waypoints=_MDA_WAYPOINTS,
-        speed=3.0,
-        initial_pose=(15.0, 15.0, 0.0),
-        episode_steps=900,
-        clutter_density=0.005,
-        moving_object_density=0.005,
-    ),
+    "MdaDynamic": dataclasses.replace(_MDA_DENSE, name="MdaDynamic", clutter_density=0.005,
+                                      moving_object_density=0.005),
     # PHD-SLAM 3.0 synthetic world (specs/phd-slam-3.md): the world file's 160 landmarks and 4000 controls.
     "PhdSynthetic": Scenario(
         name="PhdSynthetic",
