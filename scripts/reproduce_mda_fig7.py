@@ -1,0 +1,115 @@
+"""Reproduce Fig. 7 of Wijesoma et al. 2006: percentage of missed associations against clutter density, NN / JCBB /
+MDA, on SlamGym/MdaDense-v0 (scenario II: 100 landmarks in 100 x 100 m, the paper's noise).
+
+    python scripts/reproduce_mda_fig7.py --out results/fig7 [--runs 10] [--steps 900] [--densities 0.0025,...]
+        [--extended] [--jobs 1]
+
+Each (agent, density) is run on the same ``--runs`` seeds (0 .. runs-1: the same worlds and noise for every agent).
+Writes ``fig7_runs.csv`` (one row per episode), ``fig7.csv`` (per agent and density: mean, standard deviation and
+standard error of missed_assoc_pct over the runs, and the mean paired difference to MDA with its standard error) and
+``fig7.png`` (mean with +-1 standard deviation bars). ``--extended`` adds densities 0.05 and 0.1 [m^-2] beyond the
+paper's range. The metric is ``missed_assoc_pct``: of the returns of landmarks already in the map, the percentage not
+associated with their landmark (slam_gym.metrics).
+"""
+
+from __future__ import annotations
+
+import _assoc_runs  # noqa: F401  (sets one BLAS thread before numpy loads)
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from _assoc_runs import run_grid
+
+AGENTS = ("nn", "jcbb", "mda")
+EXTENDED = (0.05, 0.1)
+
+
+def main(argv=None) -> int:
+    from slam_gym.scenarios import MDA_FIG7_DENSITIES
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--runs", type=int, default=10, help="Monte Carlo runs (seeds) per agent and density")
+    ap.add_argument("--steps", type=int, default=900, help="episode_steps (the preset's 900: the whole path)")
+    ap.add_argument("--densities", default=",".join(str(d) for d in MDA_FIG7_DENSITIES))
+    ap.add_argument("--extended", action="store_true", help=f"also densities {EXTENDED}")
+    ap.add_argument("--agents", default=",".join(AGENTS))
+    ap.add_argument("--jcbb-max-nodes", type=int, default=200_000, help="JCBB node budget per step (stats count hits)")
+    ap.add_argument("--jobs", type=int, default=1)
+    a = ap.parse_args(argv)
+    dens = [float(x) for x in a.densities.split(",")] + (list(EXTENDED) if a.extended else [])
+    names = a.agents.split(",")
+    tasks = []
+    for d in dens:
+        for name in names:
+            kw = {"max_nodes": a.jcbb_max_nodes} if name == "jcbb" else {}
+            for seed in range(a.runs):
+                tasks.append(dict(env_id="SlamGym/MdaDense-v0", agent=name, agent_kwargs=kw, label=name,
+                                  env_kwargs=dict(clutter_density=d, episode_steps=a.steps), seed=seed,
+                                  param=d, param_name="clutter_density"))
+    a.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = run_grid(tasks, jobs=a.jobs)
+    runs = pd.DataFrame(rows)
+    runs.to_csv(a.out / "fig7_runs.csv", index=False)
+    summary = summarise(runs, names)
+    summary.to_csv(a.out / "fig7.csv", index=False)
+    plot(summary, names, a.out / "fig7.png", a.runs, a.steps)
+    print(summary.to_string(index=False))
+    print(f"{len(tasks)} episodes ({a.runs} runs x {len(dens)} densities x {len(names)} agents, {a.steps} steps) "
+          f"in {time.perf_counter() - t0:.0f} s; wrote {a.out}/fig7.csv, fig7_runs.csv, fig7.png")
+    return 0
+
+
+def summarise(runs: pd.DataFrame, names) -> pd.DataFrame:
+    out = []
+    for (d, name), g in runs.groupby(["param", "label"]):
+        g = g.sort_values("seed")
+        m = g["missed_assoc_pct"].to_numpy()
+        row = dict(clutter_density=d, agent=name, runs=m.size, missed_mean=m.mean(), missed_std=m.std(ddof=1)
+                   if m.size > 1 else np.nan, missed_se=m.std(ddof=1) / np.sqrt(m.size) if m.size > 1 else np.nan,
+                   pos_rmse_mean=g["pos_rmse"].mean(), assoc_tpr_mean=g["assoc_tpr"].mean(),
+                   assoc_tnr_mean=g["assoc_tnr"].mean(), ms_per_step_mean=g["ms_per_step"].mean())
+        ref = runs[(runs.param == d) & (runs.label == "mda")].sort_values("seed")
+        if name != "mda" and len(ref) == len(g):
+            diff = m - ref["missed_assoc_pct"].to_numpy()
+            row["minus_mda_mean"] = diff.mean()
+            row["minus_mda_se"] = diff.std(ddof=1) / np.sqrt(diff.size) if diff.size > 1 else np.nan
+        if name == "jcbb" and "agent_truncated_steps" in g:
+            row["jcbb_truncated_steps"] = g["agent_truncated_steps"].sum()
+        out.append(row)
+    s = pd.DataFrame(out)
+    order = {n: i for i, n in enumerate(names)}
+    return s.sort_values(["clutter_density", "agent"], key=lambda c: c.map(order) if c.name == "agent" else c)
+
+
+def plot(summary: pd.DataFrame, names, path: Path, runs: int, steps: int):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    styles = {"nn": ("o-", "NN"), "jcbb": ("s--", "JCBB"), "mda": ("^-", "MDA (N=2)")}
+    for name in names:
+        g = summary[summary.agent == name]
+        st, lab = styles.get(name, (".-", name))
+        ax.errorbar(g.clutter_density, g.missed_mean, yerr=g.missed_std, fmt=st, capsize=3, label=lab)
+    ax.set_xlabel("density of spurious measurements [m$^{-2}$]")
+    ax.set_ylabel("missed associations [%]")
+    ax.set_title(f"MdaDense-v0: {runs} runs x {steps} steps (mean, +-1 sd)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
