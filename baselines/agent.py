@@ -43,17 +43,26 @@ class LearnedAgent:
     ----------
     checkpoint : a scenario name of a shipped checkpoint ("MdaDense", "MdaDynamic") or a ``.pt`` path
     threads : torch intra-op threads (set process-wide; 1 keeps a shared machine usable and is the fastest for
-        these small problems)
+        these small problems); used by ``backend="torch"`` only
+    assoc_bias : added to the logits of the candidate landmarks before the argmax (a cost-sensitive decision:
+        > 0 prefers associating a gated landmark to calling the return clutter); None: the value stored in the
+        checkpoint's metadata (chosen on validation seeds, see baselines/checkpoints/README.md), else 0
+    backend : "numpy" (default: :class:`baselines.fast.NumpyPolicy`, the same forward without torch's per-call
+        overhead, several times faster on one observation) or "torch"
     """
 
     algo = "imitation"
     name = "learned"
 
-    def __init__(self, checkpoint: str = "MdaDense", threads: int | None = 1):
+    def __init__(self, checkpoint: str = "MdaDense", threads: int | None = 1, backend: str = "numpy",
+                 assoc_bias: float | None = None):
         import torch
 
+        from .fast import NumpyPolicy
         from .network import load_checkpoint
 
+        if backend not in ("numpy", "torch"):
+            raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
         if threads is not None:
             if not (isinstance(threads, int) and threads >= 1):
                 raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
@@ -62,6 +71,15 @@ class LearnedAgent:
         self.checkpoint = str(checkpoint_path(self.algo, checkpoint))
         self.net, self.meta = load_checkpoint(self.checkpoint)
         self.M, self.K = self.net.cfg.max_measurements, self.net.cfg.n_candidates
+        self.backend = backend
+        if assoc_bias is None:
+            assoc_bias = float(self.meta.get("assoc_bias", 0.0))
+        if not (isinstance(assoc_bias, (int, float)) and np.isfinite(assoc_bias)):
+            raise ValueError(f"assoc_bias must be a finite number, got {assoc_bias!r}")
+        self.assoc_bias = float(assoc_bias)
+        self._bias = np.zeros(self.K + 3, dtype=np.float32)
+        self._bias[: self.K] = self.assoc_bias
+        self._numpy = NumpyPolicy(self.net.cfg, self.net.state_dict()) if backend == "numpy" else None
 
     def reset(self, seed: int | None = None) -> None:
         pass  # deterministic and stateless
@@ -76,9 +94,12 @@ class LearnedAgent:
         if n == 0:
             return np.zeros(0, dtype=np.int64), cols
         short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
-        with self._torch.no_grad():
-            logits, _ = self.net(obs_to_torch(short))
-        return logits[0].argmax(-1).numpy(), cols
+        if self._numpy is not None:
+            logits = self._numpy.logits(short)
+        else:
+            with self._torch.inference_mode():
+                logits = self.net(obs_to_torch(short))[0][0].numpy()
+        return (logits + self._bias).argmax(-1), cols  # masked options stay at -1e9: never chosen
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
         codes, cols = self.codes(problem)

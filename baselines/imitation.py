@@ -170,7 +170,7 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
     """Train by behaviour cloning + DAgger; write ``out`` (checkpoint, overwritten as it goes) and ``out``.csv.
 
     Training episodes use seeds ``(seed * 100003 + k) % TRAIN_SEED_LIMIT`` (k = 0, 1, ...); the logged evaluations
-    use EVAL_SEED_BASE + j (the shipped checkpoints were trained while that base was 10000; it only affects the log).
+    use EVAL_SEED_BASE + j (validation seeds, logged only: the checkpoint written is the last one).
     """
     from tqdm import tqdm
 

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the leaderboard's workers: one BLAS thread per agent
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -29,6 +32,8 @@ def main(argv=None) -> int:
     p.add_argument("--agents", nargs="+", required=True)
     p.add_argument("--seeds", default="10000:10050", help="A:B or a,b,c (held-out: training uses seeds < 10000)")
     p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--agent-kwarg", action="append", default=[], metavar="AGENT.KEY=VALUE",
+                   help="setting of one agent, e.g. learned-ppo.checkpoint=MdaDynamic")
     p.add_argument("--out", required=True, help="CSV of the per-episode rows; a .summary.csv is written beside it")
     args = p.parse_args(argv)
 
@@ -41,24 +46,40 @@ def main(argv=None) -> int:
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    import agents
+    from tqdm import tqdm
+
+    # episodes interleaved (seed by seed, every agent in turn) so that the agents' ms_per_step see the same load
+    settings: dict[str, dict] = {name: {} for name in args.agents}
+    for item in args.agent_kwarg:
+        name, dot, rest = item.partition(".")
+        if not dot or name not in settings:
+            raise SystemExit(f"--agent-kwarg must look like AGENT.KEY=VALUE with AGENT in --agents, got {item!r}")
+        settings[name].update(parse_kv([rest], "--agent-kwarg"))
+    built = {name: agents.make(name, **settings[name]) for name in args.agents}
     frames = []
+    for seed in tqdm(seeds, desc="seeds", file=sys.stderr):
+        for name, agent in built.items():
+            df = slam_gym.evaluate(agent, args.env, [seed], **env_kwargs)
+            df["agent"] = name
+            frames.append(df)
+    rows = pd.concat(frames, ignore_index=True)
     for name in args.agents:
-        df = slam_gym.evaluate(name, args.env, seeds, **env_kwargs)
-        frames.append(df)
+        df = rows[rows.agent == name]
         print(f"{name}: missed_assoc_pct {df.missed_assoc_pct.mean():.3f}  ms_per_step {df.ms_per_step.mean():.3f}",
               file=sys.stderr, flush=True)
-    rows = pd.concat(frames, ignore_index=True)
     if out.exists():  # append other agents' rows of the same comparison
         old = pd.read_csv(out)
         old = old[~old.agent.isin(args.agents)]
         rows = pd.concat([old, rows], ignore_index=True)
     rows.to_csv(out, index=False)
     cols = ["missed_assoc_pct", "assoc_tpr", "assoc_tnr", "pos_rmse", "ms_per_step"]
-    summary = rows.groupby("agent")[cols].agg(["mean", "sem"])
+    summary = rows.groupby("agent")[cols].agg(["mean", "sem", "median"])
     summary.columns = [f"{a}_{b}" for a, b in summary.columns]
     summary["episodes"] = rows.groupby("agent").size()
     summary.to_csv(out.with_suffix(".summary.csv"))
-    print(json.dumps({"env": args.env, "env_kwargs": env_kwargs, "seeds": args.seeds}), file=sys.stderr)
+    print(json.dumps({"env": args.env, "env_kwargs": env_kwargs, "seeds": args.seeds, "agent_kwargs": settings}),
+          file=sys.stderr)
     print(summary.to_string())
     return 0
 

@@ -1,7 +1,7 @@
 # MaskablePPO hyperparameters, keyed by env id (the rl-baselines3-zoo layout). Keys: the fields of
 # baselines.ppo.PPOConfig. The shipped PPO checkpoints are fine-tuned from the imitation checkpoints (--init).
 SlamGym/MdaDense-v0:
-  total_timesteps: 10240
+  total_timesteps: 15360
   n_envs: 4
   n_steps: 64
   batch_size: 64

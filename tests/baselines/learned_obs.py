@@ -1,0 +1,45 @@
+"""Random observations shaped like the env's, for the network tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from baselines.features import RIVAL_KEY, rival_features
+
+M, K = 8, 4
+
+
+def random_problem(rng: np.random.Generator):
+    """A random observation (as the env builds it) and its candidate columns; some slots empty, some candidates
+    missing, shared landmarks between measurements of the same frame."""
+    n = int(rng.integers(1, M + 1))
+    L = int(rng.integers(0, 7))
+    obs = {
+        "meas": np.zeros((M, 3), np.float32), "meas_mask": np.zeros(M, np.int8),
+        "cand_innov": np.zeros((M, K, 2), np.float32), "cand_S": np.zeros((M, K, 3), np.float32),
+        "cand_d2": np.zeros((M, K), np.float32), "cand_confirmed": np.zeros((M, K), np.int8),
+        "cand_mask": np.zeros((M, K), np.int8), "action_mask": np.zeros((M, K + 3), np.int8),
+        "pose_std": rng.uniform(0.01, 1.0, 3).astype(np.float32),
+        "map_size": rng.integers(0, 50, 2).astype(np.float32),
+    }
+    cols = np.full((M, K), -1, np.int64)
+    obs["action_mask"][:, K + 1] = 1
+    obs["meas"][:n] = np.c_[rng.uniform(0, 20, n), rng.uniform(-1.5, 1.5, n), rng.integers(0, 3, n)]
+    obs["meas_mask"][:n] = 1
+    obs["action_mask"][:n, K] = 1
+    obs["action_mask"][:n, K + 2] = rng.integers(0, 2, n)
+    for i in range(n):
+        k = int(rng.integers(0, min(K, L) + 1))
+        if k == 0:
+            continue
+        cols[i, :k] = rng.choice(L, k, replace=False)
+        a, b = rng.uniform(0.01, 0.5, 2)
+        c = rng.uniform(-0.9, 0.9) * np.sqrt(a * b)
+        obs["cand_S"][i, :k] = np.array([a, c, b], np.float32)
+        obs["cand_innov"][i, :k] = rng.normal(0, 0.3, (k, 2))
+        obs["cand_d2"][i, :k] = rng.uniform(0, 9, k)
+        obs["cand_confirmed"][i, :k] = rng.integers(0, 2, k)
+        obs["cand_mask"][i, :k] = 1
+        obs["action_mask"][i, :k] = 1
+    obs[RIVAL_KEY] = rival_features(obs, cols)
+    return obs, cols
