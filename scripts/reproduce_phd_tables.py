@@ -23,11 +23,17 @@ Figures, per configuration (filter, N, resampling) over its runs, as in ``../sha
   own estimate (heading error wrapped to (-pi, pi]); ``*_std``: standard deviation over runs of the per-run RMSE;
 - ``gospa`` [m]: final-map GOSPA (all 160 landmarks, c = 20 m, p = 2, alpha = 2), mean and std over runs;
 - ``tpr``, ``tnr``: the data association of the hypothesis each step's heaviest particle used (``association`` of
-  :meth:`agents.phd.filter.PhdSlam.step`), pooled over steps and runs. A landmark measurement is a true positive
-  when it is assigned to a component born from a measurement of the same landmark (component ids are traced to the
-  origin of the measurement that started them, from the env's truth), or left unassigned when the particle holds
-  no component of that landmark yet (its first sighting: it starts one). A clutter measurement is a true negative
-  when it is assigned to no component. Not for the oracle (its associations are the truth);
+  :meth:`agents.phd.filter.PhdSlam.step`), pooled over steps and runs, read literally from the paper ("assigning
+  measurements to correct landmarks", "assigning measurements to clutter"): ``tpr`` = landmark measurements
+  assigned to a component of their own landmark / all landmark measurements; ``tnr`` = clutter measurements
+  assigned to no component / all clutter measurements. A component belongs to the landmark whose measurement
+  started it (component ids are traced through ``born_ids`` / ``born_from`` to the origin of that measurement, from
+  the env's truth; merged components keep the leader's id). Two other readings, in ``runs.csv`` and the CSV
+  tables: ``tpr_env`` also counts as correct a landmark measurement left unassigned while the particle holds no
+  component of that landmark (its first sighting, which starts one; the ``assoc_tpr`` rule of
+  :mod:`slam_gym.metrics`), and ``tnr_lm`` counts a clutter measurement as correct unless it is assigned to a
+  component of a true landmark (assignments to components born from clutter are not errors). Not for the oracle
+  (its associations are the truth);
 - ``ess_pct``: mean over steps of ESS / N [%]; ``resampled_pct``: steps that resampled [%];
 - ``ms_per_step``: the agent's whole step (filter, estimate, resampling, the mapping to env decisions), mean over
   runs (single-threaded BLAS, on whatever else the machine is running; CPU ms in ``cpu_ms_per_step``);
@@ -35,8 +41,9 @@ Figures, per configuration (filter, N, resampling) over its runs, as in ``../sha
 
 Output in ``--out``: ``runs.csv`` (one row per run; the script resumes from it, skipping runs already there),
 ``table_I.csv``, ``table_II.csv`` and ``tables.md`` (with the paper's figures beside ours), ``fig2.png`` and
-``fig2_trace.csv`` (position and heading error, GOSPA against the landmarks seen so far, and mixture components, per
-step of run ``--plot-seed`` with N = 1).
+``fig2_trace_<filter>.csv`` (position and heading error, GOSPA against the landmarks seen so far, and mixture
+components, per step of run ``--plot-seed`` with N = 1; each written as soon as its run ends; ``--fig2-only`` runs
+just those runs, for the filters of the plan, without adding them to ``runs.csv``).
 """
 
 from __future__ import annotations
@@ -85,7 +92,8 @@ PAPER_DA = {"phd2b": (0.9223, 0.9980), "phd3": (0.9829, 0.9984)}
 ENV_ID = "SlamGym/PhdSynthetic-v0"
 RUN_FIELDS = [
     "filter", "particles", "resample", "seed", "steps", "pos_ms", "heading_ms", "pos_rmse", "heading_rmse_deg",
-    "gospa", "map_size", "tp", "tp_total", "tn", "tn_total", "ess_pct", "resampled_pct", "n_components",
+    "gospa", "map_size", "tp", "tp_first", "tp_total", "tn", "tn_lm", "tn_total", "ess_pct", "resampled_pct",
+    "n_components",
     "ms_per_step", "cpu_ms_per_step", "wall_s", "cpu_s", "backend_decisions", "backend_pos_rmse", "env_assoc_tpr",
     "env_assoc_tnr",
 ]
@@ -125,7 +133,7 @@ def run_one(job: dict) -> tuple[dict, list | None]:
     comp_truth: dict[int, int] = {}  # component id -> origin of the measurement it was born from
     prev_origin = np.empty(0, dtype=np.int64)
     pos_sq, head_sq = [], []
-    tp = tp_total = tn = tn_total = 0
+    tp = tp_first = tp_total = tn = tn_lm = tn_total = 0
     t_agent = c_agent = 0.0
     trace = [] if job.get("trace") else None
     agent_decides = job.get("backend", "agent") == "agent"
@@ -161,9 +169,11 @@ def run_one(job: dict) -> tuple[dict, list | None]:
             held = {comp_truth.get(int(c), -99) for c in out["component_ids"].tolist()}
             lm = o >= 0
             first = np.array([int(t) not in held for t in o], dtype=bool)
-            tp += int(np.sum(lm & ((a >= 0) & (a_truth == o) | (a < 0) & first)))
+            tp += int(np.sum(lm & (a >= 0) & (a_truth == o)))
+            tp_first += int(np.sum(lm & (a < 0) & first))
             tp_total += int(lm.sum())
             tn += int(np.sum(~lm & (a < 0)))
+            tn_lm += int(np.sum(~lm & ((a < 0) | (a_truth < 0))))  # -99 (unknown) counts as not a landmark
             tn_total += int((~lm).sum())
             prev_origin = o
         if trace is not None:
@@ -191,7 +201,7 @@ def run_one(job: dict) -> tuple[dict, list | None]:
         "pos_ms": float(np.mean(pos_sq)), "heading_ms": float(np.mean(head_sq)),
         "pos_rmse": math.sqrt(np.mean(pos_sq)), "heading_rmse_deg": math.degrees(math.sqrt(np.mean(head_sq))),
         "gospa": gospa(base.map_truth(), final_map, c=20.0)["gospa"], "map_size": final_map.shape[0],
-        "tp": tp, "tp_total": tp_total, "tn": tn, "tn_total": tn_total,
+        "tp": tp, "tp_first": tp_first, "tp_total": tp_total, "tn": tn, "tn_lm": tn_lm, "tn_total": tn_total,
         "ess_pct": st["ess_pct"], "resampled_pct": st["resampled_pct"], "n_components": st["n_components"],
         "ms_per_step": 1e3 * t_agent / k, "cpu_ms_per_step": 1e3 * c_agent / k, "wall_s": wall, "cpu_s": cpu,
         "backend_decisions": job.get("backend", "agent"),
@@ -258,6 +268,8 @@ def summarise(rows: list[dict], name: str, N: int, resample: str) -> dict | None
         "heading_std_deg": float(a("heading_rmse_deg").std()),
         "gospa": float(a("gospa").mean()), "gospa_std": float(a("gospa").std()),
         "tpr": a("tp").sum() / tpt if tpt else float("nan"), "tnr": a("tn").sum() / tnt if tnt else float("nan"),
+        "tpr_env": (a("tp").sum() + a("tp_first").sum()) / tpt if tpt else float("nan"),
+        "tnr_lm": a("tn_lm").sum() / tnt if tnt else float("nan"),
         "ess_pct": float(a("ess_pct").mean()), "resampled_pct": float(a("resampled_pct").mean()),
         "ms_per_step": float(a("ms_per_step").mean()), "ms_std": float(a("ms_per_step").std()),
         "cpu_ms_per_step": float(a("cpu_ms_per_step").mean()),
@@ -319,16 +331,29 @@ def write_tables(rows: list[dict], out: Path, filters, particles) -> str:
     return text
 
 
-def plot_fig2(trace: list[dict], out: Path) -> None:
+def write_trace(trace: list[dict], out: Path) -> None:
+    with (out / f"fig2_trace_{trace[0]['filter']}.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(trace[0].keys()))
+        w.writeheader()
+        w.writerows(trace)
+
+
+def plot_fig2(out: Path) -> None:
+    """fig2.png from the ``fig2_trace_<filter>.csv`` files in ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with (out / "fig2_trace.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(trace[0].keys()))
-        w.writeheader()
-        w.writerows(trace)
+    trace = []
+    for name in ("phd1", "phd2b", "phd3", "oracle-rbpf"):
+        path = out / f"fig2_trace_{name}.csv"
+        if path.is_file():
+            with path.open() as fh:
+                for r in csv.DictReader(fh):
+                    trace.append({k: (v if k == "filter" else float(v)) for k, v in r.items()})
+    if not trace:
+        return
     names = list(dict.fromkeys(t["filter"] for t in trace))
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     for name in names:
@@ -375,6 +400,7 @@ def main(argv=None) -> None:
     ap.add_argument("--backend-decisions", choices=("agent", "clutter"), default="agent",
                     help="what the env's back-end is handed (module docstring); the tables do not change")
     ap.add_argument("--summarise-only", action="store_true", help="only rewrite the tables from runs.csv")
+    ap.add_argument("--fig2-only", action="store_true", help="only the Fig. 2 runs (seed --plot-seed, N = 1)")
     args = ap.parse_args(argv)
     if os.environ.get("SLAM_GYM_DATA") is None:
         raise SystemExit("set SLAM_GYM_DATA to the data directory (e.g. ../shared/data)")
@@ -392,18 +418,19 @@ def main(argv=None) -> None:
     done = {_key(r["filter"], r["particles"], r["resample"], r["seed"], r["steps"]) for r in rows}
 
     jobs = []
-    trace_needed = not (args.out / "fig2_trace.csv").is_file()
     for name, N, resample, runs in plan:
+        trace_needed = N == 1 and not (args.out / f"fig2_trace_{name}.csv").is_file()
         for seed in range(1, runs + 1):
-            if _key(name, N, resample, seed, args.steps) in done:
+            trace = trace_needed and seed == args.plot_seed
+            if args.fig2_only and not trace:
                 continue
-            trace = trace_needed and N == 1 and seed == args.plot_seed
+            if _key(name, N, resample, seed, args.steps) in done and not args.fig2_only:
+                continue
             jobs.append({"filter": name, "particles": N, "resample": resample, "seed": seed, "steps": args.steps,
                          "trace": trace, "backend": args.backend_decisions})
     if args.summarise_only:
         jobs = []
     print(f"{len(jobs)} runs to do ({len(rows)} already in {runs_path}), {args.workers} workers", file=sys.stderr)
-    traces = []
     t0 = time.perf_counter()
     if jobs:
         new_file = not runs_path.is_file()
@@ -412,16 +439,16 @@ def main(argv=None) -> None:
             if new_file:
                 w.writeheader()
             for i, (row, trace) in enumerate(pool.imap_unordered(run_one, jobs, chunksize=1)):
-                w.writerow(row)
-                fh.flush()
-                rows.append(row)
                 if trace:
-                    traces.extend(trace)
+                    write_trace(trace, args.out)
+                if not args.fig2_only:
+                    w.writerow(row)
+                    fh.flush()
+                    rows.append(row)
                 print(f"[{i + 1}/{len(jobs)} {time.perf_counter() - t0:7.0f} s] {row['filter']} N={row['particles']} "
                       f"{row['resample']} seed {row['seed']}: pos {row['pos_rmse']:.2f} m, gospa {row['gospa']:.1f} m,"
                       f" {row['ms_per_step']:.2f} ms/step, run {row['wall_s']:.0f} s", file=sys.stderr)
-    if traces:
-        plot_fig2(traces, args.out)
+    plot_fig2(args.out)
     print(write_tables(rows, args.out, filters, particles))
     print(f"took {time.perf_counter() - t0:.0f} s", file=sys.stderr)
 
