@@ -38,6 +38,7 @@ import agents
 import slam_gym  # noqa: F401  (registers the env ids)
 from slam_gym import datasets
 from slam_gym.evaluation import run_episode
+from slam_gym.metrics import gospa
 from slam_gym.models import wrap_angle
 from slam_gym.recorded import known_map_localisation
 
@@ -51,6 +52,7 @@ class _Recorder:
     def __init__(self, agent):
         self._agent = agent
         self.poses: list[np.ndarray] = []
+        self.landmarks = np.zeros((0, 2))
 
     def __getattr__(self, name):
         return getattr(self._agent, name)
@@ -58,6 +60,7 @@ class _Recorder:
     def estimate(self):
         pose, landmarks = self._agent.estimate()
         self.poses.append(np.asarray(pose, dtype=float).copy())
+        self.landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
         return pose, landmarks
 
 
@@ -119,7 +122,11 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
             wall = time.perf_counter() - t0
             row.update({k: result.get(k) for k in COLUMNS if k in result})
             row["wall_ms_per_step"] = 1000 * wall / max(result["steps"], 1)
-            path = np.array(agent.poses) if isinstance(agent, _Recorder) and agent.poses else np.array(base.est_path)
+            own = isinstance(agent, _Recorder) and agent.poses
+            path = np.array(agent.poses) if own else np.array(base.est_path)
+            if own and hasattr(base, "gospa_c") and base.map_truth() is not None:
+                # run_episode scores an agent's own map with the default cut-off; use the env's (MRCLAM: 1 m)
+                row["gospa"] = gospa(base.map_truth(), agent.landmarks, c=base.gospa_c)["gospa"]
             paths[(dataset, robot)][name] = path
         except Exception as exc:  # an agent in progress elsewhere must not stop the evaluation
             row["error"] = f"{type(exc).__name__}: {exc}"
@@ -134,7 +141,7 @@ def _plot(paths, out: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def draw(ax, entry, title):
+    def draw(ax, entry, title, limits=None):
         truth = entry["truth"]
         ok = np.isfinite(truth[:, 0])
         style = "k." if np.isnan(truth[:, 2]).all() else "k-"
@@ -148,7 +155,10 @@ def _plot(paths, out: Path):
                 continue
             ax.plot(path[:, 0], path[:, 1], "-", lw=0.8, alpha=0.8, label=name,
                     color="0.6" if name == "dead-reckoning" else None)
-        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_aspect("equal", adjustable="box" if limits else "datalim")
+        if limits:
+            ax.set_xlim(*limits[0])
+            ax.set_ylim(*limits[1])
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -157,9 +167,7 @@ def _plot(paths, out: Path):
     if mr:
         fig, axes = plt.subplots(1, len(mr), figsize=(3.6 * len(mr), 6.0), squeeze=False)
         for ax, key in zip(axes[0], mr):
-            draw(ax, paths[key], f"MRCLAM 7, robot {key[1]}")
-            ax.set_xlim(-2.5, 6.5)
-            ax.set_ylim(-6.5, 6.5)
+            draw(ax, paths[key], f"MRCLAM 7, robot {key[1]}", limits=((-2.5, 6.5), (-6.5, 6.5)))
         axes[0][-1].legend(fontsize=6, loc="lower right")
         fig.tight_layout()
         fig.savefig(out / "mrclam_paths.png", dpi=130)
