@@ -32,10 +32,16 @@ class NumpyPolicy:
         self.cfg = cfg
         self.p = {k: v.detach().cpu().numpy().astype(np.float32) if hasattr(v, "detach") else np.asarray(v, np.float32)
                   for k, v in state_dict.items()}
+        # weights pre-transposed (contiguous), the score layer split into its option and measurement halves
+        self.wt = {k[: -len(".weight")]: np.ascontiguousarray(v.T) for k, v in self.p.items() if k.endswith(".weight")}
+        d = cfg.d_model
+        w = self.wt.pop("score.0")
+        self.score_opt, self.score_meas = np.ascontiguousarray(w[:d]), np.ascontiguousarray(w[d:])
+        self.scale = np.float32(1.0 / math.sqrt(d // cfg.n_heads))
 
     # ---- layers ------------------------------------------------------------------------------------------------
     def _lin(self, name, x):
-        return x @ self.p[f"{name}.weight"].T + self.p[f"{name}.bias"]
+        return x @ self.wt[name] + self.p[f"{name}.bias"]
 
     def _mlp(self, name, x):
         return self._lin(f"{name}.2", np.maximum(self._lin(f"{name}.0", x), 0.0))
@@ -45,8 +51,8 @@ class NumpyPolicy:
         h = self.cfg.n_heads
         qkv = self._lin(f"{name}.qkv", x).reshape(N, T, 3, h, d // h).transpose(2, 0, 3, 1, 4)  # (3, N, h, T, c)
         q, k, v = qkv[0], qkv[1], qkv[2]
-        s = (q @ k.transpose(0, 1, 3, 2)) * np.float32(1.0 / math.sqrt(d // h))
-        s[np.broadcast_to(pad[:, None, None, :], s.shape)] = MASKED_LOGIT
+        s = (q @ k.transpose(0, 1, 3, 2)) * self.scale
+        s = np.where(pad[:, None, None, :], np.float32(MASKED_LOGIT), s)
         s = np.exp(s - s.max(-1, keepdims=True))
         s /= s.sum(-1, keepdims=True)
         a = (s @ v).transpose(0, 2, 1, 3).reshape(N, T, d)
@@ -115,7 +121,7 @@ class NumpyPolicy:
             y = self._ln(f"{pre}.meas_ln2", y + self._mlp(f"{pre}.meas_ff", y))
             glob, meas = y[0, :1], y[0, 1:]
             opt = opt + self._lin(f"{pre}.back", meas)[:, None]
-        O = opt.shape[1]
-        z = np.concatenate([opt, np.broadcast_to(meas[:, None], (n, O, meas.shape[1]))], -1)
-        logits = self._mlp("score", z)[..., 0]
+        # score.0 on [option token | measurement token], split: W [o; m] = W_o o + W_m m (m once per measurement)
+        hidden = np.maximum(opt @ self.score_opt + (meas @ self.score_meas + self.p["score.0.bias"])[:, None], 0.0)
+        logits = self._lin("score.2", hidden)[..., 0]
         return np.where(opt_pad, MASKED_LOGIT, logits)
