@@ -84,37 +84,47 @@ class LearnedAgent:
     def reset(self, seed: int | None = None) -> None:
         pass  # deterministic and stateless
 
-    def codes(self, problem: AssociationProblem) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) action codes of the pending measurements (within the M slots) and the (M, K) candidate columns."""
+    def scores(self, problem: AssociationProblem) -> tuple[np.ndarray, np.ndarray]:
+        """(n, K + 3) option scores of the pending measurements within the M slots (masked options at -1e9, the
+        decision bias added) and the (M, K) candidate columns."""
         from .network import obs_to_torch
 
         obs, cols = encode_observation(problem, self.M, self.K)
         obs[RIVAL_KEY] = rival_features(obs, cols)
         n = min(problem.n_measurements, self.M)
         if n == 0:
-            return np.zeros(0, dtype=np.int64), cols
+            return np.zeros((0, self.K + 3), dtype=np.float32), cols
         short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
         if self._numpy is not None:
             logits = self._numpy.logits(short)
         else:
             with self._torch.inference_mode():
                 logits = self.net(obs_to_torch(short))[0][0].numpy()
-        return (logits + self._bias).argmax(-1), cols  # masked options stay at -1e9: never chosen
+        return logits + self._bias, cols
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
-        codes, cols = self.codes(problem)
+        """Each measurement's best allowed option; one landmark per frame: measurements claim their options in
+        order of confidence (best score first), and one whose landmark is taken falls back to its next option."""
+        scores, cols = self.scores(problem)
         K = self.K
         out = np.full(problem.n_measurements, CLUTTER, dtype=np.int64)  # beyond the M slots: CLUTTER
-        n = codes.shape[0]
-        if n == 0:
-            return out
-        rows = np.arange(n)
-        is_cand = codes < K
-        col = cols[rows, np.minimum(codes, K - 1)]
-        ids = problem.landmark_ids[np.maximum(col, 0)] if problem.n_landmarks else np.full(n, CLUTTER)
-        special = np.select([codes == K, codes == K + 2], [NEW, DEFER], CLUTTER)
-        out[:n] = np.where(is_cand & (col >= 0), ids, special)
-        out[:n][(out[:n] == DEFER) & ~problem.can_defer[:n]] = CLUTTER
+        taken: set[tuple[int, int]] = set()
+        for i in np.argsort(-scores.max(axis=1), kind="stable") if scores.size else ():
+            s = scores[i].astype(np.float64)
+            while True:
+                c = int(s.argmax())  # masked options stay at -1e9: never chosen while another is allowed
+                if c < K:
+                    key = (int(problem.z_frame[i]), int(cols[i, c]))
+                    if cols[i, c] < 0 or key in taken:
+                        s[c] = -np.inf
+                        continue
+                    taken.add(key)
+                    out[i] = problem.landmark_ids[cols[i, c]]
+                elif c == K:
+                    out[i] = NEW
+                elif c == K + 2 and problem.can_defer[i]:
+                    out[i] = DEFER
+                break
         return out
 
 
