@@ -115,7 +115,8 @@ PRESETS: dict[str, dict] = {
         "rank_by": "missed_assoc_pct",
         "grid": [
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 300}},
-            {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
+            {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 200},
+             "sweep": {"clutter_density": [0.005, 0.02, 0.03]}},
             {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
             {"env": "SlamGym/PhdSynthetic-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 300}},
         ],
@@ -530,11 +531,14 @@ def plots(grid: Grid, summary, out: Path) -> list[Path]:
                 sm = s[(s["metric"] == metric) & vals.notna()].assign(x=vals)
                 if sm.empty:
                     continue
-                fig, ax = plt.subplots(figsize=(5, 3.5), dpi=100)
-                for agent, g in sm.groupby("agent", sort=False):
+                fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+                colours = plt.get_cmap("tab20").colors
+                for k, (agent, g) in enumerate(sm.groupby("agent", sort=False)):
                     g = g.sort_values("x")
                     ax.errorbar(g["x"], g["mean"], yerr=[g["mean"] - g["ci_low"], g["ci_high"] - g["mean"]],
-                                marker="o", capsize=3, label=agent)
+                                marker="osD^v<>ph*"[k % 10], capsize=3, label=agent, color=colours[k % 20])
+                if metric != "missed_assoc_pct" or sm["mean"].max() > 10 * max(sm["mean"].median(), 1e-9):
+                    ax.set_yscale("log")  # agents differ by orders of magnitude (time, a diverging filter)
                 ax.set_xlabel(name)
                 ax.set_ylabel(metric)
                 ax.set_title(env_id, fontsize=9)
