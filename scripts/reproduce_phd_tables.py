@@ -3,7 +3,7 @@
     SLAM_GYM_DATA=../shared/data python scripts/reproduce_phd_tables.py --out results/phd_tables \\
         [--runs 100] [--particles 1,10] [--filters phd1,phd2b,phd3,oracle-rbpf] [--tables I,II] [--steps 4000] \\
         [--workers 2] [--plan FILTER:N:on|off:RUNS ...] [--plot-seed 1] [--backend-decisions agent|clutter] \
-        [--summarise-only]
+        [--agent-kwarg KEY=VALUE ...] [--summarise-only]
 
 Kaltiokallio et al., "A Multihypotheses Importance Density for SLAM in Cluttered Scenarios", IEEE T-RO 40, 2024:
 Table I (positioning and mapping accuracy without resampling), Table II (performance summary with resampling),
@@ -57,6 +57,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import csv
+import json
 import math
 import sys
 import time
@@ -122,7 +123,7 @@ def run_one(job: dict) -> tuple[dict, list | None]:
     name, N, resample, seed, steps = job["filter"], job["particles"], job["resample"], job["seed"], job["steps"]
     env = gym.make(ENV_ID, episode_steps=steps)
     base = env.unwrapped
-    agent = agents.make(name, n_particles=N, resample=resample)
+    agent = agents.make(name, n_particles=N, resample=resample, **job.get("agent_kwargs", {}))
     uses_truth = bool(getattr(agent, "uses_truth", False))
     agent.reset(seed=seed)
     env.reset(seed=seed)
@@ -399,11 +400,22 @@ def main(argv=None) -> None:
     ap.add_argument("--plot-seed", type=int, default=1, help="seed of the Fig. 2 run (N = 1, every filter)")
     ap.add_argument("--backend-decisions", choices=("agent", "clutter"), default="agent",
                     help="what the env's back-end is handed (module docstring); the tables do not change")
+    ap.add_argument("--agent-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                    help="an agent setting for every run (ablations; use its own --out), value parsed as JSON")
     ap.add_argument("--summarise-only", action="store_true", help="only rewrite the tables from runs.csv")
     ap.add_argument("--fig2-only", action="store_true", help="only the Fig. 2 runs (seed --plot-seed, N = 1)")
     args = ap.parse_args(argv)
     if os.environ.get("SLAM_GYM_DATA") is None:
         raise SystemExit("set SLAM_GYM_DATA to the data directory (e.g. ../shared/data)")
+    agent_kwargs = {}
+    for item in args.agent_kwarg:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--agent-kwarg must look like KEY=VALUE, got {item!r}")
+        try:
+            agent_kwargs[key] = json.loads(value)
+        except json.JSONDecodeError:
+            agent_kwargs[key] = value
     filters = [f for f in args.filters.split(",") if f]
     particles = [int(n) for n in args.particles.split(",") if n]
     tables = set(args.tables.split(","))
@@ -427,7 +439,7 @@ def main(argv=None) -> None:
             if _key(name, N, resample, seed, args.steps) in done and not args.fig2_only:
                 continue
             jobs.append({"filter": name, "particles": N, "resample": resample, "seed": seed, "steps": args.steps,
-                         "trace": trace, "backend": args.backend_decisions})
+                         "trace": trace, "backend": args.backend_decisions, "agent_kwargs": agent_kwargs})
     if args.summarise_only:
         jobs = []
     print(f"{len(jobs)} runs to do ({len(rows)} already in {runs_path}), {args.workers} workers", file=sys.stderr)
