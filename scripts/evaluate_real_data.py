@@ -7,7 +7,8 @@ Writes, in ``--out`` (default ``results/real_data``):
   Victoria Park: TNR against the added clutter, TPR against the reference identities, see
   ``slam_gym.recorded.ReferenceAssociations``), final-map GOSPA (MRCLAM, c = 1 m; none on Victoria Park), NEES,
   the agent's own ms per step and the whole step's wall time;
-- ``mrclam_paths.png`` and ``victoria_park_paths.png``: the estimated paths over the truth.
+- ``mrclam_paths.png`` and ``victoria_park_paths.png``: the estimated paths over the truth (``paths.npz``: the
+  paths themselves, keyed ``"<data set>|<robot>|<agent>"``).
 
 Two rows per data set are not agents but checks of the models and conventions: ``dead-reckoning`` (the inputs alone,
 through the env's motion model and zero-order hold) and, on MRCLAM, ``known-map-ekf`` (EKF localisation against the
@@ -150,11 +151,14 @@ def _plot(paths, out: Path):
         if entry.get("landmarks") is not None:
             lm = entry["landmarks"]
             ax.plot(lm[:, 0], lm[:, 1], "x", color="0.4", ms=5, label="true landmarks")
+        colours = iter([c for i, c in enumerate(plt.cm.tab10.colors) if i != 7] + list(plt.cm.Dark2.colors) * 4)
         for name, path in entry.items():
             if name in ("truth", "landmarks") or path is None or len(path) == 0:
                 continue
-            ax.plot(path[:, 0], path[:, 1], "-", lw=0.8, alpha=0.8, label=name,
-                    color="0.6" if name == "dead-reckoning" else None)
+            if name == "dead-reckoning":
+                ax.plot(path[:, 0], path[:, 1], ":", lw=0.8, color="0.6", label=name)
+            else:
+                ax.plot(path[:, 0], path[:, 1], "-", lw=0.8, alpha=0.85, label=name, color=next(colours))
         ax.set_aspect("equal", adjustable="box" if limits else "datalim")
         if limits:
             ax.set_xlim(*limits[0])
@@ -185,7 +189,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", nargs="*", default=None, help="agent names (default: all registered but random)")
     parser.add_argument("--robots", nargs="*", type=int, default=list(datasets.MRCLAM_ROBOTS))
-    parser.add_argument("--datasets", nargs="*", default=["mrclam", "victoria_park"], choices=["mrclam", "victoria_park"])
+    parser.add_argument("--datasets", nargs="*", default=["mrclam", "victoria_park"],
+                        choices=["mrclam", "victoria_park"])
     parser.add_argument("--episode-steps", type=int, default=None, help="limit each episode (default: whole logs)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--data-dir", default=None, help="data directory (default: SLAM_GYM_DATA)")
@@ -216,8 +221,11 @@ def main(argv=None) -> int:
             evaluate("SlamGym/Mrclam-v0", "mrclam7", robot, names, args.seed, dict(common, robot=robot), write, paths)
     if "victoria_park" in args.datasets:
         evaluate("SlamGym/VictoriaPark-v0", "victoria_park", "", names, args.seed, common, write, paths)
+    np.savez_compressed(out / "paths.npz", **{f"{d}|{r}|{name}": np.asarray(v, dtype=float)
+                                              for (d, r), entry in paths.items() for name, v in entry.items()
+                                              if v is not None})
     _plot(paths, out)
-    print(f"wrote {csv_path} and the path figures in {out}")
+    print(f"wrote {csv_path}, paths.npz and the path figures in {out}")
     return 0
 
 

@@ -274,7 +274,8 @@ def _episode_frames(episode_steps) -> int | None:
     if episode_steps is None:
         return None
     if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
-        raise ValueError(f"Scenario.episode_steps: must be an integer >= 1 (or None: the whole log), got {episode_steps!r}")
+        raise ValueError("Scenario.episode_steps: must be an integer >= 1 (or None: the whole log), "
+                         f"got {episode_steps!r}")
     return int(episode_steps)  # one env step per frame
 
 
@@ -475,7 +476,9 @@ class ReferenceAssociations:
 
     What the labels mean: an agent that follows them (the ``oracle``) reproduces the reference run; TPR is agreement
     with the reference, not accuracy against an unknown truth. Added clutter is known exactly (ORIGIN_CLUTTER), so TNR
-    is exact.
+    is exact. The oracle's TPR is not 1 (0.98 over the whole log): the detections the reference discarded carry their
+    nearest landmark's label, and the oracle, like the reference, leaves them out when they are outside the gate (or
+    lose a conflict for their landmark), which the env counts as a missed association.
     """
 
     def __init__(self, scenario: Scenario, motion_model, sensor_model, initial_pose, times, seg_start, controls, dts,
