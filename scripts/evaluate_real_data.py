@@ -6,7 +6,8 @@ Writes, in ``--out`` (default ``results/real_data``):
   GPS fixes within 25 ms of a scan, position only), association TPR / TNR / missed (MRCLAM: against the barcodes;
   Victoria Park: TNR against the added clutter, TPR against the reference identities, see
   ``slam_gym.recorded.ReferenceAssociations``), final-map GOSPA (MRCLAM, c = 1 m; none on Victoria Park), NEES,
-  the agent's own ms per step and the whole step's wall time;
+  the agent's own ms per step and the whole step's wall time (Victoria Park: the first agent's also computes the
+  reference identities);
 - ``mrclam_paths.png`` and ``victoria_park_paths.png``: the estimated paths over the truth (``paths.npz``: the
   paths themselves, keyed ``"<data set>|<robot>|<agent>"``).
 
@@ -44,7 +45,7 @@ from slam_gym.models import wrap_angle
 from slam_gym.recorded import known_map_localisation
 
 COLUMNS = ("dataset", "robot", "agent", "seed", "steps", "pos_rmse", "heading_rmse", "assoc_tpr", "assoc_tnr",
-           "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "error")
+           "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "note", "error")
 
 
 class _Recorder:
@@ -102,7 +103,7 @@ def _check_rows(dataset, robot, env) -> list[dict]:
         poses, rej = known_map_localisation(src)
         pos, head = _rmse(poses, truth)
         rows.append(dict(dataset=dataset, robot=robot, agent="known-map-ekf", steps=src.n_frames, pos_rmse=pos,
-                         heading_rmse=head, assoc_tnr=math.nan, missed_assoc_pct=100 * rej,
+                         heading_rmse=head, note=f"{100 * rej:.2f}% of landmark detections outside the gate",
                          wall_ms_per_step=1000 * (time.perf_counter() - t0) / src.n_frames))
     return rows, {"dead-reckoning": dead_reckoning(src)}
 
