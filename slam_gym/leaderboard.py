@@ -570,7 +570,12 @@ def write_tables(grid: Grid, rows: list[dict], out: Path) -> dict:
 
 def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers: int | None = None,
                     address: str | None = None, progress: bool = True) -> dict:
-    """Run (or resume) a grid into ``out``; write the tables; return them."""
+    """Run (or resume) a grid into ``out``; write the tables; return them.
+
+    The returned dict holds ``markdown``, ``summary``, ``long``, ``plots`` and ``timing``: ``episodes_run`` (the
+    episodes this call played; a resumed run skips finished ones) and ``episodes_s`` (wall time of playing them,
+    without the tables and plots).
+    """
     from tqdm import tqdm
 
     if backend not in ("local", "ray"):
@@ -592,6 +597,7 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
         if row.get("error"):
             bar.write(f"episode failed: {row['agent']} on {row['env_id']} seed {row['seed']}: {row['error']}")
 
+    t0 = time.perf_counter()
     try:
         if todo:
             if backend == "local":
@@ -601,4 +607,7 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     finally:
         appender.close()
         bar.close()
-    return write_tables(grid, _rows_in_grid_order(grid, done), out)
+    episodes_s = time.perf_counter() - t0
+    result = write_tables(grid, _rows_in_grid_order(grid, done), out)
+    result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s}
+    return result

@@ -64,7 +64,11 @@ def test_local_and_ray_backends_give_identical_tables(tmp_path):
 def test_killed_run_resumes_to_the_same_tables(tmp_path):
     cfg = grid_file(tmp_path, GRID.replace("seeds = [0, 1]", "seeds = [0, 1, 2, 3]"))
     whole = tmp_path / "whole"
-    run_leaderboard(load_grid(config=cfg), whole, workers=1, progress=False)
+    first = run_leaderboard(load_grid(config=cfg), whole, workers=1, progress=False)
+    assert first["timing"]["episodes_run"] == 24 and first["timing"]["episodes_s"] > 0
+    again = run_leaderboard(load_grid(config=cfg), whole, workers=1, progress=False)  # resumed: nothing left to play
+    assert again["timing"]["episodes_run"] == 0
+    assert again["markdown"] == first["markdown"]
     out = tmp_path / "killed"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
     cmd = [sys.executable, "-m", "slam_gym.cli", "leaderboard", "--config", str(cfg), "--out", str(out),
