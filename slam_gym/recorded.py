@@ -635,7 +635,10 @@ class MrclamEnv(SlamGymEnv):
     misreads, ~0.3-0.5). Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
     GOSPA against the observed true landmarks with c = 1 m: the arena is 4 x 9 m and its 15 landmarks sit in groups a
     few metres apart (0.18-0.25 m within a group), so a map landmark more than 1 m from every true one is a wrong one.
-    The first pose is Vicon at the first image.
+    The first pose is Vicon at the first image. Robot 1's log is the hard one for SLAM: after two landmarks in the
+    first 14 s it records no image for 31.7 s and then sees only other robots until t = 75 s, so dead reckoning
+    reaches a 0.9 rad heading error before the rest of the map is built (EKF-SLAM with true associations: 2.4 m
+    against 0.15-0.6 m on robots 2-5; EKF localisation on the known map: 0.14 m).
 
     Version History
     ---------------
