@@ -135,10 +135,15 @@ class PhdSettings:
         return np.diag(np.square(self.measurement_noise_std))
 
 
-#: Named variants: PHD-SLAM 1.0 samples from the motion model (Gamma = 0, L = 0); 2.0b uses the best assignment only.
+#: Named variants: PHD-SLAM 1.0 samples from the motion model (Gamma = 0, L = 0); 2.0b uses the best assignment only
+#: (Gamma = 1 in all, as the spec says: the IPL proposal of that one assignment, without the all-missed component that
+#: PHD 3.0 appends). With the all-missed component kept (``append_all_missed=True``) 2.0b can fall back to the prior
+#: when its one assignment is wrong, and it measured far better than the paper's 2.0b on the synthetic world (5.39 m
+#: over 100 runs against the paper's 29.69 m; without it 16.9 m over 20 runs), so that fallback is what the paper's
+#: 2.0b lacks.
 VARIANTS: dict[str, dict] = {
     "phd1": {"max_hypotheses": 0, "ipl_iterations": 0},
-    "phd2b": {"max_hypotheses": 1},
+    "phd2b": {"max_hypotheses": 1, "append_all_missed": False},
     "phd3": {},
 }
 

@@ -37,6 +37,8 @@ def test_settings_defaults_are_the_papers():
     np.testing.assert_allclose(np.diag(s.R), [0.64, math.radians(0.3) ** 2])
     assert PhdSettings.variant("phd1").max_hypotheses == 0 and PhdSettings.variant("phd1").ipl_iterations == 0
     assert PhdSettings.variant("phd2b").max_hypotheses == 1
+    assert not PhdSettings.variant("phd2b").append_all_missed  # Gamma = 1 in all
+    assert PhdSettings.variant("phd3").append_all_missed
     assert PhdSettings.variant("phd3", n_particles=10).n_particles == 10
 
 
