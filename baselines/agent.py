@@ -108,6 +108,22 @@ class LearnedAgent:
         scores, cols = self.scores(problem)
         K = self.K
         out = np.full(problem.n_measurements, CLUTTER, dtype=np.int64)  # beyond the M slots: CLUTTER
+        n = scores.shape[0]
+        if n:
+            # Fast path: when no two measurements of one frame pick the same landmark, every measurement simply takes
+            # its best option, which is what the greedy loop below gives too (nothing is ever taken from it).
+            best = scores.argmax(axis=1)
+            rows = np.arange(n)
+            is_lm = best < K
+            lm_col = np.where(is_lm, cols[rows, np.minimum(best, K - 1)], -1)
+            if np.all(lm_col[is_lm] >= 0):
+                keys = problem.z_frame[:n][is_lm] * (problem.n_landmarks + 1) + lm_col[is_lm]
+                if np.unique(keys).size == keys.size:
+                    out[:n] = np.select(
+                        [is_lm, best == K, (best == K + 2) & problem.can_defer[:n]],
+                        [problem.landmark_ids[np.maximum(lm_col, 0)] if problem.n_landmarks else CLUTTER, NEW, DEFER],
+                        CLUTTER)
+                    return out
         taken: set[tuple[int, int]] = set()
         for i in np.argsort(-scores.max(axis=1), kind="stable") if scores.size else ():
             s = scores[i].astype(np.float64)
