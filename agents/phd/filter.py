@@ -139,8 +139,8 @@ class PhdSettings:
 #: (Gamma = 1 in all, as the spec says: the IPL proposal of that one assignment, without the all-missed component that
 #: PHD 3.0 appends). With the all-missed component kept (``append_all_missed=True``) 2.0b can fall back to the prior
 #: when its one assignment is wrong, and it measured far better than the paper's 2.0b on the synthetic world (5.39 m
-#: over 100 runs against the paper's 29.69 m; without it 16.9 m over 20 runs), so that fallback is what the paper's
-#: 2.0b lacks.
+#: over 100 runs against the paper's 29.69 m; without it 24.86 m over 100 runs, 27 of them diverging), so that
+#: fallback is what the paper's 2.0b lacks.
 VARIANTS: dict[str, dict] = {
     "phd1": {"max_hypotheses": 0, "ipl_iterations": 0},
     "phd2b": {"max_hypotheses": 1, "append_all_missed": False},
