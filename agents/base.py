@@ -20,7 +20,8 @@ class Agent(Protocol):
     ``problem.landmark_ids``, or ``slam_gym.NEW`` / ``CLUTTER`` / ``DEFER``. Optional members, used by the harness
     when present: ``uses_truth`` (True only for the oracle, which is then called as ``act(problem, truth=...)``),
     ``stats() -> dict`` (per-episode statistics), ``estimate() -> (pose (3,), landmarks (k, 2))`` for agents that keep
-    their own estimate (PHD-SLAM).
+    their own estimate (PHD-SLAM), ``requires`` (a dict: importable module -> the extra that installs it, e.g.
+    ``{"torch": "learn"}``; the leaderboard's ``"*"`` leaves an agent out when one is missing, and says so).
     """
 
     name: str

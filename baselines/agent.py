@@ -53,10 +53,16 @@ class LearnedAgent:
 
     algo = "imitation"
     name = "learned"
+    #: loading a checkpoint needs torch (the ``learn`` extra); the leaderboard's "*" skips the agent without it
+    requires = {"torch": "learn"}
 
     def __init__(self, checkpoint: str = "MdaDense", threads: int | None = 1, backend: str = "numpy",
                  assoc_bias: float | None = None):
-        import torch
+        try:
+            import torch
+        except ImportError as exc:
+            raise ImportError(f"the {self.name} agent needs torch to load its checkpoint: "
+                              "pip install 'slam-gym[learn]' (the CPU build, pinned)") from exc
 
         from .fast import NumpyPolicy
         from .network import load_checkpoint

@@ -97,6 +97,8 @@ def cmd_leaderboard(args) -> int:
             if args.rank_by not in METRIC_COLUMNS:
                 raise ValueError(f"unknown metric {args.rank_by!r}; valid: {list(METRIC_COLUMNS)}")
             grid = replace(grid, rank_by=args.rank_by)
+        for name, why in sorted(grid.skipped.items()):
+            print(f"slam-gym: agent {name} left out of the grid ({why})", file=sys.stderr)
         result = run_leaderboard(grid, args.out, backend=args.backend, workers=args.workers, address=args.address,
                                  progress=not args.quiet)
     except (ValueError, ResultsFileError) as exc:

@@ -104,6 +104,7 @@ class Grid:
     tasks: tuple[Task, ...]
     sweeps: dict  # env id -> names of its swept parameters
     rank_by: str = "missed_assoc_pct"
+    skipped: dict = field(default_factory=dict)  # agent left out of "*" -> why (a missing optional extra)
 
 
 _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
@@ -138,17 +139,33 @@ PRESETS: dict[str, dict] = {
 _EXCLUDE_FROM_STAR = ("random",)
 
 
-def _available_agents() -> list[str]:
-    out = []
+def _missing_requirement(factory) -> str | None:
+    """Why an agent cannot run here (a module it declares in ``requires`` is not installed), or None."""
+    import importlib.util
+
+    for module, extra in dict(getattr(factory, "requires", {}) or {}).items():
+        if importlib.util.find_spec(module) is None:
+            return f"needs {module}: pip install 'slam-gym[{extra}]'"
+    return None
+
+
+def _available_agents() -> tuple[list[str], dict[str, str]]:
+    """The agents of ``"*"`` (every registered one but the excluded) and those left out for a missing extra."""
+    out, skipped = [], {}
     for name, ep in sorted(_entry_points().items()):
         if name in _EXCLUDE_FROM_STAR:
             continue
         try:
-            ep.load()
-        except ImportError:  # an optional extra (e.g. torch) is missing
+            factory = ep.load()
+        except ImportError as exc:  # an optional extra is missing at import time
+            skipped[name] = f"cannot be imported: {exc}"
+            continue
+        why = _missing_requirement(factory)
+        if why:
+            skipped[name] = why
             continue
         out.append(name)
-    return out
+    return out, skipped
 
 
 def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None) -> Grid:
@@ -176,6 +193,7 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     known_envs = slam_gym.env_ids()
     tasks: list[Task] = []
     sweeps: dict[str, list] = {}
+    skipped: dict[str, str] = {}
     for b, block in enumerate(spec.get("grid", [])):
         extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
         if extra:
@@ -187,7 +205,11 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
         if env_ids is not None and env_id not in env_ids:
             continue
         agents = block.get("agents", "*")
-        agents = _available_agents() if agents == "*" else list(agents)
+        if agents == "*":
+            agents, why = _available_agents()
+            skipped.update(why)
+        else:
+            agents = list(agents)
         known = agent_names()
         for a in agents:
             if a not in known and ":" not in a:
@@ -209,7 +231,7 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
                     tasks.append(Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {}))))
     if not tasks:
         raise ValueError("the grid has no episodes")
-    return Grid(tuple(tasks), sweeps, rank_by)
+    return Grid(tuple(tasks), sweeps, rank_by, skipped)
 
 
 # ---- running one episode ----------------------------------------------------------------------------------------

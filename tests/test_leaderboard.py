@@ -156,3 +156,33 @@ def test_evaluate_api_returns_one_row_per_episode():
 
     df2 = slam_gym.evaluate(AllClutter(), "SlamGym/MdaCircle-v0", seeds=1, episode_steps=10)
     assert df2["agent"][0] == "all-clutter" and df2["assoc_tpr"][0] == 0.0
+
+
+def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):
+    """A core install (no torch): "*" skips the learned agents and says why, instead of failing every episode."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+
+    def find_spec(name, *args, **kwargs):
+        return None if name == "torch" else real(name, *args, **kwargs)
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    g = load_grid(preset="quick")
+    agents_in = {t.agent for t in g.tasks}
+    assert "learned-imitation" not in agents_in and "learned-ppo" not in agents_in
+    assert {"nn", "jcbb", "mda", "ip", "phd3", "oracle"} <= agents_in
+    assert set(g.skipped) == {"learned-imitation", "learned-ppo"}
+    assert all("slam-gym[learn]" in why for why in g.skipped.values())
+    monkeypatch.undo()
+    full = load_grid(preset="quick")  # with torch installed nothing is left out
+    if real("torch") is not None:
+        assert not full.skipped and {"learned-imitation", "learned-ppo"} <= {t.agent for t in full.tasks}
+
+
+def test_named_learned_agent_without_torch_is_a_clear_error(monkeypatch):
+    import agents
+
+    monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
+    with pytest.raises(ImportError, match=r"needs torch.*slam-gym\[learn\]"):
+        agents.make("learned-imitation")
