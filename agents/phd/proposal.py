@@ -20,11 +20,13 @@ Poses are ``[x [m], y [m], heading [rad]]``; measurements ``[range [m], bearing 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp
+from agents.phd._small import full3, is_pd3, kl3, sym3, wrap
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
 
@@ -282,6 +284,8 @@ def ipl_moments(
     Pbar = np.tile(P_pred, (T, 1, 1))
     n_iter = np.zeros(T, dtype=np.int64)
     running = np.ones(T, dtype=bool)
+    if not joint and 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and _is_symmetric3(P_pred):
+        return _ipl_scalar(x_pred, P_pred, means, covs, z, assoc, R, int(iterations), tol)
     prior_pd = bool(_is_pd3(P_pred[None])[0])
     for _ in range(int(iterations)):
         run = np.flatnonzero(running)
@@ -321,6 +325,105 @@ def ipl_moments(
             if kl is not None:
                 running[good[kl < tol]] = False
     return xbar, Pbar, n_iter
+
+
+#: At most this many hypotheses go through the per-hypothesis float loop of :func:`_ipl_one`; more are run
+#: vectorised over hypotheses (numpy's per-call overhead is then shared by enough arithmetic to pay).
+IPL_SCALAR_MAX_HYPOTHESES = 6
+
+
+def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
+    """Algorithm 1 for one hypothesis in Python floats: the same steps as the vectorised :func:`ipl_moments` loop.
+
+    x_pred (3,) floats, P_pred a symmetric 6-tuple (see :mod:`agents.phd._small`), ``pairs`` the assigned
+    (component, measurement) pairs in component order as ``(m_x, m_y, c00, c01, c10, c11, z_r, z_b)`` (component
+    mean and covariance, measurement), R the 2x2 as nested lists. Returns mu (3,), Sigma (6-tuple), iterations kept.
+    """
+    r00, r01 = R[0]
+    r10, r11 = R[1]
+    xp0, xp1, xp2 = x_pred
+    xbar, Pbar = (xp0, xp1, xp2), P_pred
+    kept = 0
+    for _ in range(iterations):
+        l0, l1, l2 = xbar  # linearisation point of this iteration
+        s00, s01, s02, s11, s12, s22 = P_pred  # restart from the prior (Algorithm 1 line 3)
+        e0, e1, e2 = xp0 - l0, xp1 - l1, xp2 - l2  # mu - xbar
+        for mx, my, c00, c01, c10, c11, zr, zb in pairs:
+            # h(m, xbar) and its Jacobians: H_m = [[a, c], [e, f]], H_x = [[-a, -c, 0], [-e, -f, -1]]
+            dx, dy = mx - l0, my - l1
+            q = dx * dx + dy * dy
+            rng = math.sqrt(q)
+            a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
+            nu_r = zr - rng  # z - h(m, xbar), bearing wrapped
+            nu_b = wrap(zb - wrap(wrap(math.atan2(dy, dx)) - l2))
+            # (42b) folded noise H_m P_i H_m^T + R
+            g00, g01 = a * c00 + c * c10, a * c01 + c * c11
+            g10, g11 = e * c00 + f * c10, e * c01 + f * c11
+            n00, n01 = g00 * a + g01 * c + r00, g00 * e + g01 * f + r01
+            n10, n11 = g10 * a + g11 * c + r10, g10 * e + g11 * f + r11
+            # Sigma_xz = Sigma H^T (43d), columns u (range) and v (bearing)
+            u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
+            v0, v1, v2 = -(s00 * e + s01 * f + s02), -(s01 * e + s11 * f + s12), -(s02 * e + s12 * f + s22)
+            # Sigma_zz = H Sigma H^T + folded noise (43c), inverted by the adjugate
+            S00 = -(a * u0 + c * u1) + n00
+            S01 = -(a * v0 + c * v1) + n01
+            S10 = -(e * u0 + f * u1 + u2) + n10
+            S11 = -(e * v0 + f * v1 + v2) + n11
+            det = S00 * S11 - S01 * S10
+            i00, i01, i10, i11 = S11 / det, -S01 / det, -S10 / det, S00 / det
+            # K = Sigma_xz S^-1
+            k00, k01 = u0 * i00 + v0 * i10, u0 * i01 + v0 * i11
+            k10, k11 = u1 * i00 + v1 * i10, u1 * i01 + v1 * i11
+            k20, k21 = u2 * i00 + v2 * i10, u2 * i01 + v2 * i11
+            # z - mu_z (43b) and mu += K (z - mu_z), tracked as mu - xbar
+            w_r = nu_r - (-(a * e0 + c * e1))
+            w_b = nu_b - (-(e * e0 + f * e1 + e2))
+            e0, e1, e2 = e0 + (k00 * w_r + k01 * w_b), e1 + (k10 * w_r + k11 * w_b), e2 + (k20 * w_r + k21 * w_b)
+            # Sigma -= K Sigma_xz^T, symmetrised (Algorithm 1 line 7)
+            t01 = s01 - (k00 * u1 + k01 * v1)
+            t10 = s01 - (k10 * u0 + k11 * v0)
+            t02 = s02 - (k00 * u2 + k01 * v2)
+            t20 = s02 - (k20 * u0 + k21 * v0)
+            t12 = s12 - (k10 * u2 + k11 * v2)
+            t21 = s12 - (k20 * u1 + k21 * v1)
+            s00 = s00 - (k00 * u0 + k01 * v0)
+            s11 = s11 - (k10 * u1 + k11 * v1)
+            s22 = s22 - (k20 * u2 + k21 * v2)
+            s01, s02, s12 = 0.5 * (t01 + t10), 0.5 * (t02 + t20), 0.5 * (t12 + t21)
+        Sig = (s00, s01, s02, s11, s12, s22)
+        if not is_pd3(Sig):
+            break  # failed Cholesky: keep the previous iterate and stop
+        mu = (l0 + e0, l1 + e1, l2 + e2)
+        kl = kl3(mu, Sig, xbar, Pbar) if prior_pd else None
+        xbar, Pbar = mu, Sig
+        kept += 1
+        if kl is not None and kl < tol:
+            break
+    return xbar, Pbar, kept
+
+
+def _is_symmetric3(P: np.ndarray) -> bool:
+    return P[0, 1] == P[1, 0] and P[0, 2] == P[2, 0] and P[1, 2] == P[2, 1]
+
+
+def _ipl_scalar(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol):
+    """:func:`ipl_moments` for a few hypotheses, one at a time in Python floats (:func:`_ipl_one`)."""
+    T = assoc.shape[0]
+    P6 = sym3(P_pred)
+    prior_pd = is_pd3(P6)
+    x0 = x_pred.tolist()
+    Rl = np.asarray(R, dtype=float).tolist()
+    ml, cl, zl = means.tolist(), np.asarray(covs, dtype=float).reshape(-1, 4).tolist(), z.tolist()
+    mu = np.empty((T, 3))
+    Sig = np.empty((T, 3, 3))
+    n_iter = np.zeros(T, dtype=np.int64)
+    for t, a in enumerate(assoc.tolist()):
+        pairs = [(*ml[i], *cl[i], *zl[j]) for i, j in enumerate(a) if j >= 0]
+        m, S, k = _ipl_one(x0, P6, pairs, Rl, iterations, tol, prior_pd)
+        mu[t] = m
+        Sig[t] = full3(S)
+        n_iter[t] = k
+    return mu, Sig, n_iter
 
 
 def _partitioned_update(mu, Sig, lin, Hx, Rn, nu0, assigned):
