@@ -25,6 +25,12 @@ def sym3(A) -> tuple:
     return (float(A[0][0]), float(A[0][1]), float(A[0][2]), float(A[1][1]), float(A[1][2]), float(A[2][2]))
 
 
+def lower3(A) -> tuple:
+    """The lower triangle of a 3x3 matrix as the 6-tuple of the symmetric matrix it stands for (what LAPACK's
+    lower Cholesky factorisation reads)."""
+    return (float(A[0][0]), float(A[1][0]), float(A[2][0]), float(A[1][1]), float(A[2][1]), float(A[2][2]))
+
+
 def full3(s) -> list:
     """The 3x3 nested list of a symmetric 6-tuple."""
     s00, s01, s02, s11, s12, s22 = s

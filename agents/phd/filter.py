@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from agents.phd._small import cholesky3, lower3
 from agents.phd.gmphd import (
     GaussianMixtureMap,
     _log0,
@@ -427,8 +428,5 @@ def predict_pose(
 
 
 def _is_pd(P: np.ndarray) -> bool:
-    try:
-        np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    """Whether the Cholesky factorisation of a 3x3 covariance (its lower triangle, as LAPACK reads it) succeeds."""
+    return np.all(np.isfinite(P)) and cholesky3(lower3(P.tolist())) is not None

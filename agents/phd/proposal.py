@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp
-from agents.phd._small import full3, is_pd3, kl3, sym3, wrap
+from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3, wrap
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
 
@@ -595,6 +595,43 @@ def sample_importance(density: ImportanceDensity, rng: np.random.Generator) -> t
     w = np.exp(density.log_weights)
     cdf = np.cumsum(w)
     t = int(min(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"), w.size - 1))
+    T = w.size
+    if T > SAMPLE_SCALAR_MAX_COMPONENTS:
+        return _sample_importance_batched(density, rng, t)
+    # A few components: Cholesky factors and log densities of 3x3 covariances in Python floats (numpy's per-call
+    # overhead would dominate); the same arithmetic as the batched path below, which also reads only the lower
+    # triangle of each covariance.
+    factors = [cholesky3(lower3(S)) for S in density.Sigma.tolist()]
+    Lc = factors[t]
+    if Lc is None:
+        x = density.x_pred.copy()
+    else:
+        l00, l10, l11, l20, l21, l22 = Lc
+        e0, e1, e2 = rng.standard_normal(3).tolist()
+        m0, m1, m2 = density.mu[t].tolist()
+        x = np.array([m0 + l00 * e0, m1 + (l10 * e0 + l11 * e1), m2 + (l20 * e0 + l21 * e1 + l22 * e2)])
+    xl = x.tolist()
+    L_prior = cholesky3(lower3(density.P_pred))
+    if L_prior is None:
+        return x, t, 0.0  # degenerate prior (e.g. P_pred = 0 at the first step): proposal = prior point mass
+    prior = logpdf3(xl, density.x_pred.tolist(), L_prior)  # (47)
+    log_comp = [
+        lw + logpdf3(xl, m, L) if L is not None else -math.inf
+        for lw, m, L in zip(density.log_weights.tolist(), density.mu.tolist(), factors)
+    ]
+    top = max(log_comp)
+    if not (math.isfinite(prior) and math.isfinite(top)):
+        return x, t, 0.0
+    prop = top + math.log(sum(math.exp(v - top) for v in log_comp))  # (48)
+    return x, t, prior - prop
+
+
+#: At most this many mixture components take the Python-float path of :func:`sample_importance`.
+SAMPLE_SCALAR_MAX_COMPONENTS = 8
+
+
+def _sample_importance_batched(density: ImportanceDensity, rng: np.random.Generator, t: int):
+    """The draw after the component choice, with numpy on the (T, 3, 3) stack (many components)."""
     Lc = _cholesky_or_none(density.Sigma[t])
     if Lc is None:
         x = density.x_pred.copy()
