@@ -25,6 +25,7 @@ References
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,6 +123,9 @@ class GaussianMixtureMap:
         )
 
 
+_EMPTY = GaussianMixtureMap.empty()  # shared: maps are never written in place
+
+
 # --------------------------------------------------------------------------------------------------------------
 # Small batched 2x2 helpers (closed forms; cheaper than np.linalg on stacks of tiny matrices).
 
@@ -160,10 +164,24 @@ def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
         return np.sum(a, axis=axis) - np.inf  # log of an empty sum
+    if axis is None and a.size <= 16:
+        # a few numbers (mixture weights): Python floats, the same max-shifted sum as below
+        v = a.ravel().tolist()
+        top = max(v)
+        if math.isfinite(top):
+            return np.float64(top + math.log(sum(math.exp(x - top) for x in v)))
     amax = np.max(a, axis=axis, keepdims=True)
     amax = np.where(np.isfinite(amax), amax, 0.0)
     out = _log0(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax
     return np.squeeze(out, axis=axis) if axis is not None else out.reshape(())
+
+
+def _quad(nu: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """Quadratic forms ``nu^T A nu`` of 2-vectors nu (..., m, 2) under matrices A (..., 2, 2): (..., m).
+
+    The same sums as ``einsum("...ma,...ab,...mb->...m")``, through one batched matmul (cheaper on small stacks).
+    """
+    return np.sum((nu @ A) * nu, axis=-1)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -243,7 +261,7 @@ def _innovations(pose, means, covs, z, R):
     S_inv, S_det = _inv2(S)
     nu = z[None, :, :] - z_hat[:, None, :]
     nu[..., 1] = wrap_angle(nu[..., 1])
-    d = np.einsum("jna,jab,jnb->jn", nu, S_inv, nu)  # eq. (22)
+    d = _quad(nu, S_inv)  # eq. (22)
     return z_hat, H_m, S, S_inv, np.log(S_det), nu, d
 
 
@@ -276,12 +294,13 @@ def phd_update(
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     n = z.shape[0]
     p_d = np.asarray(p_d, dtype=float)
-    log_lc = float(np.log(clutter_intensity))
+    log_lc = math.log(clutter_intensity)
     a_idx = np.flatnonzero(gm.active)
-    passive = gm.take(~gm.active)
-    act = gm.take(a_idx)
     Ja = a_idx.size
-    pd = p_d[a_idx]
+    if Ja == len(gm):  # every component active (no passive part to split off)
+        passive, act, pd = _EMPTY, gm, p_d
+    else:
+        passive, act, pd = gm.take(~gm.active), gm.take(a_idx), p_d[a_idx]
     log_pd = _log0(pd)
     log_miss = _log1m(pd)
 
@@ -301,20 +320,23 @@ def phd_update(
     gated = (d < gate) & (pd > 0.0)[:, None]
     # l_ij = log p_D + eta_i + log N(z_j; z_hat_i, S_i)   (eq. 20-21, Gaussian integral of eq. 21)
     l = np.where(gated, (log_pd + act.log_weights - 0.5 * (2.0 * LOG_2PI + log_det_S))[:, None] - 0.5 * d, -np.inf)
-    log_D = np.logaddexp(log_lc, _logsumexp(l, axis=0))  # D_j = lambda_c + sum_i exp(l_ij)
+    # log D_j, D_j = lambda_c + sum_i exp(l_ij), shifted by max(log lambda_c, max_i l_ij) (finite)
+    top = np.maximum(l.max(axis=0), log_lc)
+    log_D = top + np.log(np.exp(log_lc - top) + np.exp(l - top).sum(axis=0))
     log_assoc = l - log_D[None, :]
 
     # Kalman gain and covariance per component (the same for every measurement): K = P H^T S^-1,
     # Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T, which stays symmetric positive definite under rounding.
     Ht = np.swapaxes(H_m, 1, 2)
     K = act.covs @ Ht @ S_inv
+    Kt = np.swapaxes(K, 1, 2)
     IKH = np.eye(2) - K @ H_m
-    P_upd = _sym(IKH @ act.covs @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2))
+    P_upd = _sym(IKH @ act.covs @ np.swapaxes(IKH, 1, 2) + K @ R @ Kt)
 
     ii, jj = np.nonzero(gated)  # component-major, measurements ascending
     detected = GaussianMixtureMap._trusted(
         log_assoc[ii, jj],
-        act.means[ii] + np.einsum("kab,kb->ka", K[ii], nu[ii, jj]),
+        (act.means[:, None, :] + nu @ Kt)[ii, jj],  # m_i + K_i nu_ij
         P_upd[ii],
         np.ones(ii.size, dtype=bool),
         act.ids[ii],
@@ -345,36 +367,49 @@ def prune_and_merge(
     Passive components pass through unchanged (first, in their order); merged ones follow, strongest first.
     """
     act_mask = gm.active
-    passive = gm.take(~act_mask)
-    act = gm.take(act_mask)
+    if act_mask.all():
+        passive, act = _EMPTY, gm
+    else:
+        passive, act = gm.take(~act_mask), gm.take(act_mask)
     if len(act) == 0:
         return gm
     keep = act.log_weights >= prune_log_threshold
     keep[np.argmax(act.log_weights)] = True
-    act = act.take(keep)
+    if not keep.all():
+        act = act.take(keep)
     K = len(act)
     order = np.argsort(-act.log_weights, kind="stable")
     P_inv, _ = _inv2(act.covs)
     diff = act.means[:, None, :] - act.means[None, :, :]  # diff[i, j] = m_i - m_j
-    dist = np.einsum("ija,iab,ijb->ij", diff, P_inv, diff)  # uses P_i of the candidate i
+    dist = _quad(diff, P_inv)  # uses P_i of the candidate i
 
-    labels = np.full(K, -1)
-    leaders = []
-    for j in order:
-        if labels[j] >= 0:
+    # Greedy clustering in Python on the few close pairs: near[j] lists every i within the merge distance of j
+    # (ascending); a component joins the first (strongest) unclustered leader it is close to.
+    jj, ii = np.nonzero(dist.T <= merge_threshold)
+    near: list[list[int]] = [[] for _ in range(K)]
+    for j, i in zip(jj.tolist(), ii.tolist()):
+        near[j].append(i)
+    label_list = [-1] * K
+    leader_list: list[int] = []
+    for j in order.tolist():
+        if label_list[j] >= 0:
             continue
-        group = (labels < 0) & (dist[:, j] <= merge_threshold)
-        group[j] = True
-        labels[group] = len(leaders)
-        leaders.append(j)
-    leaders = np.array(leaders)
+        c = len(leader_list)
+        label_list[j] = c
+        for i in near[j]:
+            if label_list[i] < 0:
+                label_list[i] = c
+        leader_list.append(j)
+    labels = np.array(label_list)
+    leaders = np.array(leader_list)
     C = leaders.size
     E = (labels[None, :] == np.arange(C)[:, None]).astype(float)  # (C, K) one-hot membership
     lw_max = act.log_weights[leaders]  # the leader is the strongest member of its cluster
     w = np.exp(act.log_weights - lw_max[labels])  # relative weights, <= 1
-    W = E @ w
+    sums = E @ np.column_stack([w, w[:, None] * act.means])  # per cluster: sum w_i, sum w_i m_i
+    W = sums[:, 0]
     log_W = lw_max + np.log(W)
-    mean = (E @ (w[:, None] * act.means)) / W[:, None]
+    mean = sums[:, 1:] / W[:, None]
     dm = mean[labels] - act.means
     spread = act.covs + dm[:, :, None] * dm[:, None, :]
     cov = (E @ (w[:, None] * spread.reshape(K, 4))).reshape(C, 2, 2) / W[:, None, None]
