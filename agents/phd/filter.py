@@ -276,9 +276,9 @@ class PhdSlam:
         if dts.shape[0] != controls.shape[0]:
             raise ValueError(f"dts must have one entry per control: {controls.shape[0]} controls, {dts.shape[0]} dts")
         for name, a in (("controls", controls), ("dts", dts), ("z", z)):
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():
                 raise ValueError(f"{name} must be finite")
-        if np.any(dts < 0):
+        if (dts < 0).any():
             raise ValueError("dts must be non-negative")
 
         self._born = []

@@ -41,20 +41,24 @@ class _Node:
     assignment: np.ndarray  # (n,) column of every row in the cell's best assignment
 
 
-def _solve(matrix: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
-    """Columns (len(rows),) of the optimal assignment of ``rows`` to ``cols``, or None when infeasible."""
-    if rows.size == 0:
+def _solve(matrix: np.ndarray, rows: np.ndarray | None, cols: np.ndarray) -> np.ndarray | None:
+    """Columns (len(rows),) of the optimal assignment of ``rows`` to ``cols``, or None when infeasible.
+
+    ``rows=None`` means every row and column of ``matrix`` (no sub-matrix to gather).
+    """
+    if rows is None:
+        sub = matrix
+    elif rows.size == 0:
         return np.empty(0, dtype=np.int64)
-    sub = matrix[np.ix_(rows, cols)]
+    else:
+        sub = matrix[np.ix_(rows, cols)]
     try:
         r, c = linear_sum_assignment(sub)
     except ValueError:  # scipy: "cost matrix is infeasible"
         return None
-    if r.size != rows.size or not np.all(np.isfinite(sub[r, c])):
+    if r.size != sub.shape[0] or not np.isfinite(sub[r, c]).all():
         return None
-    out = np.empty(rows.size, dtype=np.int64)
-    out[r] = cols[c]
-    return out
+    return cols[c]  # r is 0..len(rows)-1 in order when every row is assigned
 
 
 def assignment_cost(cost: np.ndarray, assignment: np.ndarray) -> float:
@@ -89,7 +93,7 @@ def murty(
     n, m = cost.shape
     if n > m:
         raise ValueError(f"murty: cost must have no more rows than columns, got shape {cost.shape}")
-    if np.isnan(cost).any() or np.isneginf(cost).any():
+    if not (cost > -np.inf).all():  # false for NaN and -inf alike
         raise ValueError("murty: cost must not contain NaN or -inf (use +inf for forbidden entries)")
     if int(max_count) != max_count or max_count < 0:
         raise ValueError(f"murty: max_count must be a non-negative integer, got {max_count!r}")
@@ -100,7 +104,7 @@ def murty(
     if max_count == 0:
         return empty
     rows_all = np.arange(n)
-    first = _solve(cost, rows_all, np.arange(m))
+    first = _solve(cost, None, np.arange(m)) if n else np.empty(0, dtype=np.int64)
     if first is None:
         return empty
 
@@ -124,7 +128,8 @@ def murty(
             # Children that cannot reach the cutoff cost c_1 - min_log_ratio are never kept: skip them unsolved.
             # Lower bound of child k = cost of its fixed rows + best alternative of r_k + row minima of r_{k+1}...
             # (each row at its cheapest column, ignoring that columns are exclusive).
-            sub = node.matrix[np.ix_(rows, cols)]
+            whole = rows.size == n and cols.size == m  # the root cell: no sub-matrix to gather
+            sub = node.matrix.copy() if whole else node.matrix[np.ix_(rows, cols)]
             row_min = sub.min(axis=1)
             sub[np.arange(rows.size), np.searchsorted(cols, a[rows])] = np.inf
             alt_min = sub.min(axis=1)
@@ -135,14 +140,14 @@ def murty(
             hopeless = fixed + alt_min + rest > cutoff + 1e-9 * (1.0 + abs(cutoff))
         else:
             hopeless = np.zeros(rows.size, dtype=bool)
+        todo = np.flatnonzero(~hopeless).tolist()
+        if not todo:
+            continue
         col_free = np.zeros(m, dtype=bool)
         col_free[cols] = True
-        for k in range(rows.size):
+        for k in todo:
             r = rows[k]
-            if k > 0:
-                col_free[a[rows[k - 1]]] = False  # r_{k-1} is fixed to its column in this and later children
-            if hopeless[k]:
-                continue
+            col_free[a[rows[:k]]] = False  # r_0..r_{k-1} are fixed to their columns in child k
             child_cols = np.flatnonzero(col_free)
             row_costs = node.matrix[r, child_cols]
             # Quick infeasibility check: row r needs some finite column other than a[r].

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp
+from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp, _quad
 from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3, wrap
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
@@ -159,7 +159,7 @@ def association_log_likelihoods(
         return L
     p_d = np.asarray(p_d, dtype=float)
     log_pd, log_miss = _log0(p_d), _log1m(p_d)
-    L[np.arange(J), n + np.arange(J)] = log_miss + log_weights
+    L.ravel()[n :: n + J + 1] = log_miss + log_weights  # L[i, n + i]: flat index n + i (n + J + 1)
     if n == 0:
         return L
     z_hat, H_x, H_m = range_bearing(np.asarray(pose, dtype=float), means)
@@ -167,9 +167,9 @@ def association_log_likelihoods(
     S_inv, S_det = _inv2(S)
     nu = z[None, :, :] - z_hat[:, None, :]
     nu[..., 1] = wrap_angle(nu[..., 1])
-    d = np.einsum("jna,jab,jnb->jn", nu, S_inv, nu)
+    d = _quad(nu, S_inv)
     gated = (d < gate) & (p_d > 0.0)[:, None]
-    row = log_pd + log_weights - np.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det))
+    row = log_pd + log_weights - math.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det))
     L[:, :n] = np.where(gated, row[:, None] - 0.5 * d, -np.inf)
     return L
 
@@ -200,14 +200,14 @@ def rank_hypotheses(
         raise ValueError(f"rank_hypotheses: L must have shape (J, n_meas + J) = ({J}, {n + J}), got {L.shape}")
     if max_count == 0:
         return np.empty((0, J), dtype=np.int64), np.empty(0)
-    miss = L[np.arange(J), n + np.arange(J)]
+    miss = np.diagonal(L, offset=n)  # L[i, n + i]
     finite = np.isfinite(L[:, :n])
     has_meas = finite.any(axis=1)
     rows = np.flatnonzero(has_meas)
     const = float(miss[~has_meas].sum())
-    if not np.isfinite(const):
+    if not math.isfinite(const):
         return np.empty((0, J), dtype=np.int64), np.empty(0)
-    cols = np.flatnonzero(finite[rows].any(axis=0))
+    cols = np.flatnonzero(finite.any(axis=0))  # a finite entry lies in a row of `rows`
     q, p = rows.size, cols.size
     sub = np.full((q, p + q), np.inf)
     sub[:, :p] = -L[np.ix_(rows, cols)]
@@ -504,8 +504,8 @@ def mixture_log_weights(
         S_inv, S_det = _inv2(S)
         nu = z[assoc[tt, ii]] - z_hat
         nu[:, 1] = wrap_angle(nu[:, 1])
-        d = np.einsum("ka,kab,kb->k", nu, S_inv, nu)
-        term = log_pd[ii] + log_weights[ii] - np.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det) + d)
+        d = _quad(nu[:, None, :], S_inv)[:, 0]
+        term = log_pd[ii] + log_weights[ii] - math.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det) + d)
         out += np.bincount(tt, weights=term, minlength=T)
     return out
 

@@ -22,10 +22,10 @@ def normalize_log_weights(log_weights: np.ndarray) -> np.ndarray:
     lw = np.asarray(log_weights, dtype=float)
     if lw.ndim != 1 or lw.size == 0:
         raise ValueError(f"log_weights must be a non-empty 1-D array, got shape {lw.shape}")
-    if np.isnan(lw).any() or np.isposinf(lw).any():
+    if not (lw < np.inf).all():  # false for NaN and +inf alike
         raise ValueError("log_weights must not contain NaN or +inf")
     top = lw.max()
-    if not np.isfinite(top):
+    if top == -np.inf:
         raise ValueError("log_weights: every weight is zero (all -inf)")
     w = np.exp(lw - top)
     return w / w.sum()
