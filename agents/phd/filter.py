@@ -286,7 +286,7 @@ class PhdSlam:
         lw = self._log_weights + increments
         w = normalize_log_weights(lw)
         lw = _log0(w)
-        best = int(np.argmax(lw))
+        best = int(lw.argmax())
         bp = self._particles[best]
         m, ids = map_estimate(bp.gm, self._log_map)
         out = {
@@ -429,4 +429,4 @@ def predict_pose(
 
 def _is_pd(P: np.ndarray) -> bool:
     """Whether the Cholesky factorisation of a 3x3 covariance (its lower triangle, as LAPACK reads it) succeeds."""
-    return np.all(np.isfinite(P)) and cholesky3(lower3(P.tolist())) is not None
+    return np.isfinite(P).all() and cholesky3(lower3(P.tolist())) is not None

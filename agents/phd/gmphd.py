@@ -144,7 +144,7 @@ def _inv2(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sym(A: np.ndarray) -> np.ndarray:
-    return 0.5 * (A + np.swapaxes(A, -1, -2))
+    return 0.5 * (A + A.swapaxes(-1, -2))
 
 
 def _log0(x: np.ndarray) -> np.ndarray:
@@ -170,9 +170,9 @@ def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
         top = max(v)
         if math.isfinite(top):
             return np.float64(top + math.log(sum(math.exp(x - top) for x in v)))
-    amax = np.max(a, axis=axis, keepdims=True)
+    amax = a.max(axis=axis, keepdims=True)
     amax = np.where(np.isfinite(amax), amax, 0.0)
-    out = _log0(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax
+    out = _log0(np.exp(a - amax).sum(axis=axis, keepdims=True)) + amax
     return np.squeeze(out, axis=axis) if axis is not None else out.reshape(())
 
 
@@ -181,7 +181,7 @@ def _quad(nu: np.ndarray, A: np.ndarray) -> np.ndarray:
 
     The same sums as ``einsum("...ma,...ab,...mb->...m")``, through one batched matmul (cheaper on small stacks).
     """
-    return np.sum((nu @ A) * nu, axis=-1)
+    return ((nu @ A) * nu).sum(axis=-1)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -219,7 +219,7 @@ def birth_components(
     """
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     m, _, G = inverse_range_bearing(np.asarray(pose, dtype=float), z)
-    P = _sym(G @ R @ np.swapaxes(G, 1, 2))
+    P = _sym(G @ R @ G.swapaxes(1, 2))
     return m, P, np.full(z.shape[0], float(log_weight))
 
 
@@ -257,7 +257,7 @@ def _innovations(pose, means, covs, z, R):
     d (J, n) squared Mahalanobis distances.
     """
     z_hat, _, H_m = range_bearing(pose, means)
-    S = H_m @ covs @ np.swapaxes(H_m, 1, 2) + R  # S_i = H_m P_i H_m^T + R
+    S = H_m @ covs @ H_m.swapaxes(1, 2) + R  # S_i = H_m P_i H_m^T + R
     S_inv, S_det = _inv2(S)
     nu = z[None, :, :] - z_hat[:, None, :]
     nu[..., 1] = wrap_angle(nu[..., 1])
@@ -327,11 +327,11 @@ def phd_update(
 
     # Kalman gain and covariance per component (the same for every measurement): K = P H^T S^-1,
     # Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T, which stays symmetric positive definite under rounding.
-    Ht = np.swapaxes(H_m, 1, 2)
+    Ht = H_m.swapaxes(1, 2)
     K = act.covs @ Ht @ S_inv
-    Kt = np.swapaxes(K, 1, 2)
+    Kt = K.swapaxes(1, 2)
     IKH = np.eye(2) - K @ H_m
-    P_upd = _sym(IKH @ act.covs @ np.swapaxes(IKH, 1, 2) + K @ R @ Kt)
+    P_upd = _sym(IKH @ act.covs @ IKH.swapaxes(1, 2) + K @ R @ Kt)
 
     ii, jj = np.nonzero(gated)  # component-major, measurements ascending
     detected = GaussianMixtureMap._trusted(
@@ -374,7 +374,7 @@ def prune_and_merge(
     if len(act) == 0:
         return gm
     keep = act.log_weights >= prune_log_threshold
-    keep[np.argmax(act.log_weights)] = True
+    keep[act.log_weights.argmax()] = True
     if not keep.all():
         act = act.take(keep)
     K = len(act)

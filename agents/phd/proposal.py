@@ -60,7 +60,7 @@ def _measure_pairs(poses: np.ndarray, landmarks: np.ndarray):
 
 
 def _sym(A):
-    return 0.5 * (A + np.swapaxes(A, -1, -2))
+    return 0.5 * (A + A.swapaxes(-1, -2))
 
 
 def _is_pd3(S: np.ndarray) -> np.ndarray:
@@ -163,7 +163,7 @@ def association_log_likelihoods(
     if n == 0:
         return L
     z_hat, H_x, H_m = range_bearing(np.asarray(pose, dtype=float), means)
-    S = H_m @ covs @ np.swapaxes(H_m, 1, 2) + H_x @ pose_cov @ np.swapaxes(H_x, 1, 2) + R
+    S = H_m @ covs @ H_m.swapaxes(1, 2) + H_x @ pose_cov @ H_x.swapaxes(1, 2) + R
     S_inv, S_det = _inv2(S)
     nu = z[None, :, :] - z_hat[:, None, :]
     nu[..., 1] = wrap_angle(nu[..., 1])
@@ -500,7 +500,7 @@ def mixture_log_weights(
     tt, ii = np.nonzero(detected)
     if tt.size:
         z_hat, Hx, Hm = _measure_pairs(mu[tt], means[ii])
-        S = Hx @ Sigma[tt] @ np.swapaxes(Hx, 1, 2) + Hm @ covs[ii] @ np.swapaxes(Hm, 1, 2) + R
+        S = Hx @ Sigma[tt] @ Hx.swapaxes(1, 2) + Hm @ covs[ii] @ Hm.swapaxes(1, 2) + R
         S_inv, S_det = _inv2(S)
         nu = z[assoc[tt, ii]] - z_hat
         nu[:, 1] = wrap_angle(nu[:, 1])
@@ -565,7 +565,7 @@ def importance_density(
     mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
     lw = mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
     if append_all_missed or assoc.shape[0] == 0:
-        miss = float(np.sum(_log1m(p_d) + log_weights))
+        miss = float((_log1m(p_d) + log_weights).sum())
         mu = np.concatenate([mu, x_pred[None]])
         Sigma = np.concatenate([Sigma, P_pred[None]])
         lw = np.concatenate([lw, [miss]])

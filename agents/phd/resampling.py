@@ -34,7 +34,7 @@ def normalize_log_weights(log_weights: np.ndarray) -> np.ndarray:
 def effective_sample_size(log_weights: np.ndarray) -> float:
     """ESS = 1 / sum_n w_n^2 of the normalised weights, in [1, N] (Algorithm 3, line 9)."""
     w = normalize_log_weights(log_weights)
-    return float(1.0 / np.sum(w * w))
+    return float(1.0 / (w * w).sum())
 
 
 def systematic_resample(weights: np.ndarray, rng: np.random.Generator, n: int | None = None) -> np.ndarray:
