@@ -327,6 +327,9 @@ def ipl_moments(
     return xbar, Pbar, n_iter
 
 
+_atan2 = math.atan2
+_wrap = wrap
+
 #: At most this many hypotheses go through the per-hypothesis float loop of :func:`_ipl_one`; more are run
 #: vectorised over hypotheses (numpy's per-call overhead is then shared by enough arithmetic to pay).
 IPL_SCALAR_MAX_HYPOTHESES = 6
@@ -348,48 +351,51 @@ def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
         l0, l1, l2 = xbar  # linearisation point of this iteration
         s00, s01, s02, s11, s12, s22 = P_pred  # restart from the prior (Algorithm 1 line 3)
         e0, e1, e2 = xp0 - l0, xp1 - l1, xp2 - l2  # mu - xbar
-        for mx, my, c00, c01, c10, c11, zr, zb in pairs:
-            # h(m, xbar) and its Jacobians: H_m = [[a, c], [e, f]], H_x = [[-a, -c, 0], [-e, -f, -1]]
-            dx, dy = mx - l0, my - l1
-            q = dx * dx + dy * dy
-            rng = math.sqrt(q)
-            a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
-            nu_r = zr - rng  # z - h(m, xbar), bearing wrapped
-            nu_b = wrap(zb - wrap(wrap(math.atan2(dy, dx)) - l2))
-            # (42b) folded noise H_m P_i H_m^T + R
-            g00, g01 = a * c00 + c * c10, a * c01 + c * c11
-            g10, g11 = e * c00 + f * c10, e * c01 + f * c11
-            n00, n01 = g00 * a + g01 * c + r00, g00 * e + g01 * f + r01
-            n10, n11 = g10 * a + g11 * c + r10, g10 * e + g11 * f + r11
-            # Sigma_xz = Sigma H^T (43d), columns u (range) and v (bearing)
-            u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
-            v0, v1, v2 = -(s00 * e + s01 * f + s02), -(s01 * e + s11 * f + s12), -(s02 * e + s12 * f + s22)
-            # Sigma_zz = H Sigma H^T + folded noise (43c), inverted by the adjugate
-            S00 = -(a * u0 + c * u1) + n00
-            S01 = -(a * v0 + c * v1) + n01
-            S10 = -(e * u0 + f * u1 + u2) + n10
-            S11 = -(e * v0 + f * v1 + v2) + n11
-            det = S00 * S11 - S01 * S10
-            i00, i01, i10, i11 = S11 / det, -S01 / det, -S10 / det, S00 / det
-            # K = Sigma_xz S^-1
-            k00, k01 = u0 * i00 + v0 * i10, u0 * i01 + v0 * i11
-            k10, k11 = u1 * i00 + v1 * i10, u1 * i01 + v1 * i11
-            k20, k21 = u2 * i00 + v2 * i10, u2 * i01 + v2 * i11
-            # z - mu_z (43b) and mu += K (z - mu_z), tracked as mu - xbar
-            w_r = nu_r - (-(a * e0 + c * e1))
-            w_b = nu_b - (-(e * e0 + f * e1 + e2))
-            e0, e1, e2 = e0 + (k00 * w_r + k01 * w_b), e1 + (k10 * w_r + k11 * w_b), e2 + (k20 * w_r + k21 * w_b)
-            # Sigma -= K Sigma_xz^T, symmetrised (Algorithm 1 line 7)
-            t01 = s01 - (k00 * u1 + k01 * v1)
-            t10 = s01 - (k10 * u0 + k11 * v0)
-            t02 = s02 - (k00 * u2 + k01 * v2)
-            t20 = s02 - (k20 * u0 + k21 * v0)
-            t12 = s12 - (k10 * u2 + k11 * v2)
-            t21 = s12 - (k20 * u1 + k21 * v1)
-            s00 = s00 - (k00 * u0 + k01 * v0)
-            s11 = s11 - (k10 * u1 + k11 * v1)
-            s22 = s22 - (k20 * u2 + k21 * v2)
-            s01, s02, s12 = 0.5 * (t01 + t10), 0.5 * (t02 + t20), 0.5 * (t12 + t21)
+        try:
+            for mx, my, c00, c01, c10, c11, zr, zb in pairs:
+                # h(m, xbar) and its Jacobians: H_m = [[a, c], [e, f]], H_x = [[-a, -c, 0], [-e, -f, -1]]
+                dx, dy = mx - l0, my - l1
+                q = dx * dx + dy * dy
+                rng = math.sqrt(q)
+                a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
+                nu_r = zr - rng  # z - h(m, xbar), bearing wrapped
+                nu_b = _wrap(zb - _wrap(_wrap(_atan2(dy, dx)) - l2))
+                # (42b) folded noise H_m P_i H_m^T + R
+                g00, g01 = a * c00 + c * c10, a * c01 + c * c11
+                g10, g11 = e * c00 + f * c10, e * c01 + f * c11
+                n00, n01 = g00 * a + g01 * c + r00, g00 * e + g01 * f + r01
+                n10, n11 = g10 * a + g11 * c + r10, g10 * e + g11 * f + r11
+                # Sigma_xz = Sigma H^T (43d), columns u (range) and v (bearing)
+                u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
+                v0, v1, v2 = -(s00 * e + s01 * f + s02), -(s01 * e + s11 * f + s12), -(s02 * e + s12 * f + s22)
+                # Sigma_zz = H Sigma H^T + folded noise (43c), inverted by the adjugate
+                S00 = -(a * u0 + c * u1) + n00
+                S01 = -(a * v0 + c * v1) + n01
+                S10 = -(e * u0 + f * u1 + u2) + n10
+                S11 = -(e * v0 + f * v1 + v2) + n11
+                det = S00 * S11 - S01 * S10
+                i00, i01, i10, i11 = S11 / det, -S01 / det, -S10 / det, S00 / det
+                # K = Sigma_xz S^-1
+                k00, k01 = u0 * i00 + v0 * i10, u0 * i01 + v0 * i11
+                k10, k11 = u1 * i00 + v1 * i10, u1 * i01 + v1 * i11
+                k20, k21 = u2 * i00 + v2 * i10, u2 * i01 + v2 * i11
+                # z - mu_z (43b) and mu += K (z - mu_z), tracked as mu - xbar
+                w_r = nu_r - (-(a * e0 + c * e1))
+                w_b = nu_b - (-(e * e0 + f * e1 + e2))
+                e0, e1, e2 = e0 + (k00 * w_r + k01 * w_b), e1 + (k10 * w_r + k11 * w_b), e2 + (k20 * w_r + k21 * w_b)
+                # Sigma -= K Sigma_xz^T, symmetrised (Algorithm 1 line 7)
+                t01 = s01 - (k00 * u1 + k01 * v1)
+                t10 = s01 - (k10 * u0 + k11 * v0)
+                t02 = s02 - (k00 * u2 + k01 * v2)
+                t20 = s02 - (k20 * u0 + k21 * v0)
+                t12 = s12 - (k10 * u2 + k11 * v2)
+                t21 = s12 - (k20 * u1 + k21 * v1)
+                s00 = s00 - (k00 * u0 + k01 * v0)
+                s11 = s11 - (k10 * u1 + k11 * v1)
+                s22 = s22 - (k20 * u2 + k21 * v2)
+                s01, s02, s12 = 0.5 * (t01 + t10), 0.5 * (t02 + t20), 0.5 * (t12 + t21)
+        except ZeroDivisionError:  # numpy gives inf / nan here, which fails the Cholesky check below
+            break  # keep the previous iterate
         Sig = (s00, s01, s02, s11, s12, s22)
         if not is_pd3(Sig):
             break  # failed Cholesky: keep the previous iterate and stop
@@ -497,6 +503,16 @@ def mixture_log_weights(
     log_pd, log_miss = _log0(p_d), _log1m(p_d)
     detected = assoc >= 0
     out = np.where(detected, 0.0, (log_miss + log_weights)[None, :]).sum(axis=1)
+    if 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and all(map(_is_symmetric3, Sigma)):
+        # a few hypotheses: the detected terms in Python floats, as in _ipl_scalar (same arithmetic as below)
+        Rl = np.asarray(R, dtype=float).tolist()
+        ml, cl, zl = means.tolist(), np.asarray(covs, dtype=float).reshape(-1, 4).tolist(), z.tolist()
+        base = (log_pd + log_weights).tolist()
+        log_lc = math.log(clutter_intensity)
+        for t, (a, m, S) in enumerate(zip(assoc.tolist(), mu.tolist(), Sigma)):
+            pairs = [(*ml[i], *cl[i], *zl[j], base[i]) for i, j in enumerate(a) if j >= 0]
+            out[t] += _mixture_terms_one(m, sym3(S), pairs, Rl, log_lc)
+        return out
     tt, ii = np.nonzero(detected)
     if tt.size:
         z_hat, Hx, Hm = _measure_pairs(mu[tt], means[ii])
@@ -508,6 +524,42 @@ def mixture_log_weights(
         term = log_pd[ii] + log_weights[ii] - math.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det) + d)
         out += np.bincount(tt, weights=term, minlength=T)
     return out
+
+
+def _mixture_terms_one(mu, Sig, pairs, R, log_lc) -> float:
+    """The detected terms of eq. (44) for one hypothesis in Python floats: ``sum_{i -> j} [log p_D,i + eta_i -
+    log lambda_c + log N(z_j; h(m_i, mu), S_i)]``, ``S_i = H_x Sigma H_x^T + H_m P_i H_m^T + R`` at mu.
+
+    mu (3,) floats, Sig a symmetric 6-tuple, ``pairs`` as for :func:`_ipl_one` with ``log p_D,i + eta_i`` appended.
+    """
+    r00, r01 = R[0]
+    r10, r11 = R[1]
+    l0, l1, l2 = mu
+    s00, s01, s02, s11, s12, s22 = Sig
+    total = 0.0
+    try:
+        for mx, my, c00, c01, c10, c11, zr, zb, base in pairs:
+            dx, dy = mx - l0, my - l1  # h(m, mu) and its Jacobians, as in _ipl_one
+            q = dx * dx + dy * dy
+            rng = math.sqrt(q)
+            a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
+            nu_r = zr - rng
+            nu_b = _wrap(zb - _wrap(_wrap(_atan2(dy, dx)) - l2))
+            g00, g01 = a * c00 + c * c10, a * c01 + c * c11
+            g10, g11 = e * c00 + f * c10, e * c01 + f * c11
+            u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
+            v0, v1, v2 = -(s00 * e + s01 * f + s02), -(s01 * e + s11 * f + s12), -(s02 * e + s12 * f + s22)
+            S00 = -(a * u0 + c * u1) + (g00 * a + g01 * c + r00)
+            S01 = -(a * v0 + c * v1) + (g00 * e + g01 * f + r01)
+            S10 = -(e * u0 + f * u1 + u2) + (g10 * a + g11 * c + r10)
+            S11 = -(e * v0 + f * v1 + v2) + (g10 * e + g11 * f + r11)
+            det = S00 * S11 - S01 * S10
+            d = (nu_r * (S11 * nu_r - S01 * nu_b) + nu_b * (S00 * nu_b - S10 * nu_r)) / det
+            log_det = math.log(det) if det > 0.0 else (-math.inf if det == 0.0 else math.nan)
+            total += base - log_lc - 0.5 * (2.0 * LOG_2PI + log_det + d)
+    except ZeroDivisionError:  # a component at the pose itself (numpy: inf / nan)
+        return math.nan
+    return total
 
 
 @dataclass(frozen=True, eq=False)
