@@ -284,8 +284,12 @@ class PhdSlam:
         self._born = []
         increments = np.array([self._step_particle(p, controls, dts, z) for p in self._particles])
         lw = self._log_weights + increments
-        w = normalize_log_weights(lw)
-        lw = _log0(w)
+        if lw.size == 1 and math.isfinite(lw[0]):
+            w, lw, ess = np.ones(1), np.zeros(1), 1.0  # one particle: normalised weight 1, what the general path gives
+        else:
+            w = normalize_log_weights(lw)
+            lw = _log0(w)
+            ess = effective_sample_size(lw)
         best = int(lw.argmax())
         bp = self._particles[best]
         m, ids = map_estimate(bp.gm, self._log_map)
@@ -303,7 +307,6 @@ class PhdSlam:
             "n_components": bp.n_components,
         }
         N = lw.size
-        ess = effective_sample_size(lw)
         resampled = N > 1 and ess <= self.settings.resample_ess_fraction * N
         if resampled:
             idx = systematic_resample(w, self._rng)

@@ -367,16 +367,19 @@ def prune_and_merge(
     Passive components pass through unchanged (first, in their order); merged ones follow, strongest first.
     """
     act_mask = gm.active
-    if act_mask.all():
-        passive, act = _EMPTY, gm
-    else:
-        passive, act = gm.take(~act_mask), gm.take(act_mask)
-    if len(act) == 0:
+    all_active = act_mask.all()
+    a_idx = None if all_active else np.flatnonzero(act_mask)
+    lw = gm.log_weights if all_active else gm.log_weights[a_idx]
+    if lw.size == 0:
         return gm
-    keep = act.log_weights >= prune_log_threshold
-    keep[act.log_weights.argmax()] = True
-    if not keep.all():
-        act = act.take(keep)
+    keep = lw >= prune_log_threshold
+    keep[lw.argmax()] = True
+    # one gather for the active components that survive pruning
+    passive = _EMPTY if all_active else gm.take(~act_mask)
+    if keep.all():
+        act = gm if all_active else gm.take(a_idx)
+    else:
+        act = gm.take(np.flatnonzero(keep) if all_active else a_idx[keep])
     K = len(act)
     order = np.argsort(-act.log_weights, kind="stable")
     P_inv, _ = _inv2(act.covs)

@@ -623,8 +623,8 @@ def importance_density(
         lw = np.concatenate([lw, [miss]])
         assoc = np.concatenate([assoc, np.full((1, J), -1, dtype=np.int64)])
         n_iter = np.concatenate([n_iter, [0]])
-    total = _logsumexp(lw)
-    if np.isfinite(total):
+    total = float(_logsumexp(lw))
+    if math.isfinite(total):
         lw = lw - total
     else:  # every weight zero (degenerate): fall back to equal weights
         lw = np.full(lw.shape, -np.log(lw.size))
