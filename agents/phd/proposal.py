@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp, _quad
-from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3, wrap
+from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
 
@@ -328,7 +328,8 @@ def ipl_moments(
 
 
 _atan2 = math.atan2
-_wrap = wrap
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi  # angles wrapped inline as (a + pi) % 2pi - pi, the formula of wrap_angle
 
 #: At most this many hypotheses go through the per-hypothesis float loop of :func:`_ipl_one`; more are run
 #: vectorised over hypotheses (numpy's per-call overhead is then shared by enough arithmetic to pay).
@@ -359,7 +360,9 @@ def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
                 rng = math.sqrt(q)
                 a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
                 nu_r = zr - rng  # z - h(m, xbar), bearing wrapped
-                nu_b = _wrap(zb - _wrap(_wrap(_atan2(dy, dx)) - l2))
+                b = (_atan2(dy, dx) + _PI) % _TWO_PI - _PI - l2  # wrap(wrap(atan2) - heading), as in wrap_angle
+                b = (b + _PI) % _TWO_PI - _PI
+                nu_b = (zb - b + _PI) % _TWO_PI - _PI
                 # (42b) folded noise H_m P_i H_m^T + R
                 g00, g01 = a * c00 + c * c10, a * c01 + c * c11
                 g10, g11 = e * c00 + f * c10, e * c01 + f * c11
@@ -544,7 +547,9 @@ def _mixture_terms_one(mu, Sig, pairs, R, log_lc) -> float:
             rng = math.sqrt(q)
             a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
             nu_r = zr - rng
-            nu_b = _wrap(zb - _wrap(_wrap(_atan2(dy, dx)) - l2))
+            b = (_atan2(dy, dx) + _PI) % _TWO_PI - _PI - l2
+            b = (b + _PI) % _TWO_PI - _PI
+            nu_b = (zb - b + _PI) % _TWO_PI - _PI
             g00, g01 = a * c00 + c * c10, a * c01 + c * c11
             g10, g11 = e * c00 + f * c10, e * c01 + f * c11
             u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
