@@ -82,7 +82,13 @@ def logpdf3(x, mu, L) -> float:
 
 
 def kl3(mu0, s0, mu1, s1) -> float:
-    """KL(N(mu0, S0) || N(mu1, S1)) of 3-D Gaussians with positive definite symmetric 6-tuples S0, S1."""
+    """KL(N(mu0, S0) || N(mu1, S1)) of 3-D Gaussians with positive definite symmetric 6-tuples S0, S1.
+
+    Exactly 0 for identical Gaussians (the closed form would leave a rounding residue of either sign there, and
+    the IPL's ``KL < tol`` test with ``tol = 0`` must not stop on it).
+    """
+    if tuple(mu0) == tuple(mu1) and tuple(s0) == tuple(s1):
+        return 0.0
     a00, a01, a02, a11, a12, a22 = s1
     # adjugate of S1 (symmetric), S1^-1 = adj / det
     c00 = a11 * a22 - a12 * a12

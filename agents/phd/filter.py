@@ -336,7 +336,7 @@ class PhdSlam:
         x_pred, P_pred = predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
         prior_ok = controls.shape[0] > 0 and _is_pd(P_pred)
 
-        act = np.flatnonzero(gm.active)
+        act = gm.active.nonzero()[0]
         a_means = gm.means[act]
         log_corr = 0.0
         hyp = None  # (assoc over active components) of the drawn mixture component, None without hypotheses
@@ -382,7 +382,7 @@ class PhdSlam:
         assoc_means = np.full((n, 2), np.nan)
         a_ids = gm.ids[act]
         if hyp is not None:
-            ii = np.flatnonzero(hyp >= 0)
+            ii = (hyp >= 0).nonzero()[0]
             assoc[hyp[ii]] = a_ids[ii]
             assoc_means[hyp[ii]] = a_means[ii]
         elif n and act.size:
@@ -401,7 +401,7 @@ class PhdSlam:
         p.cov = np.zeros((3, 3))  # after sampling the pose covariance is zero
         p.gm = gm
         p.birth_z = z[up.unused]
-        p.birth_from = np.flatnonzero(up.unused)
+        p.birth_from = up.unused.nonzero()[0]
         return log_corr + up.log_likelihood
 
 

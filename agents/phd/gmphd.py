@@ -295,7 +295,7 @@ def phd_update(
     n = z.shape[0]
     p_d = np.asarray(p_d, dtype=float)
     log_lc = math.log(clutter_intensity)
-    a_idx = np.flatnonzero(gm.active)
+    a_idx = gm.active.nonzero()[0]
     Ja = a_idx.size
     if Ja == len(gm):  # every component active (no passive part to split off)
         passive, act, pd = _EMPTY, gm, p_d
@@ -368,7 +368,7 @@ def prune_and_merge(
     """
     act_mask = gm.active
     all_active = act_mask.all()
-    a_idx = None if all_active else np.flatnonzero(act_mask)
+    a_idx = None if all_active else act_mask.nonzero()[0]
     lw = gm.log_weights if all_active else gm.log_weights[a_idx]
     if lw.size == 0:
         return gm
@@ -379,7 +379,7 @@ def prune_and_merge(
     if keep.all():
         act = gm if all_active else gm.take(a_idx)
     else:
-        act = gm.take(np.flatnonzero(keep) if all_active else a_idx[keep])
+        act = gm.take(keep.nonzero()[0] if all_active else a_idx[keep])
     K = len(act)
     order = np.argsort(-act.log_weights, kind="stable")
     P_inv, _ = _inv2(act.covs)

@@ -140,7 +140,7 @@ def murty(
             hopeless = fixed + alt_min + rest > cutoff + 1e-9 * (1.0 + abs(cutoff))
         else:
             hopeless = np.zeros(rows.size, dtype=bool)
-        todo = np.flatnonzero(~hopeless).tolist()
+        todo = (~hopeless).nonzero()[0].tolist()
         if not todo:
             continue
         col_free = np.zeros(m, dtype=bool)
@@ -148,7 +148,7 @@ def murty(
         for k in todo:
             r = rows[k]
             col_free[a[rows[:k]]] = False  # r_0..r_{k-1} are fixed to their columns in child k
-            child_cols = np.flatnonzero(col_free)
+            child_cols = col_free.nonzero()[0]
             row_costs = node.matrix[r, child_cols]
             # Quick infeasibility check: row r needs some finite column other than a[r].
             if np.count_nonzero(np.isfinite(row_costs) & (child_cols != a[r])) == 0:

@@ -87,12 +87,14 @@ def _hypotheses(seed, count):
     assoc, _ = rank_hypotheses(L, len(z), count, None)
     partial = assoc[0].copy()
     partial[::2] = -1
-    assoc = np.vstack([assoc, partial, np.full_like(partial, -1)])[:count]
+    # the best ones, then (from three on) one with some and one with all components missed
+    extra = [partial, np.full_like(partial, -1)] if count >= 3 else []
+    assoc = np.vstack([assoc[: count - len(extra)], *extra])
     return x, P, means, covs, lw, p_d, z, assoc
 
 
 @pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("count", [1, 3, 6])
+@pytest.mark.parametrize("count", [1, 3, 6, 16])
 def test_float_ipl_and_weights_equal_vectorised(seed, count, monkeypatch):
     """The per-hypothesis float loop gives the vectorised result (moments, iterations kept, eq. 44 weights)."""
     x, P, means, covs, lw, p_d, z, assoc = _hypotheses(seed, count)
