@@ -8,8 +8,8 @@ Runs phd3 with N = 1 and N = 10 and phd1, phd2b with N = 1 over the first ``--st
 SlamGym/PhdSynthetic-v0 (seed 1, the frames of ``scripts/bench_phd.py``; filter seed 2) and keeps, every step, the
 particle poses and log weights and every particle's map (log weights, means, covariances, active flags, ids), plus
 the step's association output. ``record`` writes them to an ``.npz``; ``compare`` reruns the code on PYTHONPATH and
-prints, per run, the max abs difference of each float quantity over all steps and whether every integer / bool /
-shape agrees exactly. Record with the reference code on PYTHONPATH (e.g. a checkout of main), compare with the new.
+prints, per run, the max abs difference of each float quantity over all steps (with the quantity's largest magnitude)
+and whether every integer / bool / shape agrees exactly. Record with the reference code on PYTHONPATH (e.g. a checkout of main), compare with the new.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def main() -> None:
         print(f"recorded {len(traces)} runs of {len(frames)} steps to {args.file}")
         return
     ref = np.load(args.file)
-    worst = 0.0
+    worst = worst_rel = 0.0
     all_exact = True
     for run, t in traces.items():
         parts = []
@@ -87,10 +87,15 @@ def main() -> None:
                 all_exact = False
                 continue
             d = float(np.max(np.abs(a[fin] - b[fin]), initial=0.0))
+            scale = float(np.max(np.abs(b[fin]), initial=0.0))
             worst = max(worst, d)
-            parts.append(f"{k} {d:.2e}")
+            worst_rel = max(worst_rel, d / scale if scale > 0 else 0.0)
+            parts.append(f"{k} {d:.1e} (of {scale:.0e})")
         print(f"{run}: " + ", ".join(parts))
-    print(f"max abs float difference {worst:.3e}; discrete outputs {'identical' if all_exact else 'DIFFER'}")
+    print(
+        f"max abs float difference {worst:.3e} (max relative to the quantity's largest magnitude {worst_rel:.1e}); "
+        f"discrete outputs {'identical' if all_exact else 'DIFFER'}"
+    )
 
 
 if __name__ == "__main__":

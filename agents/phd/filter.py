@@ -420,6 +420,8 @@ def predict_pose(
     pose (3,), cov (3, 3), controls (s, 2), dts (s,), Q_u (2, 2), Q_n (3, 3), ``motion(pose, u, dt) -> (pose, F_x,
     F_u)``; returns the predicted pose (3,) and covariance (3, 3).
     """
+    if motion is velocity_motion and controls.shape[0]:
+        return _predict_velocity(pose, cov, controls, dts, Q_u, Q_n)
     x, P = pose, cov
     if controls.shape[0]:
         P = P + Q_n
@@ -428,6 +430,67 @@ def predict_pose(
             P = F_x @ P @ F_x.T + F_u @ Q_u @ F_u.T
         P = 0.5 * (P + P.T)
     return x, P
+
+
+_EPS = float(np.finfo(float).eps)
+
+
+def _predict_velocity(pose, cov, controls, dts, Q_u, Q_n) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict_pose` with :func:`slam_gym.models.velocity_motion`, in Python floats.
+
+    The same formulas as ``velocity_motion`` (``sinc`` as ``np.sinc`` evaluates it, the series of ``_dsinc`` below
+    |a| < 1e-3) and the covariance products written out for ``F_x = [[1, 0, a], [0, 1, b], [0, 0, 1]]`` and
+    ``F_u = [[f00, f01], [f10, f11], [0, dt]]``: on one 3x3 covariance numpy's call overhead costs more than the
+    arithmetic. Agrees with the general path to rounding (tested).
+    """
+    x, y, th = pose.tolist()
+    P = (cov + Q_n).tolist()
+    (q00, q01), (q10, q11) = Q_u.tolist()
+    for (v, w), dt in zip(controls.tolist(), dts.tolist()):
+        half = 0.5 * w * dt
+        c = th + half
+        ys = math.pi * (half / math.pi)  # np.sinc(half / pi) = sin(ys) / ys, ys = eps at 0
+        if ys == 0.0:
+            ys = _EPS
+        s = math.sin(ys) / ys
+        if abs(half) < 1e-3:
+            ds = -half / 3.0 + half**3 / 30.0
+        else:
+            ds = (half * math.cos(half) - math.sin(half)) / half**2
+        cos_c, sin_c = math.cos(c), math.sin(c)
+        vts = v * dt * s
+        x, y, th = x + vts * cos_c, y + vts * sin_c, th + w * dt
+        a, b = -vts * sin_c, vts * cos_c  # F_x[0, 2], F_x[1, 2]
+        k = v * dt * 0.5 * dt
+        f00, f01 = dt * s * cos_c, k * (ds * cos_c - s * sin_c)
+        f10, f11 = dt * s * sin_c, k * (ds * sin_c + s * cos_c)
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
+        # A = F_x P (rows), then F_x P F_x^T
+        a00, a01, a02 = p00 + a * p20, p01 + a * p21, p02 + a * p22
+        a10, a11, a12 = p10 + b * p20, p11 + b * p21, p12 + b * p22
+        # B = F_u Q_u (rows); F_u Q_u F_u^T = B F_u^T
+        b00, b01 = f00 * q00 + f01 * q10, f00 * q01 + f01 * q11
+        b10, b11 = f10 * q00 + f11 * q10, f10 * q01 + f11 * q11
+        b20, b21 = dt * q10, dt * q11
+        P = [
+            [
+                (a00 + a * a02) + (b00 * f00 + b01 * f01),
+                (a01 + b * a02) + (b00 * f10 + b01 * f11),
+                a02 + b01 * dt,
+            ],
+            [
+                (a10 + a * a12) + (b10 * f00 + b11 * f01),
+                (a11 + b * a12) + (b10 * f10 + b11 * f11),
+                a12 + b11 * dt,
+            ],
+            [
+                (p20 + a * p22) + (b20 * f00 + b21 * f01),
+                (p21 + b * p22) + (b20 * f10 + b21 * f11),
+                p22 + b21 * dt,
+            ],
+        ]
+    Pa = np.array(P)
+    return np.array([x, y, th]), 0.5 * (Pa + Pa.T)
 
 
 def _is_pd(P: np.ndarray) -> bool:

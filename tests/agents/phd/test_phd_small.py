@@ -142,3 +142,49 @@ def test_float_sampling_equals_batched(seed, monkeypatch):
         np.testing.assert_allclose(fast[0], slow[0], atol=1e-12, rtol=0)
         assert fast[1] == slow[1]
         assert math.isclose(fast[2], slow[2], rel_tol=1e-10, abs_tol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_float_velocity_prediction_equals_general_path(seed):
+    """predict_pose with the default velocity model (float path) against the same model through the general path
+    (any motion callable other than velocity_motion itself takes it), straight and turning, several controls."""
+    from agents.phd.filter import PhdSettings, predict_pose
+    from slam_gym.models import velocity_motion
+
+    s = PhdSettings()
+    rng = np.random.default_rng(seed)
+    for k in range(300):
+        pose = rng.normal(size=3) * [10.0, 10.0, 3.0]
+        A = rng.normal(size=(3, 3))
+        P = A @ A.T * rng.uniform(0.0, 1.0)
+        nc = int(rng.integers(1, 4))
+        w = rng.normal(size=nc) * [0.5, 1e-4, 1.0][k % 3]  # turning, below the series threshold, fast
+        if k % 5 == 0:
+            w[:] = 0.0
+        u = np.column_stack([rng.normal(size=nc) * 3.0, w])
+        dt = rng.uniform(0.0, 0.5, size=nc)
+        fast = predict_pose(pose, P, u, dt, s.Q_u, s.Q_n)
+        general = predict_pose(pose, P, u, dt, s.Q_u, s.Q_n, motion=lambda *a: velocity_motion(*a))
+        np.testing.assert_allclose(fast[0], general[0], atol=1e-12, rtol=0)
+        np.testing.assert_allclose(fast[1], general[1], atol=1e-12 * max(1.0, np.abs(general[1]).max()), rtol=0)
+        np.testing.assert_array_equal(fast[1], fast[1].T)
+    # no controls: nothing changes (the same objects back)
+    x, Pn = predict_pose(pose, P, np.empty((0, 2)), np.empty(0), s.Q_u, s.Q_n)
+    assert x is pose and Pn is P
+
+
+def test_float_births_equal_numpy(monkeypatch):
+    import agents.phd.gmphd as gmphd
+
+    rng = np.random.default_rng(4)
+    Rm = np.array([[0.64, 0.001], [0.002, 2.7e-5]])  # not symmetric: the products are taken as written
+    for _ in range(50):
+        pose = rng.normal(size=3) * [10.0, 10.0, 3.0]
+        z = np.column_stack([rng.uniform(1.0, 150.0, 5), rng.uniform(-1.6, 1.6, 5)])
+        fast = gmphd.birth_components(pose, z, Rm, -3.0)
+        with monkeypatch.context() as m:
+            m.setattr(gmphd, "_BIRTH_FLOAT_MAX", 0)
+            slow = gmphd.birth_components(pose, z, Rm, -3.0)
+        for a, b in zip(fast, slow):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-12)
