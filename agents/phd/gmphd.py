@@ -220,7 +220,8 @@ def birth_components(
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     n = z.shape[0]
     if 0 < n <= _BIRTH_FLOAT_MAX:
-        return (*_birth_floats(np.asarray(pose, dtype=float), z, np.asarray(R, dtype=float)), np.full(n, float(log_weight)))
+        m, P = _birth_floats(np.asarray(pose, dtype=float), z, np.asarray(R, dtype=float))
+        return m, P, np.full(n, float(log_weight))
     m, _, G = inverse_range_bearing(np.asarray(pose, dtype=float), z)
     P = _sym(G @ R @ G.swapaxes(1, 2))
     return m, P, np.full(n, float(log_weight))

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp, _quad
 from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3
+from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp, _quad
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
 
@@ -258,7 +258,9 @@ def ipl_moments(
     conditionally independent: the sequence of 2-D updates equals one joint update with the stacked measurement
     (``joint=True``: one batched solve of size 2k per hypothesis instead of k sequential steps). The two agree to
     rounding (tested to 1e-10); the partitioned form is Algorithm 1 as published, the joint form is faster in numpy
-    for the few landmarks of a frame.
+    for the few landmarks of a frame. Up to ``IPL_SCALAR_MAX_HYPOTHESES`` hypotheses (with a symmetric ``P_pred``)
+    the partitioned form runs one hypothesis at a time in Python floats (:func:`_ipl_one`), the same arithmetic
+    without numpy's per-call overhead (tested against the vectorised loop to 1e-10).
 
     Parameters
     ----------
@@ -280,12 +282,13 @@ def ipl_moments(
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     x_pred = np.asarray(x_pred, dtype=float)
     P_pred = np.asarray(P_pred, dtype=float)
+    if not joint and 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and _is_symmetric3(P_pred):
+        # a few hypotheses: one at a time in Python floats, the same steps (numpy's call overhead would dominate)
+        return _ipl_scalar(x_pred, P_pred, np.asarray(means, dtype=float), covs, z, assoc, R, int(iterations), tol)
     xbar = np.tile(x_pred, (T, 1))  # linearisation density, one per hypothesis
     Pbar = np.tile(P_pred, (T, 1, 1))
     n_iter = np.zeros(T, dtype=np.int64)
     running = np.ones(T, dtype=bool)
-    if not joint and 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and _is_symmetric3(P_pred):
-        return _ipl_scalar(x_pred, P_pred, means, covs, z, assoc, R, int(iterations), tol)
     prior_pd = bool(_is_pd3(P_pred[None])[0])
     for _ in range(int(iterations)):
         run = np.flatnonzero(running)
@@ -415,6 +418,7 @@ def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
 
 
 def _is_symmetric3(P: np.ndarray) -> bool:
+    """Whether a 3x3 array is exactly symmetric (the float paths keep only its upper triangle)."""
     return P[0, 1] == P[1, 0] and P[0, 2] == P[2, 0] and P[1, 2] == P[2, 1]
 
 
@@ -671,7 +675,7 @@ def sample_importance(density: ImportanceDensity, rng: np.random.Generator) -> t
         m0, m1, m2 = density.mu[t].tolist()
         x = np.array([m0 + l00 * e0, m1 + (l10 * e0 + l11 * e1), m2 + (l20 * e0 + l21 * e1 + l22 * e2)])
     xl = x.tolist()
-    L_prior = cholesky3(lower3(density.P_pred))
+    L_prior = cholesky3(lower3(density.P_pred.tolist()))
     if L_prior is None:
         return x, t, 0.0  # degenerate prior (e.g. P_pred = 0 at the first step): proposal = prior point mass
     prior = logpdf3(xl, density.x_pred.tolist(), L_prior)  # (47)
