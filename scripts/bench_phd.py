@@ -2,7 +2,7 @@
 a test).
 
     SLAM_GYM_DATA=../shared/data python scripts/bench_phd.py [--steps 300] [--particles 1,10,100] [--repeats 3]
-        [--variant phd3] [--profile-particles 1] [--no-profile]
+        [--variant phd3] [--profile-particles 1] [--no-profile] [--clutter-rate R]
 
 The frames come from the env's own source (SlamGym/PhdSynthetic-v0, seed 1: the spec's generator), generated before
 timing, so only :meth:`agents.phd.filter.PhdSlam.step` is timed (all particles, estimate, resampling): no env, no
@@ -31,9 +31,10 @@ import slam_gym  # noqa: F401  (registers the env ids)
 from agents.phd.filter import PhdSettings, PhdSlam
 
 
-def synthetic_frames(steps: int, seed: int = 1):
-    """(controls, dts, z) of the first ``steps`` frames of SlamGym/PhdSynthetic-v0 for a seed, and the start pose."""
-    env = gym.make("SlamGym/PhdSynthetic-v0", episode_steps=steps).unwrapped
+def synthetic_frames(steps: int, seed: int = 1, **env_kwargs):
+    """(controls, dts, z) of the first ``steps`` frames of SlamGym/PhdSynthetic-v0 for a seed, and the start pose
+    (``env_kwargs``: scenario overrides for ``gym.make``, e.g. ``clutter_rate``)."""
+    env = gym.make("SlamGym/PhdSynthetic-v0", episode_steps=steps, **env_kwargs).unwrapped
     src = env.source
     fr = src.reset(np.random.default_rng(seed))
     frames = [(np.empty((0, 2)), np.empty(0), fr.z)]
@@ -75,8 +76,10 @@ def main() -> None:
     ap.add_argument("--variant", default="phd3")
     ap.add_argument("--profile-particles", type=int, default=1)
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--clutter-rate", type=float, default=None, help="clutter per frame (default: the world's 5)")
     args = ap.parse_args()
-    frames, start = synthetic_frames(args.steps)
+    env_kwargs = {} if args.clutter_rate is None else {"clutter_rate": args.clutter_rate}
+    frames, start = synthetic_frames(args.steps, **env_kwargs)
     n_meas = np.mean([z.shape[0] for _, _, z in frames])
     print(f"{args.variant} on SlamGym/PhdSynthetic-v0 seed 1, {len(frames)} steps ({n_meas:.1f} measurements/step), "
           f"best of {args.repeats} (mean in brackets)")

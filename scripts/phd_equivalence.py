@@ -3,6 +3,7 @@ for speed work: an optimisation must leave the filter's numbers unchanged up to 
 
     SLAM_GYM_DATA=../shared/data python scripts/phd_equivalence.py record REF.npz [--steps 300]
     SLAM_GYM_DATA=../shared/data python scripts/phd_equivalence.py compare REF.npz [--steps 300]
+        [--clutter-rate R]  (more clutter: more hypotheses per step, both the float and the vectorised paths)
 
 Runs phd3 with N = 1 and N = 10 and phd1, phd2b with N = 1 over the first ``--steps`` frames of
 SlamGym/PhdSynthetic-v0 (seed 1, the frames of ``scripts/bench_phd.py``; filter seed 2) and keeps, every step, the
@@ -65,8 +66,10 @@ def main() -> None:
     ap.add_argument("mode", choices=("record", "compare"))
     ap.add_argument("file")
     ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--clutter-rate", type=float, default=None, help="clutter per frame (more hypotheses per step)")
     args = ap.parse_args()
-    frames, start = synthetic_frames(args.steps)
+    env_kwargs = {} if args.clutter_rate is None else {"clutter_rate": args.clutter_rate}
+    frames, start = synthetic_frames(args.steps, **env_kwargs)
     traces = {f"{v}_N{N}": trace(v, N, frames, start) for v, N in RUNS}
     if args.mode == "record":
         np.savez_compressed(args.file, **{f"{run}.{k}": a for run, t in traces.items() for k, a in t.items()})
