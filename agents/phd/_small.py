@@ -16,7 +16,8 @@ _TWO_PI = 2.0 * math.pi
 
 
 def wrap(a: float) -> float:
-    """An angle [rad] wrapped to [-pi, pi), as :func:`slam_gym.models.wrap_angle` (the same float remainder)."""
+    """An angle [rad] wrapped to [-pi, pi), as :func:`slam_gym.models.wrap_angle` (the same float remainder; the
+    float loops of :mod:`agents.phd.proposal` write this formula inline)."""
     return (a + math.pi) % _TWO_PI - math.pi
 
 
