@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
+from agents.phd._small import cholesky3, lower3
 from agents.phd.gmphd import (
     GaussianMixtureMap,
     _log0,
@@ -275,17 +276,21 @@ class PhdSlam:
         if dts.shape[0] != controls.shape[0]:
             raise ValueError(f"dts must have one entry per control: {controls.shape[0]} controls, {dts.shape[0]} dts")
         for name, a in (("controls", controls), ("dts", dts), ("z", z)):
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():
                 raise ValueError(f"{name} must be finite")
-        if np.any(dts < 0):
+        if (dts < 0).any():
             raise ValueError("dts must be non-negative")
 
         self._born = []
         increments = np.array([self._step_particle(p, controls, dts, z) for p in self._particles])
         lw = self._log_weights + increments
-        w = normalize_log_weights(lw)
-        lw = _log0(w)
-        best = int(np.argmax(lw))
+        if lw.size == 1 and math.isfinite(lw[0]):
+            w, lw, ess = np.ones(1), np.zeros(1), 1.0  # one particle: normalised weight 1, what the general path gives
+        else:
+            w = normalize_log_weights(lw)
+            lw = _log0(w)
+            ess = effective_sample_size(lw)
+        best = int(lw.argmax())
         bp = self._particles[best]
         m, ids = map_estimate(bp.gm, self._log_map)
         out = {
@@ -302,7 +307,6 @@ class PhdSlam:
             "n_components": bp.n_components,
         }
         N = lw.size
-        ess = effective_sample_size(lw)
         resampled = N > 1 and ess <= self.settings.resample_ess_fraction * N
         if resampled:
             idx = systematic_resample(w, self._rng)
@@ -332,7 +336,7 @@ class PhdSlam:
         x_pred, P_pred = predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
         prior_ok = controls.shape[0] > 0 and _is_pd(P_pred)
 
-        act = np.flatnonzero(gm.active)
+        act = gm.active.nonzero()[0]
         a_means = gm.means[act]
         log_corr = 0.0
         hyp = None  # (assoc over active components) of the drawn mixture component, None without hypotheses
@@ -378,7 +382,7 @@ class PhdSlam:
         assoc_means = np.full((n, 2), np.nan)
         a_ids = gm.ids[act]
         if hyp is not None:
-            ii = np.flatnonzero(hyp >= 0)
+            ii = (hyp >= 0).nonzero()[0]
             assoc[hyp[ii]] = a_ids[ii]
             assoc_means[hyp[ii]] = a_means[ii]
         elif n and act.size:
@@ -397,7 +401,7 @@ class PhdSlam:
         p.cov = np.zeros((3, 3))  # after sampling the pose covariance is zero
         p.gm = gm
         p.birth_z = z[up.unused]
-        p.birth_from = np.flatnonzero(up.unused)
+        p.birth_from = up.unused.nonzero()[0]
         return log_corr + up.log_likelihood
 
 
@@ -416,6 +420,8 @@ def predict_pose(
     pose (3,), cov (3, 3), controls (s, 2), dts (s,), Q_u (2, 2), Q_n (3, 3), ``motion(pose, u, dt) -> (pose, F_x,
     F_u)``; returns the predicted pose (3,) and covariance (3, 3).
     """
+    if motion is velocity_motion and controls.shape[0]:
+        return _predict_velocity(pose, cov, controls, dts, Q_u, Q_n)
     x, P = pose, cov
     if controls.shape[0]:
         P = P + Q_n
@@ -426,9 +432,67 @@ def predict_pose(
     return x, P
 
 
+_EPS = float(np.finfo(float).eps)
+
+
+def _predict_velocity(pose, cov, controls, dts, Q_u, Q_n) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`predict_pose` with :func:`slam_gym.models.velocity_motion`, in Python floats.
+
+    The same formulas as ``velocity_motion`` (``sinc`` as ``np.sinc`` evaluates it, the series of ``_dsinc`` below
+    |a| < 1e-3) and the covariance products written out for ``F_x = [[1, 0, a], [0, 1, b], [0, 0, 1]]`` and
+    ``F_u = [[f00, f01], [f10, f11], [0, dt]]``: on one 3x3 covariance numpy's call overhead costs more than the
+    arithmetic. Agrees with the general path to rounding (tested).
+    """
+    x, y, th = pose.tolist()
+    P = (cov + Q_n).tolist()
+    (q00, q01), (q10, q11) = Q_u.tolist()
+    for (v, w), dt in zip(controls.tolist(), dts.tolist()):
+        half = 0.5 * w * dt
+        c = th + half
+        ys = math.pi * (half / math.pi)  # np.sinc(half / pi) = sin(ys) / ys, ys = eps at 0
+        if ys == 0.0:
+            ys = _EPS
+        s = math.sin(ys) / ys
+        if abs(half) < 1e-3:
+            ds = -half / 3.0 + half**3 / 30.0
+        else:
+            ds = (half * math.cos(half) - math.sin(half)) / half**2
+        cos_c, sin_c = math.cos(c), math.sin(c)
+        vts = v * dt * s
+        x, y, th = x + vts * cos_c, y + vts * sin_c, th + w * dt
+        a, b = -vts * sin_c, vts * cos_c  # F_x[0, 2], F_x[1, 2]
+        k = v * dt * 0.5 * dt
+        f00, f01 = dt * s * cos_c, k * (ds * cos_c - s * sin_c)
+        f10, f11 = dt * s * sin_c, k * (ds * sin_c + s * cos_c)
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
+        # A = F_x P (rows), then F_x P F_x^T
+        a00, a01, a02 = p00 + a * p20, p01 + a * p21, p02 + a * p22
+        a10, a11, a12 = p10 + b * p20, p11 + b * p21, p12 + b * p22
+        # B = F_u Q_u (rows); F_u Q_u F_u^T = B F_u^T
+        b00, b01 = f00 * q00 + f01 * q10, f00 * q01 + f01 * q11
+        b10, b11 = f10 * q00 + f11 * q10, f10 * q01 + f11 * q11
+        b20, b21 = dt * q10, dt * q11
+        P = [
+            [
+                (a00 + a * a02) + (b00 * f00 + b01 * f01),
+                (a01 + b * a02) + (b00 * f10 + b01 * f11),
+                a02 + b01 * dt,
+            ],
+            [
+                (a10 + a * a12) + (b10 * f00 + b11 * f01),
+                (a11 + b * a12) + (b10 * f10 + b11 * f11),
+                a12 + b11 * dt,
+            ],
+            [
+                (p20 + a * p22) + (b20 * f00 + b21 * f01),
+                (p21 + b * p22) + (b20 * f10 + b21 * f11),
+                p22 + b21 * dt,
+            ],
+        ]
+    Pa = np.array(P)
+    return np.array([x, y, th]), 0.5 * (Pa + Pa.T)
+
+
 def _is_pd(P: np.ndarray) -> bool:
-    try:
-        np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    """Whether the Cholesky factorisation of a 3x3 covariance (its lower triangle, as LAPACK reads it) succeeds."""
+    return np.isfinite(P).all() and cholesky3(lower3(P.tolist())) is not None

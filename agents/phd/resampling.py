@@ -22,10 +22,10 @@ def normalize_log_weights(log_weights: np.ndarray) -> np.ndarray:
     lw = np.asarray(log_weights, dtype=float)
     if lw.ndim != 1 or lw.size == 0:
         raise ValueError(f"log_weights must be a non-empty 1-D array, got shape {lw.shape}")
-    if np.isnan(lw).any() or np.isposinf(lw).any():
+    if not (lw < np.inf).all():  # false for NaN and +inf alike
         raise ValueError("log_weights must not contain NaN or +inf")
     top = lw.max()
-    if not np.isfinite(top):
+    if top == -np.inf:
         raise ValueError("log_weights: every weight is zero (all -inf)")
     w = np.exp(lw - top)
     return w / w.sum()
@@ -34,7 +34,7 @@ def normalize_log_weights(log_weights: np.ndarray) -> np.ndarray:
 def effective_sample_size(log_weights: np.ndarray) -> float:
     """ESS = 1 / sum_n w_n^2 of the normalised weights, in [1, N] (Algorithm 3, line 9)."""
     w = normalize_log_weights(log_weights)
-    return float(1.0 / np.sum(w * w))
+    return float(1.0 / (w * w).sum())
 
 
 def systematic_resample(weights: np.ndarray, rng: np.random.Generator, n: int | None = None) -> np.ndarray:
