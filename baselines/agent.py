@@ -20,6 +20,7 @@ from .features import RIVAL_KEY, rival_features
 __all__ = ["LearnedAgent", "ImitationAgent", "PPOAgent", "CHECKPOINT_DIR", "checkpoint_path"]
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+_SPECIAL = np.array([NEW, CLUTTER, DEFER], dtype=np.int64)  # decisions of the options K, K + 1, K + 2
 
 
 def checkpoint_path(algo: str, checkpoint: str) -> Path:
@@ -92,21 +93,23 @@ class LearnedAgent:
 
     def scores(self, problem: AssociationProblem) -> tuple[np.ndarray, np.ndarray]:
         """(n, K + 3) option scores of the pending measurements within the M slots (masked options at -1e9, the
-        decision bias added) and the (M, K) candidate columns."""
+        decision bias added) and the (n, K) candidate columns (-1 where empty)."""
+        n = min(problem.n_measurements, self.M)
+        if self._numpy is not None:  # straight from the problem's gated pairs (same values as the observation)
+            inputs, cols = self._numpy.problem_inputs(problem)
+            if n == 0:
+                return np.zeros((0, self.K + 3), dtype=np.float32), cols
+            return self._numpy.forward(**inputs, bias=self._bias).T, cols
         from .network import obs_to_torch
 
         obs, cols = encode_observation(problem, self.M, self.K)
         obs[RIVAL_KEY] = rival_features(obs, cols)
-        n = min(problem.n_measurements, self.M)
         if n == 0:
-            return np.zeros((0, self.K + 3), dtype=np.float32), cols
+            return np.zeros((0, self.K + 3), dtype=np.float32), cols[:0]
         short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
-        if self._numpy is not None:
-            logits = self._numpy.logits(short)
-        else:
-            with self._torch.inference_mode():
-                logits = self.net(obs_to_torch(short))[0][0].numpy()
-        return logits + self._bias, cols
+        with self._torch.inference_mode():
+            logits = self.net(obs_to_torch(short))[0][0].numpy()
+        return logits + self._bias, cols[:n]
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
         """Each measurement's best allowed option; one landmark per frame: measurements claim their options in
@@ -119,17 +122,23 @@ class LearnedAgent:
             # Fast path: when no two measurements of one frame pick the same landmark, every measurement simply takes
             # its best option, which is what the greedy loop below gives too (nothing is ever taken from it).
             best = scores.argmax(axis=1)
-            rows = np.arange(n)
             is_lm = best < K
-            lm_col = np.where(is_lm, cols[rows, np.minimum(best, K - 1)], -1)
-            if np.all(lm_col[is_lm] >= 0):
-                keys = problem.z_frame[:n][is_lm] * (problem.n_landmarks + 1) + lm_col[is_lm]
-                if np.unique(keys).size == keys.size:
-                    out[:n] = np.select(
-                        [is_lm, best == K, (best == K + 2) & problem.can_defer[:n]],
-                        [problem.landmark_ids[np.maximum(lm_col, 0)] if problem.n_landmarks else CLUTTER, NEW, DEFER],
-                        CLUTTER)
-                    return out
+            lm_col = cols[np.arange(n), np.minimum(best, K - 1)]
+            if is_lm.any():
+                lm = lm_col[is_lm]
+                keys = np.sort(problem.z_frame[:n][is_lm] * (problem.n_landmarks + 1) + lm)
+                fast = bool(lm.min() >= 0) and not bool((keys[1:] == keys[:-1]).any())
+            else:
+                fast = True
+            if fast:
+                dec = _SPECIAL[np.maximum(best - K, 0)]  # NEW, CLUTTER, DEFER
+                if is_lm.any():
+                    dec[is_lm] = problem.landmark_ids[lm_col[is_lm]]
+                bad_defer = (best == K + 2) & ~problem.can_defer[:n]
+                if bad_defer.any():
+                    dec[bad_defer] = CLUTTER
+                out[:n] = dec
+                return out
         taken: set[tuple[int, int]] = set()
         for i in np.argsort(-scores.max(axis=1), kind="stable") if scores.size else ():
             s = scores[i].astype(np.float64)

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .features import RIVAL_KEY
+from .features import CLAMP, RIVAL_KEY
 from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES, NetConfig
 
 __all__ = ["NumpyPolicy"]
@@ -37,6 +37,15 @@ _EPS = 1e-9
 _LN_EPS = 1e-5
 _F32 = np.float32
 _MASKED = _F32(MASKED_LOGIT)
+#: network feature index of each column of candidate_features' output (so that the clipped ones are adjacent)
+_CF_ORDER = (0, 1, 4, 5, 2, 3, 6, 7, 8, 9)
+_SAFE_EXP = 60.0  # |scores| below this: softmax without the max shift cannot overflow or underflow to an all-zero row
+
+if hasattr(np, "vecdot"):  # numpy >= 2: a ufunc, cheaper per call than einsum
+    _rowdot = np.vecdot
+else:  # pragma: no cover - numpy 1.26
+    def _rowdot(a, b):
+        return np.einsum("ij,ij->i", a, b)
 
 
 class NumpyPolicy:
@@ -81,12 +90,17 @@ class NumpyPolicy:
             A4.append(np.concatenate([C, wq], 1))
             c4.append(np.concatenate([b(f"{pr}.opt_attn.out") @ C, bq]))
             wq, bq = qkv(f"{pr}.meas_attn.qkv")
-            Am.append(np.concatenate([wq, C], 1))
-            cm.append(np.concatenate([bq, b(f"{pr}.meas_attn.out") @ C]))
+            # each head's values get a ones column: the attention product then also gives the softmax's row sums
+            cc = d // h
+            wv = np.concatenate([wq[:, 2 * d:].reshape(d, h, cc), np.zeros((d, h, 1))], 2).reshape(d, -1)
+            bv = np.concatenate([bq[2 * d:].reshape(h, cc), np.ones((h, 1))], 1).reshape(-1)
+            Am.append(np.concatenate([wq[:, :2 * d], wv, C], 1))
+            cm.append(np.concatenate([bq[:2 * d], bv, b(f"{pr}.meas_attn.out") @ C]))
 
         f = {}
         # ---- embedding and block 0's entry ----------------------------------------------------------------------
-        f["c1"] = np.concatenate([W("cand_in.0"), b("cand_in.0")[None]], 0)  # the features carry a ones column
+        # the features carry a ones column, and come in _CF_ORDER
+        f["c1"] = np.concatenate([W("cand_in.0")[list(_CF_ORDER)], b("cand_in.0")[None]], 0)
         wm1 = W("meas_in.0")
         f["m1"] = wm1[:N_MEAS_FEATURES]
         # the global features enter the measurement MLP as a per-call bias; with glob_in's first layer: one product
@@ -156,13 +170,13 @@ class NumpyPolicy:
         """``vec`` repeated over ``rows`` rows (cached): adding a same-shape array is faster than broadcasting."""
         t = self._tiled.get(key)
         if t is None or t.shape[0] < rows:
-            t = self._tiled[key] = np.tile(vec, (max(rows, self.cfg.max_measurements * (self.cfg.n_candidates + 3)), 1))
+            t = self._tiled[key] = np.tile(vec, (max(rows, 2 * (0 if t is None else t.shape[0]), 64), 1))
         return t[:rows]
 
     @staticmethod
     def _norm(xc):
         """LayerNorm (no affine) of rows already centred and scaled by 1/sqrt(d): xc / sqrt(var + eps), in place."""
-        var = np.einsum("ij,ij->i", xc, xc)
+        var = _rowdot(xc, xc)
         var += _F32(_LN_EPS)
         np.sqrt(var, out=var)
         xc /= var[:, None]
@@ -180,24 +194,48 @@ class NumpyPolicy:
         return r
 
     # ---- features (as baselines.network.candidate_features / measurement_features) ------------------------------
-    def features(self, obs: dict):
-        """Features of an observation dict of n slots (padded slots allowed).
+    @staticmethod
+    def candidate_features(S, nu, d2, confirmed, row_min, rival=None, valid=None):
+        """(P, N_CAND_FEATURES + 1) features of P (measurement, candidate) pairs, with a ones column.
 
-        Returns
-        -------
-        cf : (kmax, n, N_CAND_FEATURES + 1) candidate features, slot-major, with a ones column
-        mf : (n, N_MEAS_FEATURES) measurement features
-        g : (N_GLOBAL_FEATURES + 1,) global features with a ones entry
-        kmax : the last candidate slot any measurement uses, + 1
-        """
+        S (P, 3) [S11, S12, S22], nu (P, 2) innovations, d2 (P,) d2 / gate, confirmed (P,), row_min (P,) the
+        measurement's best d2 / gate (as the network: over its K slots, empty ones at 10), rival (P, 2) or None,
+        valid (P,) the candidate mask or None (all valid); all float32 as the observation holds them."""
+        P = d2.shape[0]
+        cf = np.empty((P, N_CAND_FEATURES + 1), _F32)  # in _CF_ORDER
+        s11 = np.maximum(S[:, 0], _F32(_EPS))
+        l11 = np.sqrt(s11)
+        l21 = S[:, 1] / l11
+        l22 = np.sqrt(np.maximum(S[:, 2] - l21 * l21, _F32(_EPS)))
+        np.divide(nu[:, 0], l11, out=cf[:, 0])  # L^-1 nu: whitened innovation, e^T e = d2
+        e2 = nu[:, 1] - l21 * cf[:, 0]
+        np.divide(e2, l22, out=cf[:, 1])
+        np.log(l11, out=cf[:, 2])
+        cf[:, 2] += np.log(l22)
+        cf[:, 2] *= _F32(0.2)  # log det S / 5
+        lo = cf[:, :3]
+        np.maximum(lo, _F32(-5), out=lo)
+        np.minimum(lo, _F32(5), out=lo)
+        corr = S[:, 1] / np.sqrt(s11 * np.maximum(S[:, 2], _F32(_EPS)))
+        np.minimum(np.maximum(corr, _F32(-1)), _F32(1), out=cf[:, 3])
+        cf[:, 4] = d2
+        np.sqrt(d2, out=cf[:, 5])
+        cf[:, 6] = confirmed
+        gap = d2 - row_min
+        np.minimum(np.maximum(gap, _F32(0)), _F32(2), out=cf[:, 7])
+        if rival is None:
+            cf[:, 8:10] = 0.0
+        else:
+            cf[:, 8:10] = rival
+        if valid is not None:
+            cf[:, :10] *= valid[:, None]
+        cf[:, 10] = 1.0
+        return cf
+
+    def measurement_features(self, meas, n_cand, best, can_defer, meas_mask=None):
+        """(n, N_MEAS_FEATURES): meas (n, 3) [range, bearing, age], n_cand (n,), best (n,) best d2 / gate (1.5
+        without candidates), can_defer (n,) DEFER allowed; meas_mask (n,) or None (all real)."""
         cfg = self.cfg
-        cmask = obs["cand_mask"]
-        used = np.flatnonzero(cmask.any(0))
-        kmax = int(used[-1]) + 1 if used.size else 0
-        cm = cmask > 0
-        d2 = obs["cand_d2"] * _F32(1.0 / cfg.gate)
-        meas = obs["meas"]
-        mm = obs["meas_mask"] > 0
         n = meas.shape[0]
         mf = np.empty((n, N_MEAS_FEATURES), _F32)
         mf[:, 0] = meas[:, 0] * _F32(1.0 / cfg.range_scale)
@@ -206,69 +244,148 @@ class NumpyPolicy:
         age = meas[:, 2]
         mf[:, 3] = age * _F32(1.0 / max(cfg.max_deferral, 1))
         mf[:, 4] = age == 0
-        mf[:, 5] = cm.sum(-1) * _F32(1.0 / cfg.n_candidates)
-        np.minimum.reduce(np.where(cm, d2, _F32(1.5)), -1, out=mf[:, 6])
-        mf[:, 7] = obs["action_mask"][:, -1]
-        if not mm.all():
-            mf *= mm[:, None]
+        mf[:, 5] = n_cand * _F32(1.0 / cfg.n_candidates)
+        mf[:, 6] = best
+        mf[:, 7] = can_defer
+        if meas_mask is not None:
+            mf *= meas_mask[:, None]
+        return mf
+
+    def global_features(self, pose_std, map_size, n_meas):
+        """(N_GLOBAL_FEATURES + 1,): log pose std, log map sizes, measurements / M, and a ones entry."""
         g = np.empty(N_GLOBAL_FEATURES + 1, _F32)
-        np.log(np.maximum(obs["pose_std"], _F32(1e-6)), out=g[:3])
-        np.log1p(obs["map_size"], out=g[3:5])
+        np.log(np.maximum(pose_std, _F32(1e-6)), out=g[:3])
+        np.log1p(map_size, out=g[3:5])
         g[:5] *= _F32(0.2)
-        g[5] = mm.sum() / cfg.max_measurements
+        g[5] = n_meas / self.cfg.max_measurements
         g[6] = 1.0
-        cf = np.empty((kmax, n, N_CAND_FEATURES + 1), _F32)
-        if kmax:
-            cfT = cf.transpose(1, 0, 2)  # (n, kmax, features) view
-            S = obs["cand_S"][:, :kmax].astype(_F32)
-            nu = obs["cand_innov"][:, :kmax]
-            d2k = d2[:, :kmax]
-            s11 = np.maximum(S[..., 0], _F32(_EPS))
-            l11 = np.sqrt(s11)
-            l21 = S[..., 1] / l11
-            l22 = np.sqrt(np.maximum(S[..., 2] - l21 * l21, _F32(_EPS)))
-            e1 = nu[..., 0] / l11  # L^-1 nu: whitened innovation, e^T e = d2
-            e2 = (nu[..., 1] - l21 * e1) / l22
-            np.minimum(np.maximum(e1, _F32(-5)), _F32(5), out=cfT[..., 0])
-            np.minimum(np.maximum(e2, _F32(-5)), _F32(5), out=cfT[..., 1])
-            cfT[..., 2] = d2k
-            np.sqrt(d2k, out=cfT[..., 3])
-            logdet = (np.log(l11) + np.log(l22)) * _F32(0.2)
-            np.minimum(np.maximum(logdet, _F32(-5)), _F32(5), out=cfT[..., 4])
-            corr = S[..., 1] / np.sqrt(s11 * np.maximum(S[..., 2], _F32(_EPS)))
-            np.minimum(np.maximum(corr, _F32(-1)), _F32(1), out=cfT[..., 5])
-            cfT[..., 6] = obs["cand_confirmed"][:, :kmax]
-            gap = d2k - np.minimum.reduce(np.where(cm, d2, _F32(10.0)), -1, keepdims=True)
-            np.minimum(np.maximum(gap, _F32(0)), _F32(2), out=cfT[..., 7])
-            rival = obs.get(RIVAL_KEY)
-            if rival is not None:
-                cfT[..., 8:10] = rival[:, :kmax]
+        return g
+
+    def features(self, obs: dict) -> dict:
+        """The inputs of :meth:`forward` from an observation dict of n slots (padded slots allowed)."""
+        cfg = self.cfg
+        K = cfg.n_candidates
+        cmask = obs["cand_mask"] > 0
+        am = obs["action_mask"] > 0
+        tok = cmask | am[:, :K]  # candidate slots with a token (allowed or with features)
+        used = np.flatnonzero(tok.any(0))
+        kmax = int(used[-1]) + 1 if used.size else 0
+        pi, pk = tok[:, :kmax].nonzero()  # by measurement, then slot
+        d2 = obs["cand_d2"] / _F32(cfg.gate)
+        row_min = np.where(cmask, d2, _F32(10.0)).min(-1)
+        rival = obs.get(RIVAL_KEY)
+        cf = self.candidate_features(obs["cand_S"][pi, pk].astype(_F32), obs["cand_innov"][pi, pk].astype(_F32),
+                                     d2[pi, pk], obs["cand_confirmed"][pi, pk], row_min[pi],
+                                     None if rival is None else rival[pi, pk], cmask[pi, pk])
+        mm = obs["meas_mask"] > 0
+        mf = self.measurement_features(obs["meas"], cmask.sum(-1), np.where(cmask, d2, _F32(1.5)).min(-1),
+                                       am[:, -1], None if mm.all() else mm)
+        g = self.global_features(obs["pose_std"], obs["map_size"], mm.sum())
+        allowed = np.concatenate([am[:, :kmax].T, am[:, K: K + 3].T], 0)
+        return dict(cf=cf, pk=pk, pi=pi, kmax=kmax, mf=mf, g=g, allowed=allowed, meas_mask=None if mm.all() else mm)
+
+    def problem_inputs(self, problem, big: float = 1e6):
+        """The inputs of :meth:`forward` straight from an :class:`~slam_gym.problem.AssociationProblem`, and the
+        (n, K) landmark column of each candidate slot (-1 where empty), for its first n = min(n_measurements, M)
+        measurements.
+
+        The same values as :func:`slam_gym.env.encode_observation` + :func:`baselines.features.rival_features` +
+        :meth:`features` (pinned in tests/baselines/test_fast.py), built from the gated pairs only: at clutter 0.03 a
+        measurement has 0.24 gated landmarks on average, so the (n, L) work is one comparison and a ``nonzero``.
+        ``big`` is the observation's clipping bound. Candidates are a measurement's K nearest gated landmarks,
+        nearest first (exact d2 ties, which the observation leaves to ``argpartition``, go to the lower column).
+        """
+        cfg = self.cfg
+        K, M = cfg.n_candidates, cfg.max_measurements
+        n = min(problem.n_measurements, M)
+        cols = np.full((n, K), -1, dtype=np.int64)
+        if problem.n_landmarks:
+            D = problem.d2[:n]
+            ii, ll = (D <= problem.gate).nonzero()
+        else:
+            ii = ll = np.zeros(0, np.int64)
+        P = ii.size
+        if P:
+            dd = D[ii, ll]
+            if P > 1:
+                order = np.lexsort((dd, ii))  # by measurement, then nearest first (stable: ties by column)
+                ii, ll, dd = ii[order], ll[order], dd[order]
+                rank = np.arange(P) - ii.searchsorted(ii)
+                kmax = int(rank.max()) + 1
+                if kmax > K:
+                    keep = rank < K
+                    ii, ll, dd, rank = ii[keep], ll[keep], dd[keep], rank[keep]
+                    P, kmax = ii.size, K
             else:
-                cfT[..., 8:10] = 0.0
-            cfT[..., :10] *= cm[:, :kmax, None]
-            cfT[..., 10] = 1.0
-        return cf, mf, g, kmax
+                rank, kmax = np.zeros(1, np.int64), 1
+            cols[ii, rank] = ll
+        else:
+            dd = np.zeros(0)
+            rank = ii
+            kmax = 0
+        frame = problem.z_frame[:n]
+        # per pair, as the observation holds it (float32, clipped; a gated d2 is below the gate, never clipped)
+        d2o = dd.astype(_F32)
+        Snu = np.empty((P, 5))  # [S11, S12, S22, nu1, nu2]
+        Snu[:, :3] = problem.S[ii, ll].reshape(P, 4)[:, [0, 1, 3]]
+        Snu[:, 3:] = problem.innovation[ii, ll]
+        np.maximum(Snu, -big, out=Snu)
+        np.minimum(Snu, big, out=Snu)
+        Snu = Snu.astype(_F32)
+        d2 = d2o / _F32(cfg.gate)
+        best = np.full(n, _F32(10.0))  # the nearest candidate's d2 / gate (rank 0)
+        best[ii[rank == 0]] = d2[rank == 0]
+        rival = None
+        if P > 1:  # other measurements of the same frame with the same candidate landmark, and the closer ones
+            fr = frame[ii]
+            same = np.equal.outer(ll, ll)
+            same &= np.equal.outer(fr, fr)
+            same &= np.not_equal.outer(ii, ii)
+            cnt = np.empty((2, P, P), bool)
+            cnt[0] = same
+            np.greater.outer(d2o, d2o, out=cnt[1])  # [p, q]: q is closer to the landmark than p
+            cnt[1] &= same
+            rival = np.minimum(np.add.reduce(cnt, 2).T, CLAMP).astype(_F32)  # (P, 2)
+            rival *= _F32(1.0 / CLAMP)
+        cf = self.candidate_features(Snu[:, :3], Snu[:, 3:], d2, problem.landmark_confirmed[ll], best[ii], rival)
+        meas = np.empty((n, 3), _F32)
+        meas[:, :2] = problem.z[:n]  # ranges and bearings of a sensor: inside the observation's bound
+        b = meas[:, 1]
+        np.maximum(b, _F32(-np.pi), out=b)
+        np.minimum(b, _F32(np.pi), out=b)
+        np.subtract(problem.frame, frame, out=meas[:, 2], casting="unsafe")
+        can_defer = problem.can_defer[:n]
+        np.minimum(best, _F32(1.5), out=best)
+        mf = self.measurement_features(meas, np.bincount(ii, minlength=n), best, can_defer)
+        pidx = problem.pose_index
+        var = problem.state_cov[pidx, pidx]
+        pose_std = np.minimum(np.sqrt(np.maximum(var, 0.0)), big).astype(_F32)
+        conf = int(np.count_nonzero(problem.landmark_confirmed))
+        g = self.global_features(pose_std, np.array([conf, problem.n_landmarks - conf], _F32), n)
+        allowed = np.empty((kmax + 3, n), bool)
+        allowed[:kmax] = False
+        allowed[rank, ii] = True
+        allowed[kmax: kmax + 2] = True  # NEW, CLUTTER
+        allowed[kmax + 2] = can_defer
+        return dict(cf=cf, pk=rank, pi=ii, kmax=kmax, mf=mf, g=g, allowed=allowed), cols
 
     # ---- forward -----------------------------------------------------------------------------------------------
-    def forward(self, cf, mf, g, kmax, action_mask, meas_mask=None, bias=None):
+    def forward(self, cf, pk, pi, kmax, mf, g, allowed, meas_mask=None, bias=None):
         """Logits from :meth:`features`: a (K + 3, n) array (slot-major; ``.T`` is the usual (n, K + 3)) with masked
-        options at MASKED_LOGIT, ``bias`` ((K + 3,) or None) added to the others.
+        options at MASKED_LOGIT and ``bias`` ((K + 3,) or None) added to the others.
 
-        ``action_mask`` (n, K + 3); ``meas_mask`` (n,) marks the real measurement slots (None: all n are real)."""
+        cf (P, 11) features of the candidate tokens at slots ``pk`` of measurements ``pi``; kmax: candidate slots
+        kept; mf (n, 8), g (7,); allowed (kmax + 3, n) the kept slots' action mask (candidates, NEW, CLUTTER,
+        DEFER); meas_mask (n,) marks the real measurement slots (None: all n are real)."""
         f, d, h = self.f, self.d, self.h
         K = self.cfg.n_candidates
         n = mf.shape[0]
         O = kmax + 3
         T = O * n
-        amT = action_mask.T
-        allowed = np.concatenate([amT[:kmax], amT[K: K + 3]], 0) > 0  # (O, n), the kept slots
-        key_bias = np.where(allowed, _F32(0.0), _MASKED)  # (O, n)
-        kb = np.repeat(key_bias, h, axis=1)[:, None, :]  # (O, 1, n h): the scores' layout (key, query, n h)
-        wpool = allowed.astype(_F32)
-        wpool /= wpool.sum(0)  # CLUTTER is always allowed: no empty row
-        wpool = wpool[:, :, None]
+        kb = np.where(np.repeat(allowed, h, axis=1), _F32(0.0), _MASKED)[:, None, :]  # (O, 1, n h): scores' layout
+        wpool = np.divide(allowed, allowed.sum(0), dtype=_F32)[:, :, None]  # CLUTTER is always allowed: no 0 / 0
         meas_bias = None
-        if meas_mask is not None and not np.all(meas_mask > 0):
+        if meas_mask is not None:
             meas_bias = np.concatenate([[_F32(0.0)], np.where(meas_mask > 0, _F32(0.0), _MASKED)])
 
         # embedding: the measurement MLP (global features as a per-call bias) and the global MLP
@@ -281,13 +398,13 @@ class NumpyPolicy:
         meas = mrow[:, :d]  # (+ block 0's pool constant)
         glob = np.maximum(gh[None, d:], 0) @ f["g2"]
         glob += f["g2b"]
-        X = np.empty((O, n, 4 * d), _F32)  # block 0's entry: [centred residual | q k v], slot-major
+        # block 0's entry (O, n, 4d): [centred residual | q k v], slot-major; candidate slots without a token are
+        # masked, any finite value serves there
+        X = self._slot_base(kmax) + mrow[None, :, d:]
         if kmax:
-            hc = cf.reshape(kmax * n, -1) @ f["c1"]
+            hc = cf @ f["c1"]
             np.maximum(hc, 0, out=hc)
-            np.matmul(hc, f["cand4"], out=X[:kmax].reshape(kmax * n, 4 * d))
-        X[kmax:] = f["sp4"][:, None]
-        X += mrow[None, :, d:]
+            X[pk, pi] += hc @ f["cand4"]
 
         nb = len(self.blocks)
         nh = n * h
@@ -321,14 +438,18 @@ class NumpyPolicy:
             qm = Y[nq0:, :d].reshape(-1, h, self.c).transpose(1, 0, 2)  # (h, nq, c)
             km = Y[:, d: 2 * d].reshape(-1, h, self.c).transpose(1, 2, 0)  # (h, c, n + 1)
             sm = qm @ km
-            if meas_bias is not None:
-                sm += meas_bias
-            sm -= sm.max(-1, keepdims=True)
+            if meas_bias is not None or not (-_SAFE_EXP < sm.min() and sm.max() < _SAFE_EXP):
+                if meas_bias is not None:
+                    sm += meas_bias
+                sm -= sm.max(-1, keepdims=True)
             np.exp(sm, out=sm)
-            sm /= sm.sum(-1, keepdims=True)
-            am = (sm @ Y[:, 2 * d: 3 * d].reshape(-1, h, self.c).transpose(1, 0, 2)).transpose(1, 0, 2)
-            xm = am.reshape(-1, d) @ blk["mo"]
-            xm += Y[nq0:, 3 * d:]
+            vw = h * (self.c + 1)
+            ae = sm @ Y[:, 2 * d: 2 * d + vw].reshape(-1, h, self.c + 1).transpose(1, 0, 2)  # (h, nq, c + 1)
+            nq = ae.shape[1]
+            am = np.empty((nq, h, self.c), _F32)
+            np.divide(ae[..., :-1], ae[..., -1:], out=am.transpose(1, 0, 2))  # softmax normalisation
+            xm = am.reshape(nq, d) @ blk["mo"]
+            xm += Y[nq0:, 2 * d + vw:]
             zm = self._norm(self._ff(self._norm(xm), blk, "m"))
             if last:
                 row = zm @ f["s_row"]
@@ -346,17 +467,37 @@ class NumpyPolicy:
                 nxt += blk["next_mb"]
                 X += nxt
         logit = logit.reshape(O, n)
-        sb = np.full(K + 3, _F32(self.score_bias))
-        if bias is not None:
-            sb += bias
-        out = np.full((K + 3, n), _MASKED)
-        np.add(logit[:kmax], sb[:kmax, None], out=out[:kmax])
-        np.add(logit[kmax:], sb[K:, None], out=out[K:])
-        out[:kmax][~allowed[:kmax]] = _MASKED
-        out[K:][~allowed[kmax:]] = _MASKED
-        return out
+        logit += self._slot_bias(kmax, bias)[:, None]
+        logit = np.where(allowed, logit, _MASKED)
+        if kmax == K:
+            return logit
+        return np.concatenate([logit[:kmax], self._masked_rows(K - kmax, n), logit[kmax:]], 0)
+
+    def _slot_base(self, kmax):
+        """(kmax + 3, 1, 4d): block 0's entry without the measurement row term (0 at the candidate slots)."""
+        t = self._tiled.get(("base", kmax))
+        if t is None:
+            t = np.zeros((kmax + 3, 1, 4 * self.d), _F32)
+            t[kmax:, 0] = self.f["sp4"]
+            self._tiled[("base", kmax)] = t
+        return t
+
+    def _slot_bias(self, kmax, bias):
+        """(kmax + 3,) the score layer's output bias plus ``bias`` (K + 3,) at the kept slots (cached)."""
+        key = (kmax, None if bias is None else bias.tobytes())
+        sb = self._tiled.get(key)
+        if sb is None:
+            K = self.cfg.n_candidates
+            full = np.full(K + 3, self.score_bias, np.float64) + (0.0 if bias is None else np.asarray(bias, np.float64))
+            sb = self._tiled[key] = np.concatenate([full[:kmax], full[K:]]).astype(_F32)
+        return sb
+
+    def _masked_rows(self, rows, n):
+        t = self._tiled.get("masked")
+        if t is None or t.shape[1] < n:
+            t = self._tiled["masked"] = np.full((self.cfg.n_candidates, max(n, self.cfg.max_measurements)), _MASKED)
+        return t[:rows, :n]
 
     def logits(self, obs: dict, bias=None) -> np.ndarray:
         """(n, K + 3) logits of an observation dict of n slots (no batch axis); masked options at MASKED_LOGIT."""
-        cf, mf, g, kmax = self.features(obs)
-        return self.forward(cf, mf, g, kmax, obs["action_mask"], obs["meas_mask"], bias).T
+        return self.forward(**self.features(obs), bias=bias).T
