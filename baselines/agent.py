@@ -118,29 +118,29 @@ class LearnedAgent:
         K = self.K
         out = np.full(problem.n_measurements, CLUTTER, dtype=np.int64)  # beyond the M slots: CLUTTER
         n = scores.shape[0]
-        if n:
-            # Fast path: when no two measurements of one frame pick the same landmark, every measurement simply takes
-            # its best option, which is what the greedy loop below gives too (nothing is ever taken from it).
-            best = scores.argmax(axis=1)
-            is_lm = best < K
-            lm_col = cols[np.arange(n), np.minimum(best, K - 1)]
-            if is_lm.any():
-                lm = lm_col[is_lm]
-                keys = np.sort(problem.z_frame[:n][is_lm] * (problem.n_landmarks + 1) + lm)
-                fast = bool(lm.min() >= 0) and not bool((keys[1:] == keys[:-1]).any())
-            else:
-                fast = True
-            if fast:
-                dec = _SPECIAL[np.maximum(best - K, 0)]  # NEW, CLUTTER, DEFER
-                if is_lm.any():
-                    dec[is_lm] = problem.landmark_ids[lm_col[is_lm]]
-                bad_defer = (best == K + 2) & ~problem.can_defer[:n]
-                if bad_defer.any():
-                    dec[bad_defer] = CLUTTER
-                out[:n] = dec
-                return out
+        if n == 0:
+            return out
+        best = scores.argmax(axis=1)
+        is_lm = best < K
+        # options K, K + 1, K + 2: NEW, CLUTTER, DEFER (DEFER only where allowed, as the greedy rule below)
+        out[:n] = _SPECIAL[np.maximum(best - K, 0)]
+        out[:n][(best == K + 2) & ~problem.can_defer[:n]] = CLUTTER
+        if not is_lm.any():
+            return out
+        claim = np.flatnonzero(is_lm)
+        lm_col = cols[claim, best[claim]]
+        # Fast path: when no two measurements of one frame pick the same landmark, every measurement simply takes
+        # its best option, which is what the greedy loop below gives too (nothing is ever taken from it).
+        keys = np.sort(problem.z_frame[claim] * (problem.n_landmarks + 1) + lm_col)
+        if lm_col.min() >= 0 and not (keys[1:] == keys[:-1]).any():
+            out[claim] = problem.landmark_ids[lm_col]
+            return out
+        # A measurement whose best option is NEW, CLUTTER or DEFER takes no landmark and is never refused it: only
+        # the ones that want a landmark go through the greedy loop, in the same order as all would.
+        out[claim] = CLUTTER
+        claim = claim[np.argsort(-scores[claim].max(axis=1), kind="stable")]
         taken: set[tuple[int, int]] = set()
-        for i in np.argsort(-scores.max(axis=1), kind="stable") if scores.size else ():
+        for i in claim:
             s = scores[i].astype(np.float64)
             while True:
                 c = int(s.argmax())  # masked options stay at -1e9: never chosen while another is allowed

@@ -133,7 +133,7 @@ class NumpyPolicy:
         f["s_opt"] = last["oln2w"][:, None] * wso
         f["s_row"] = last["mln2w"][:, None] * g
         f["s_rowb"] = last["mln2b"] @ g + (last["oln2b"] + last["backb"]) @ wso + bs
-        f["s2"] = W("score.2")[:, 0]
+        f["s2"] = W("score.2")[:, 0] * 0.5
         self.score_bias = float(b("score.2")[0])
         self.hsum = np.kron(np.eye(h), np.ones((self.c, 1))).astype(_F32)  # (d, h): sums each head's columns
         self.hexp = np.ascontiguousarray(self.hsum.T)
@@ -154,9 +154,9 @@ class NumpyPolicy:
             f1, fb1 = W(f"{pr}.{side}_ff.0"), b(f"{pr}.{side}_ff.0")
             f2, fb2 = W(f"{pr}.{side}_ff.2"), b(f"{pr}.{side}_ff.2")
             # z1 -> [FF hidden pre-activation | C (x1 + ff bias 2)], x1 = z1 w1 + b1 (LN1's output, the residual)
-            blk[f"{s}f1"] = np.concatenate([w1[:, None] * f1, w1[:, None] * C], 1)
-            blk[f"{s}f1b"] = np.concatenate([b1 @ f1 + fb1, (b1 + fb2) @ C])
-            blk[f"{s}f2"] = f2 @ C
+            blk[f"{s}f1"], blk[f"{s}f1b"] = w1[:, None] * f1, b1 @ f1 + fb1
+            blk[f"{s}res"], blk[f"{s}resb"] = w1[:, None] * C, (b1 + fb2) @ C
+            blk[f"{s}f2"] = f2 @ C * 0.5  # reads y + |y| = 2 relu(y)
             blk[f"{s}ln2w"], blk[f"{s}ln2b"] = p[f"{pr}.{side}_ln2.weight"] * rd, p[f"{pr}.{side}_ln2.bias"]
         blk["back"], blk["backb"] = W(f"{pr}.back"), b(f"{pr}.back")
         # the pool reads normalised tokens: pooled(z w + b) Wp + bp = pooled(z) (w Wp) + (b Wp + bp)
@@ -184,13 +184,13 @@ class NumpyPolicy:
 
     def _ff(self, z, blk, s, tiled=False):
         """The FF half of a block side on normalised rows z: the centred LN2 input C (x1 + FF(x1))."""
-        y = z @ blk[f"{s}f1"]
-        y += self._tile((id(blk), s), blk[f"{s}f1b"], y.shape[0]) if tiled else blk[f"{s}f1b"]
-        d2 = 2 * self.d
-        hid = y[:, :d2]
-        np.maximum(hid, 0, out=hid)
+        rows = z.shape[0]
+        hid = z @ blk[f"{s}f1"]
+        hid += self._tile((id(blk), s), blk[f"{s}f1b"], rows) if tiled else blk[f"{s}f1b"]
+        hid += np.abs(hid)  # 2 relu(hid), exactly; the second layer's weights are halved
         r = hid @ blk[f"{s}f2"]
-        r += y[:, d2:]
+        r += z @ blk[f"{s}res"]
+        r += self._tile((id(blk), s + "r"), blk[f"{s}resb"], rows) if tiled else blk[f"{s}resb"]
         return r
 
     # ---- features (as baselines.network.candidate_features / measurement_features) ------------------------------
@@ -392,18 +392,18 @@ class NumpyPolicy:
         gh = g @ f["g1"]  # [measurement MLP bias | global MLP hidden]
         hm = mf @ f["m1"]
         hm += gh[:d]
-        np.maximum(hm, 0, out=hm)
+        np.maximum(hm, _F32(0), out=hm)
         mrow = hm @ f["m2"]
         mrow += f["m2b"]
         meas = mrow[:, :d]  # (+ block 0's pool constant)
-        glob = np.maximum(gh[None, d:], 0) @ f["g2"]
+        glob = np.maximum(gh[None, d:], _F32(0)) @ f["g2"]
         glob += f["g2b"]
         # block 0's entry (O, n, 4d): [centred residual | q k v], slot-major; candidate slots without a token are
         # masked, any finite value serves there
         X = self._slot_base(kmax) + mrow[None, :, d:]
         if kmax:
             hc = cf @ f["c1"]
-            np.maximum(hc, 0, out=hc)
+            np.maximum(hc, _F32(0), out=hc)
             X[pk, pi] += hc @ f["cand4"]
 
         nb = len(self.blocks)
@@ -456,7 +456,7 @@ class NumpyPolicy:
                 row += f["s_rowb"]
                 hid = (z @ f["s_opt"]).reshape(O, n, d)
                 hid += row
-                np.maximum(hid, 0, out=hid)
+                hid += np.abs(hid)  # 2 relu(hid): s2 is halved
                 logit = hid.reshape(T, d) @ f["s2"]
             else:
                 y = zm * blk["mln2w"]
