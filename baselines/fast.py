@@ -39,6 +39,8 @@ _F32 = np.float32
 _MASKED = _F32(MASKED_LOGIT)
 #: network feature index of each column of candidate_features' output (so that the clipped ones are adjacent)
 _CF_ORDER = (0, 1, 4, 5, 2, 3, 6, 7, 8, 9)
+_CF_LO = np.array([-5, -5, -5, -1, -np.inf, -np.inf, -np.inf, 0], _F32)  # clip bounds of the first 8 columns
+_CF_HI = np.array([5, 5, 5, 1, np.inf, np.inf, np.inf, 2], _F32)
 _SAFE_EXP = 60.0  # |scores| below this: softmax without the max shift cannot overflow or underflow to an all-zero row
 
 if hasattr(np, "vecdot"):  # numpy >= 2: a ufunc, cheaper per call than einsum
@@ -102,11 +104,7 @@ class NumpyPolicy:
         # the features carry a ones column, and come in _CF_ORDER
         f["c1"] = np.concatenate([W("cand_in.0")[list(_CF_ORDER)], b("cand_in.0")[None]], 0)
         wm1 = W("meas_in.0")
-        f["m1"] = wm1[:N_MEAS_FEATURES]
         # the global features enter the measurement MLP as a per-call bias; with glob_in's first layer: one product
-        f["g1"] = np.concatenate([np.concatenate([wm1[N_MEAS_FEATURES:], W("glob_in.0")], 1),
-                                  np.concatenate([b("meas_in.0"), b("glob_in.0")])[None]], 0)
-        f["g2"], f["g2b"] = W("glob_in.2"), b("glob_in.2")
         wc2, bc2 = W("cand_in.2"), b("cand_in.2")
         wm2, bm2 = W("meas_in.2"), b("meas_in.2")
         wmo, bmo = W("meas_to_opt"), b("meas_to_opt")
@@ -116,8 +114,21 @@ class NumpyPolicy:
         row_b = (bm2 @ wmo + bmo) @ A4[0] + c4[0] + bc2 @ A4[0]
         # one product: [measurement token (+ the pool's constant when block 0 is the last) | its option row term]
         blocks = [self._block(p, pr, C, rd, W, b) for pr in pre]
-        f["m2"] = np.concatenate([wm2, wm2 @ wmo @ A4[0]], 1)
-        f["m2b"] = np.concatenate([bm2 + blocks[0]["poolb"], row_b])
+        # the measurement and global MLPs in two products over rows [measurement features | global features, 1]:
+        # hidden [measurement MLP | global MLP (the same in every row) | 1], then [measurement token (+ block 0's
+        # pool constant) | its option row term | global token]
+        ng = N_GLOBAL_FEATURES
+        e1 = np.zeros((N_MEAS_FEATURES + ng + 1, 2 * d + 1))
+        e1[:N_MEAS_FEATURES, :d] = wm1[:N_MEAS_FEATURES]
+        e1[N_MEAS_FEATURES:-1, :d] = wm1[N_MEAS_FEATURES:]
+        e1[N_MEAS_FEATURES:-1, d:2 * d] = W("glob_in.0")
+        e1[-1] = np.concatenate([b("meas_in.0"), b("glob_in.0"), [1.0]])
+        e2 = np.zeros((2 * d + 1, 6 * d))
+        e2[:d, :d] = wm2
+        e2[:d, d:5 * d] = wm2 @ wmo @ A4[0]
+        e2[d:2 * d, 5 * d:] = W("glob_in.2")
+        e2[-1] = np.concatenate([bm2 + blocks[0]["poolb"], row_b, b("glob_in.2")])
+        f["emb1"], f["emb2"] = e1, e2
         for i, blk in enumerate(blocks):
             blk["Am"], blk["cm"] = Am[i], cm[i]
             if i + 1 < nb:  # the next block's entry from this block's normalised option tokens and measurement tokens
@@ -208,21 +219,17 @@ class NumpyPolicy:
         l21 = S[:, 1] / l11
         l22 = np.sqrt(np.maximum(S[:, 2] - l21 * l21, _F32(_EPS)))
         np.divide(nu[:, 0], l11, out=cf[:, 0])  # L^-1 nu: whitened innovation, e^T e = d2
-        e2 = nu[:, 1] - l21 * cf[:, 0]
-        np.divide(e2, l22, out=cf[:, 1])
-        np.log(l11, out=cf[:, 2])
-        cf[:, 2] += np.log(l22)
+        np.divide(nu[:, 1] - l21 * cf[:, 0], l22, out=cf[:, 1])
+        np.log(l11 * l22, out=cf[:, 2])
         cf[:, 2] *= _F32(0.2)  # log det S / 5
-        lo = cf[:, :3]
-        np.maximum(lo, _F32(-5), out=lo)
-        np.minimum(lo, _F32(5), out=lo)
-        corr = S[:, 1] / np.sqrt(s11 * np.maximum(S[:, 2], _F32(_EPS)))
-        np.minimum(np.maximum(corr, _F32(-1)), _F32(1), out=cf[:, 3])
+        np.divide(S[:, 1], np.sqrt(s11 * np.maximum(S[:, 2], _F32(_EPS))), out=cf[:, 3])  # correlation
         cf[:, 4] = d2
         np.sqrt(d2, out=cf[:, 5])
         cf[:, 6] = confirmed
-        gap = d2 - row_min
-        np.minimum(np.maximum(gap, _F32(0)), _F32(2), out=cf[:, 7])
+        np.subtract(d2, row_min, out=cf[:, 7])  # d2 above the measurement's best
+        clipped = cf[:, :8]
+        np.maximum(clipped, _CF_LO, out=clipped)
+        np.minimum(clipped, _CF_HI, out=clipped)
         if rival is None:
             cf[:, 8:10] = 0.0
         else:
@@ -232,12 +239,14 @@ class NumpyPolicy:
         cf[:, 10] = 1.0
         return cf
 
-    def measurement_features(self, meas, n_cand, best, can_defer, meas_mask=None):
-        """(n, N_MEAS_FEATURES): meas (n, 3) [range, bearing, age], n_cand (n,), best (n,) best d2 / gate (1.5
+    def measurement_features(self, meas, n_cand, best, can_defer, g, meas_mask=None):
+        """(n, N_MEAS_FEATURES + 7): each measurement's features and the global features ``g`` (7,) of
+        :meth:`global_features`. meas (n, 3) [range, bearing, age], n_cand (n,), best (n,) best d2 / gate (1.5
         without candidates), can_defer (n,) DEFER allowed; meas_mask (n,) or None (all real)."""
         cfg = self.cfg
         n = meas.shape[0]
-        mf = np.empty((n, N_MEAS_FEATURES), _F32)
+        mf = np.empty((n, N_MEAS_FEATURES + N_GLOBAL_FEATURES + 1), _F32)
+        mf[:, N_MEAS_FEATURES:] = g
         mf[:, 0] = meas[:, 0] * _F32(1.0 / cfg.range_scale)
         np.cos(meas[:, 1], out=mf[:, 1])
         np.sin(meas[:, 1], out=mf[:, 2])
@@ -248,7 +257,7 @@ class NumpyPolicy:
         mf[:, 6] = best
         mf[:, 7] = can_defer
         if meas_mask is not None:
-            mf *= meas_mask[:, None]
+            mf[:, :N_MEAS_FEATURES] *= meas_mask[:, None]
         return mf
 
     def global_features(self, pose_std, map_size, n_meas):
@@ -278,11 +287,11 @@ class NumpyPolicy:
                                      d2[pi, pk], obs["cand_confirmed"][pi, pk], row_min[pi],
                                      None if rival is None else rival[pi, pk], cmask[pi, pk])
         mm = obs["meas_mask"] > 0
-        mf = self.measurement_features(obs["meas"], cmask.sum(-1), np.where(cmask, d2, _F32(1.5)).min(-1),
-                                       am[:, -1], None if mm.all() else mm)
         g = self.global_features(obs["pose_std"], obs["map_size"], mm.sum())
+        mf = self.measurement_features(obs["meas"], cmask.sum(-1), np.where(cmask, d2, _F32(1.5)).min(-1),
+                                       am[:, -1], g, None if mm.all() else mm)
         allowed = np.concatenate([am[:, :kmax].T, am[:, K: K + 3].T], 0)
-        return dict(cf=cf, pk=pk, pi=pi, kmax=kmax, mf=mf, g=g, allowed=allowed, meas_mask=None if mm.all() else mm)
+        return dict(cf=cf, pk=pk, pi=pi, kmax=kmax, mf=mf, allowed=allowed, meas_mask=None if mm.all() else mm)
 
     def problem_inputs(self, problem, big: float = 1e6):
         """The inputs of :meth:`forward` straight from an :class:`~slam_gym.problem.AssociationProblem`, and the
@@ -356,26 +365,26 @@ class NumpyPolicy:
         np.subtract(problem.frame, frame, out=meas[:, 2], casting="unsafe")
         can_defer = problem.can_defer[:n]
         np.minimum(best, _F32(1.5), out=best)
-        mf = self.measurement_features(meas, np.bincount(ii, minlength=n), best, can_defer)
         pidx = problem.pose_index
         var = problem.state_cov[pidx, pidx]
         pose_std = np.minimum(np.sqrt(np.maximum(var, 0.0)), big).astype(_F32)
         conf = int(np.count_nonzero(problem.landmark_confirmed))
         g = self.global_features(pose_std, np.array([conf, problem.n_landmarks - conf], _F32), n)
+        mf = self.measurement_features(meas, np.bincount(ii, minlength=n), best, can_defer, g)
         allowed = np.empty((kmax + 3, n), bool)
         allowed[:kmax] = False
         allowed[rank, ii] = True
         allowed[kmax: kmax + 2] = True  # NEW, CLUTTER
         allowed[kmax + 2] = can_defer
-        return dict(cf=cf, pk=rank, pi=ii, kmax=kmax, mf=mf, g=g, allowed=allowed), cols
+        return dict(cf=cf, pk=rank, pi=ii, kmax=kmax, mf=mf, allowed=allowed), cols
 
     # ---- forward -----------------------------------------------------------------------------------------------
-    def forward(self, cf, pk, pi, kmax, mf, g, allowed, meas_mask=None, bias=None):
+    def forward(self, cf, pk, pi, kmax, mf, allowed, meas_mask=None, bias=None):
         """Logits from :meth:`features`: a (K + 3, n) array (slot-major; ``.T`` is the usual (n, K + 3)) with masked
         options at MASKED_LOGIT and ``bias`` ((K + 3,) or None) added to the others.
 
         cf (P, 11) features of the candidate tokens at slots ``pk`` of measurements ``pi``; kmax: candidate slots
-        kept; mf (n, 8), g (7,); allowed (kmax + 3, n) the kept slots' action mask (candidates, NEW, CLUTTER,
+        kept; mf (n, 15) measurement and global features; allowed (kmax + 3, n) the kept slots' action mask (candidates, NEW, CLUTTER,
         DEFER); meas_mask (n,) marks the real measurement slots (None: all n are real)."""
         f, d, h = self.f, self.d, self.h
         K = self.cfg.n_candidates
@@ -383,24 +392,20 @@ class NumpyPolicy:
         O = kmax + 3
         T = O * n
         kb = np.where(np.repeat(allowed, h, axis=1), _F32(0.0), _MASKED)[:, None, :]  # (O, 1, n h): scores' layout
-        wpool = np.divide(allowed, allowed.sum(0), dtype=_F32)[:, :, None]  # CLUTTER is always allowed: no 0 / 0
+        wpool = np.divide(allowed, np.add.reduce(allowed, 0, dtype=_F32), dtype=_F32)[:, :, None]  # CLUTTER is always allowed: no 0 / 0
         meas_bias = None
         if meas_mask is not None:
             meas_bias = np.concatenate([[_F32(0.0)], np.where(meas_mask > 0, _F32(0.0), _MASKED)])
 
         # embedding: the measurement MLP (global features as a per-call bias) and the global MLP
-        gh = g @ f["g1"]  # [measurement MLP bias | global MLP hidden]
-        hm = mf @ f["m1"]
-        hm += gh[:d]
+        hm = mf @ f["emb1"]
         np.maximum(hm, _F32(0), out=hm)
-        mrow = hm @ f["m2"]
-        mrow += f["m2b"]
-        meas = mrow[:, :d]  # (+ block 0's pool constant)
-        glob = np.maximum(gh[None, d:], _F32(0)) @ f["g2"]
-        glob += f["g2b"]
+        mrow = hm @ f["emb2"]  # [measurement token (+ block 0's pool constant) | option row term | global token]
+        meas = mrow[:, :d]
+        glob = mrow[:1, 5 * d:]
         # block 0's entry (O, n, 4d): [centred residual | q k v], slot-major; candidate slots without a token are
         # masked, any finite value serves there
-        X = self._slot_base(kmax) + mrow[None, :, d:]
+        X = self._slot_base(kmax) + mrow[None, :, d: 5 * d]
         if kmax:
             hc = cf @ f["c1"]
             np.maximum(hc, _F32(0), out=hc)
@@ -418,7 +423,7 @@ class NumpyPolicy:
             s -= np.maximum.reduce(s, 0)
             np.exp(s, out=s)
             s /= np.add.reduce(s, 0)
-            e = (s.reshape(-1, h) @ self.hexp).reshape(O, O, n, d)
+            e = np.matmul(s.reshape(-1, h), self.hexp, out=prod.reshape(-1, d)).reshape(O, O, n, d)  # reuses prod
             e *= X[..., 3 * d:][:, None]
             a = np.add.reduce(e, 0).reshape(T, d)
             xc = a @ blk["oo"]
@@ -438,10 +443,10 @@ class NumpyPolicy:
             qm = Y[nq0:, :d].reshape(-1, h, self.c).transpose(1, 0, 2)  # (h, nq, c)
             km = Y[:, d: 2 * d].reshape(-1, h, self.c).transpose(1, 2, 0)  # (h, c, n + 1)
             sm = qm @ km
-            if meas_bias is not None or not (-_SAFE_EXP < sm.min() and sm.max() < _SAFE_EXP):
+            if meas_bias is not None or not (-_SAFE_EXP < np.minimum.reduce(sm, None) and np.maximum.reduce(sm, None) < _SAFE_EXP):
                 if meas_bias is not None:
                     sm += meas_bias
-                sm -= sm.max(-1, keepdims=True)
+                sm -= np.maximum.reduce(sm, -1, keepdims=True)
             np.exp(sm, out=sm)
             vw = h * (self.c + 1)
             ae = sm @ Y[:, 2 * d: 2 * d + vw].reshape(-1, h, self.c + 1).transpose(1, 0, 2)  # (h, nq, c + 1)
