@@ -165,9 +165,11 @@ class NumpyPolicy:
             f1, fb1 = W(f"{pr}.{side}_ff.0"), b(f"{pr}.{side}_ff.0")
             f2, fb2 = W(f"{pr}.{side}_ff.2"), b(f"{pr}.{side}_ff.2")
             # z1 -> [FF hidden pre-activation | C (x1 + ff bias 2)], x1 = z1 w1 + b1 (LN1's output, the residual)
-            blk[f"{s}f1"], blk[f"{s}f1b"] = w1[:, None] * f1, b1 @ f1 + fb1
-            blk[f"{s}res"], blk[f"{s}resb"] = w1[:, None] * C, (b1 + fb2) @ C
-            blk[f"{s}f2"] = f2 @ C * 0.5  # reads y + |y| = 2 relu(y)
+            # the hidden layer gets a constant column 0.5 (-> 1 after y + |y|) that carries the residual's bias
+            blk[f"{s}f1"] = np.concatenate([w1[:, None] * f1, np.zeros((len(w1), 1))], 1)
+            blk[f"{s}f1b"] = np.concatenate([b1 @ f1 + fb1, [0.5]])
+            blk[f"{s}res"] = w1[:, None] * C
+            blk[f"{s}f2"] = np.concatenate([f2 @ C * 0.5, ((b1 + fb2) @ C)[None]], 0)  # reads y + |y| = 2 relu(y)
             blk[f"{s}ln2w"], blk[f"{s}ln2b"] = p[f"{pr}.{side}_ln2.weight"] * rd, p[f"{pr}.{side}_ln2.bias"]
         blk["back"], blk["backb"] = W(f"{pr}.back"), b(f"{pr}.back")
         # the pool reads normalised tokens: pooled(z w + b) Wp + bp = pooled(z) (w Wp) + (b Wp + bp)
@@ -201,7 +203,6 @@ class NumpyPolicy:
         hid += np.abs(hid)  # 2 relu(hid), exactly; the second layer's weights are halved
         r = hid @ blk[f"{s}f2"]
         r += z @ blk[f"{s}res"]
-        r += self._tile((id(blk), s + "r"), blk[f"{s}resb"], rows) if tiled else blk[f"{s}resb"]
         return r
 
     # ---- features (as baselines.network.candidate_features / measurement_features) ------------------------------
@@ -344,8 +345,10 @@ class NumpyPolicy:
         d2 = d2o / _F32(cfg.gate)
         best = np.full(n, _F32(10.0))  # the nearest candidate's d2 / gate (rank 0)
         best[ii[rank == 0]] = d2[rank == 0]
-        rival = None
-        if P > 1:  # other measurements of the same frame with the same candidate landmark, and the closer ones
+        rival = None  # (all zero)
+        ls = np.sort(ll)
+        if P > 1 and (ls[1:] == ls[:-1]).any():
+            # other measurements of the same frame with the same candidate landmark, and the closer ones
             fr = frame[ii]
             same = np.equal.outer(ll, ll)
             same &= np.equal.outer(fr, fr)
