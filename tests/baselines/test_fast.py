@@ -29,3 +29,88 @@ def test_numpy_forward_matches_torch(n_blocks, seed):
     got = NumpyPolicy(net.cfg, net.state_dict()).logits(obs)
     np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4)
     np.testing.assert_array_equal(got.argmax(1), ref.argmax(1))
+
+
+def _real_problems(n_steps=60):
+    """Problems of two real episodes (MdaDense at clutter 0.05, MdaDynamic), with shared candidates and conflicts."""
+    import gymnasium as gym
+
+    import agents
+    from slam_gym import Decisions
+
+    out = []
+    for env_id, kw, seed in (("SlamGym/MdaDense-v0", dict(clutter_density=0.05), 10001),
+                             ("SlamGym/MdaDynamic-v0", {}, 10002)):
+        env = gym.make(env_id, episode_steps=n_steps, **kw).unwrapped
+        env.reset(seed=seed)
+        oracle = agents.make("oracle")
+        for _ in range(n_steps):
+            out.append(env.problem)
+            env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    return out
+
+
+@pytest.fixture(scope="module")
+def real_problems():
+    return _real_problems()
+
+
+def test_problem_inputs_equal_the_observation_path(real_problems):
+    """The agents' inputs straight from the problem's gated pairs are the observation's (encode_observation +
+    rival_features), value for value."""
+    from baselines.features import RIVAL_KEY, rival_features
+    from slam_gym.env import encode_observation
+
+    pol = NumpyPolicy(NetConfig(max_measurements=64, n_candidates=4, d_model=16, n_heads=2, n_blocks=1),
+                      AssociationNet(NetConfig(max_measurements=64, n_candidates=4, d_model=16, n_heads=2,
+                                               n_blocks=1)).state_dict())
+    shared = 0
+    for problem in real_problems:
+        obs, cols = encode_observation(problem, 64, 4)
+        obs[RIVAL_KEY] = rival_features(obs, cols)
+        n = min(problem.n_measurements, 64)
+        short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
+        ref = pol.features(short)
+        got, got_cols = pol.problem_inputs(problem)
+        np.testing.assert_array_equal(got_cols, cols[:n])
+        assert got["kmax"] == ref["kmax"]
+        for key in ("cf", "pk", "pi", "mf", "allowed"):
+            np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
+        shared += int(np.any(obs[RIVAL_KEY] > 0))
+    assert shared > 0  # the rival counts were exercised
+
+
+@pytest.mark.parametrize("algo", ["imitation", "ppo"])
+def test_agent_scores_and_decisions_match_the_torch_network(real_problems, algo):
+    """The shipped checkpoints played by the numpy path give the torch network's logits (+ the decision bias) and
+    the same decisions as the torch backend."""
+    import agents
+
+    fast = agents.make(f"learned-{algo}")
+    ref = agents.make(f"learned-{algo}", backend="torch")
+    for problem in real_problems:
+        s_fast, c_fast = fast.scores(problem)
+        s_ref, c_ref = ref.scores(problem)
+        np.testing.assert_array_equal(c_fast, c_ref)
+        live = s_ref > -1e8
+        np.testing.assert_array_equal(s_fast > -1e8, live)
+        np.testing.assert_allclose(s_fast[live], s_ref[live], rtol=1e-5, atol=1e-4)
+        np.testing.assert_array_equal(fast.act(problem), ref.act(problem))
+
+
+def test_forward_keeps_only_the_candidate_slots_in_use():
+    """kmax is the last candidate slot any measurement uses: fewer option tokens, the same logits."""
+    torch.manual_seed(0)
+    net = AssociationNet(NetConfig(max_measurements=M, n_candidates=K, d_model=16, n_heads=2, n_blocks=1))
+    net.eval()
+    pol = NumpyPolicy(net.cfg, net.state_dict())
+    seen = set()
+    for seed in range(40):
+        obs, _ = random_problem(np.random.default_rng(seed))
+        inputs = pol.features(obs)
+        seen.add(inputs["kmax"])
+        assert inputs["allowed"].shape == (inputs["kmax"] + 3, M)
+        with torch.no_grad():
+            ref = net(obs_to_torch(obs))[0][0].numpy()
+        np.testing.assert_allclose(pol.logits(obs), ref, rtol=1e-4, atol=1e-4)
+    assert {0, K} <= seen and len(seen) >= 3
