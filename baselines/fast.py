@@ -19,7 +19,13 @@ rearranged, exactly in algebra, into fewer and smaller operations with long inne
   projection, the FF's second layer). A LayerNorm's affine is folded into the products that read its output; the
   attention scale sits in the query weights; constant biases are merged; the last block's measurement attention
   forms queries only for the measurement tokens (the global token's output is not read); the back projection and
-  the score layer's measurement half are one product.
+  the score layer's measurement half are one product; the measurement and global MLPs are two products over
+  rows [measurement features | global features | 1]; ReLU is ``y + |y|`` (exactly twice it) with the next weights
+  halved; the measurement attention's values carry a ones column, so one product also gives the softmax's sums.
+
+:meth:`NumpyPolicy.problem_inputs` builds the inputs straight from an association problem's gated pairs, with the
+values :func:`slam_gym.env.encode_observation` and :func:`baselines.features.rival_features` give (pinned in the
+tests); :meth:`NumpyPolicy.features` builds them from an observation dict.
 """
 
 from __future__ import annotations
@@ -104,7 +110,6 @@ class NumpyPolicy:
         # the features carry a ones column, and come in _CF_ORDER
         f["c1"] = np.concatenate([W("cand_in.0")[list(_CF_ORDER)], b("cand_in.0")[None]], 0)
         wm1 = W("meas_in.0")
-        # the global features enter the measurement MLP as a per-call bias; with glob_in's first layer: one product
         wc2, bc2 = W("cand_in.2"), b("cand_in.2")
         wm2, bm2 = W("meas_in.2"), b("meas_in.2")
         wmo, bmo = W("meas_to_opt"), b("meas_to_opt")
@@ -112,7 +117,6 @@ class NumpyPolicy:
         f["cand4"] = wc2 @ A4[0]
         f["sp4"] = p["special"] @ A4[0] - bc2 @ A4[0]  # bc2 A4 comes back with the row term
         row_b = (bm2 @ wmo + bmo) @ A4[0] + c4[0] + bc2 @ A4[0]
-        # one product: [measurement token (+ the pool's constant when block 0 is the last) | its option row term]
         blocks = [self._block(p, pr, C, rd, W, b) for pr in pre]
         # the measurement and global MLPs in two products over rows [measurement features | global features, 1]:
         # hidden [measurement MLP | global MLP (the same in every row) | 1], then [measurement token (+ block 0's
@@ -164,8 +168,8 @@ class NumpyPolicy:
             w1, b1 = p[f"{pr}.{side}_ln1.weight"] * rd, p[f"{pr}.{side}_ln1.bias"]
             f1, fb1 = W(f"{pr}.{side}_ff.0"), b(f"{pr}.{side}_ff.0")
             f2, fb2 = W(f"{pr}.{side}_ff.2"), b(f"{pr}.{side}_ff.2")
-            # z1 -> [FF hidden pre-activation | C (x1 + ff bias 2)], x1 = z1 w1 + b1 (LN1's output, the residual)
-            # the hidden layer gets a constant column 0.5 (-> 1 after y + |y|) that carries the residual's bias
+            # from z1 (LN1 without affine): the FF's hidden pre-activation (x1 = z1 w1 + b1 is LN1's output) with a
+            # constant unit 0.5 (-> 1 after y + |y|) that carries the residual's bias, and the centred residual
             blk[f"{s}f1"] = np.concatenate([w1[:, None] * f1, np.zeros((len(w1), 1))], 1)
             blk[f"{s}f1b"] = np.concatenate([b1 @ f1 + fb1, [0.5]])
             blk[f"{s}res"] = w1[:, None] * C
@@ -387,15 +391,16 @@ class NumpyPolicy:
         options at MASKED_LOGIT and ``bias`` ((K + 3,) or None) added to the others.
 
         cf (P, 11) features of the candidate tokens at slots ``pk`` of measurements ``pi``; kmax: candidate slots
-        kept; mf (n, 15) measurement and global features; allowed (kmax + 3, n) the kept slots' action mask (candidates, NEW, CLUTTER,
-        DEFER); meas_mask (n,) marks the real measurement slots (None: all n are real)."""
+        kept; mf (n, 15) measurement and global features; allowed (kmax + 3, n) the kept slots' action mask
+        (candidates, NEW, CLUTTER, DEFER); meas_mask (n,) marks the real measurement slots (None: all n are real)."""
         f, d, h = self.f, self.d, self.h
         K = self.cfg.n_candidates
         n = mf.shape[0]
         O = kmax + 3
         T = O * n
         kb = np.where(np.repeat(allowed, h, axis=1), _F32(0.0), _MASKED)[:, None, :]  # (O, 1, n h): scores' layout
-        wpool = np.divide(allowed, np.add.reduce(allowed, 0, dtype=_F32), dtype=_F32)[:, :, None]  # CLUTTER is always allowed: no 0 / 0
+        # pooling weights; CLUTTER is always allowed: no 0 / 0
+        wpool = np.divide(allowed, np.add.reduce(allowed, 0, dtype=_F32), dtype=_F32)[:, :, None]
         meas_bias = None
         if meas_mask is not None:
             meas_bias = np.concatenate([[_F32(0.0)], np.where(meas_mask > 0, _F32(0.0), _MASKED)])
@@ -446,7 +451,8 @@ class NumpyPolicy:
             qm = Y[nq0:, :d].reshape(-1, h, self.c).transpose(1, 0, 2)  # (h, nq, c)
             km = Y[:, d: 2 * d].reshape(-1, h, self.c).transpose(1, 2, 0)  # (h, c, n + 1)
             sm = qm @ km
-            if meas_bias is not None or not (-_SAFE_EXP < np.minimum.reduce(sm, None) and np.maximum.reduce(sm, None) < _SAFE_EXP):
+            safe = -_SAFE_EXP < np.minimum.reduce(sm, None) and np.maximum.reduce(sm, None) < _SAFE_EXP
+            if meas_bias is not None or not safe:
                 if meas_bias is not None:
                     sm += meas_bias
                 sm -= np.maximum.reduce(sm, -1, keepdims=True)
