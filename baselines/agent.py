@@ -20,6 +20,7 @@ from .features import RIVAL_KEY, rival_features
 __all__ = ["LearnedAgent", "ImitationAgent", "PPOAgent", "CHECKPOINT_DIR", "checkpoint_path"]
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+_SPECIAL = np.array([NEW, CLUTTER, DEFER], dtype=np.int64)  # decisions of the options K, K + 1, K + 2
 
 
 def checkpoint_path(algo: str, checkpoint: str) -> Path:
@@ -92,21 +93,23 @@ class LearnedAgent:
 
     def scores(self, problem: AssociationProblem) -> tuple[np.ndarray, np.ndarray]:
         """(n, K + 3) option scores of the pending measurements within the M slots (masked options at -1e9, the
-        decision bias added) and the (M, K) candidate columns."""
+        decision bias added) and the (n, K) candidate columns (-1 where empty)."""
+        n = min(problem.n_measurements, self.M)
+        if self._numpy is not None:  # straight from the problem's gated pairs (same values as the observation)
+            inputs, cols = self._numpy.problem_inputs(problem)
+            if n == 0:
+                return np.zeros((0, self.K + 3), dtype=np.float32), cols
+            return self._numpy.forward(**inputs, bias=self._bias).T, cols
         from .network import obs_to_torch
 
         obs, cols = encode_observation(problem, self.M, self.K)
         obs[RIVAL_KEY] = rival_features(obs, cols)
-        n = min(problem.n_measurements, self.M)
         if n == 0:
-            return np.zeros((0, self.K + 3), dtype=np.float32), cols
+            return np.zeros((0, self.K + 3), dtype=np.float32), cols[:0]
         short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
-        if self._numpy is not None:
-            logits = self._numpy.logits(short)
-        else:
-            with self._torch.inference_mode():
-                logits = self.net(obs_to_torch(short))[0][0].numpy()
-        return logits + self._bias, cols
+        with self._torch.inference_mode():
+            logits = self.net(obs_to_torch(short))[0][0].numpy()
+        return logits + self._bias, cols[:n]
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
         """Each measurement's best allowed option; one landmark per frame: measurements claim their options in
@@ -115,23 +118,29 @@ class LearnedAgent:
         K = self.K
         out = np.full(problem.n_measurements, CLUTTER, dtype=np.int64)  # beyond the M slots: CLUTTER
         n = scores.shape[0]
-        if n:
-            # Fast path: when no two measurements of one frame pick the same landmark, every measurement simply takes
-            # its best option, which is what the greedy loop below gives too (nothing is ever taken from it).
-            best = scores.argmax(axis=1)
-            rows = np.arange(n)
-            is_lm = best < K
-            lm_col = np.where(is_lm, cols[rows, np.minimum(best, K - 1)], -1)
-            if np.all(lm_col[is_lm] >= 0):
-                keys = problem.z_frame[:n][is_lm] * (problem.n_landmarks + 1) + lm_col[is_lm]
-                if np.unique(keys).size == keys.size:
-                    out[:n] = np.select(
-                        [is_lm, best == K, (best == K + 2) & problem.can_defer[:n]],
-                        [problem.landmark_ids[np.maximum(lm_col, 0)] if problem.n_landmarks else CLUTTER, NEW, DEFER],
-                        CLUTTER)
-                    return out
+        if n == 0:
+            return out
+        best = scores.argmax(axis=1)
+        is_lm = best < K
+        # options K, K + 1, K + 2: NEW, CLUTTER, DEFER (DEFER only where allowed, as the greedy rule below)
+        out[:n] = _SPECIAL[np.maximum(best - K, 0)]
+        out[:n][(best == K + 2) & ~problem.can_defer[:n]] = CLUTTER
+        if not is_lm.any():
+            return out
+        claim = np.flatnonzero(is_lm)
+        lm_col = cols[claim, best[claim]]
+        # Fast path: when no two measurements of one frame pick the same landmark, every measurement simply takes
+        # its best option, which is what the greedy loop below gives too (nothing is ever taken from it).
+        keys = np.sort(problem.z_frame[claim] * (problem.n_landmarks + 1) + lm_col)
+        if lm_col.min() >= 0 and not (keys[1:] == keys[:-1]).any():
+            out[claim] = problem.landmark_ids[lm_col]
+            return out
+        # A measurement whose best option is NEW, CLUTTER or DEFER takes no landmark and is never refused it: only
+        # the ones that want a landmark go through the greedy loop, in the same order as all would.
+        out[claim] = CLUTTER
+        claim = claim[np.argsort(-scores[claim].max(axis=1), kind="stable")]
         taken: set[tuple[int, int]] = set()
-        for i in np.argsort(-scores.max(axis=1), kind="stable") if scores.size else ():
+        for i in claim:
             s = scores[i].astype(np.float64)
             while True:
                 c = int(s.argmax())  # masked options stay at -1e9: never chosen while another is allowed
