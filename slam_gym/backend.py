@@ -305,9 +305,14 @@ class EkfSlamBackend:
     def _update(self, z, pose_idx, cols, restrict=False):
         """Batch EKF update with measurements z (k, 2) of landmarks ``cols`` from poses ``pose_idx`` (k, 3).
 
-        Joseph form, P+ = (I - K H) P (I - K H)^T + K R K^T, evaluated through H's sparsity (each measurement row
-        touches 5 state entries): with M = P H^T, B = P - K M^T = (I - K H) P and P+ = B - (B H^T) K^T + K R K^T.
-        With ``restrict`` the gain is the Schmidt gain: rows outside the landmarks ``cols`` are zero.
+        The Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T expands, for any gain K and with M = P H^T and
+        S = H P H^T + R, to P+ = P - K M^T - M K^T + K S K^T; it is evaluated through that expansion and H's
+        sparsity (each measurement row touches 5 state entries), without forming a d x d product more than needed:
+
+        - optimal gain K = M S^-1: with S = L L^T and G = M L^-T, K S K^T = M K^T = K M^T = G G^T, so
+          P+ = P - G G^T and x+ = x + G (L^-1 nu). G G^T is exactly symmetric, so P stays exactly symmetric.
+        - ``restrict`` (Schmidt "consider" gain): rows of K outside the landmarks ``cols`` are zero, so only those
+          rows and columns of P change (P - K M^T - M K^T + K S K^T applied there), at a cost linear in d.
         """
         k = cols.shape[0]
         d = self.x.shape[0]
@@ -323,16 +328,22 @@ class EkfSlamBackend:
             L = np.linalg.cholesky(S)
         except np.linalg.LinAlgError as exc:
             raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite") from exc
-        K = np.linalg.solve(L.T, np.linalg.solve(L, M.T)).T  # Kalman gain P H^T S^-1 through S = L L^T, (d, 2k)
-        if restrict:
-            rows = np.zeros(d, dtype=bool)
-            rows[self.lm_idx[cols].reshape(-1)] = True
-            K[~rows] = 0.0
-        self.x += K @ nu
-        B = P - K @ M.T
-        BHt = np.einsum("dka,kia->dki", B[:, idx], H).reshape(d, 2 * k)
-        P_new = B - BHt @ K.T + (K @ R_blk) @ K.T
-        self.P = 0.5 * (P_new + P_new.T)
+        L_inv = np.linalg.inv(L)  # (2k, 2k), lower triangular; S^-1 = L^-T L^-1
+        if not restrict:
+            G = M @ L_inv.T  # (d, 2k)
+            self.x += G @ (L_inv @ nu)
+            P -= G @ G.T  # in place: the problem snapshots hold copies of P
+            return
+        rows = np.unique(self.lm_idx[cols].reshape(-1))  # the state rows the Schmidt gain may change
+        K_r = (M[rows] @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
+        self.x[rows] += K_r @ nu
+        T = K_r @ M.T  # (r, d) = rows of K M^T
+        P[rows] -= T
+        P[:, rows] -= T.T
+        block = rows[:, None], rows[None, :]
+        W = K_r @ S @ K_r.T
+        P[block] += W
+        P[block] = 0.5 * (P[block] + P[block].T)  # the only entries whose two updates above differ in rounding
 
     def _R_block(self, k: int) -> np.ndarray:
         """blockdiag(R, ..., R) for k measurements (cached: the same few sizes recur every step)."""
