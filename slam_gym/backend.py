@@ -27,20 +27,12 @@ from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 __all__ = ["EkfSlamBackend", "BackendError"]
 
 
+_POSE = np.arange(3)  # state indices of the current pose
+_POSE.flags.writeable = False
+
+
 class BackendError(RuntimeError):
     """The filter cannot proceed (e.g. a non-positive-definite innovation covariance)."""
-
-
-def _inv2(S: np.ndarray):
-    """Determinant and inverse of stacked 2x2 matrices (..., 2, 2)."""
-    a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
-    det = a * d - b * c
-    inv = np.empty_like(S)
-    inv[..., 0, 0] = d / det
-    inv[..., 0, 1] = -b / det
-    inv[..., 1, 0] = -c / det
-    inv[..., 1, 1] = a / det
-    return det, inv
 
 
 class EkfSlamBackend:
@@ -131,10 +123,25 @@ class EkfSlamBackend:
 
     def _pose_index_of(self, frames: np.ndarray) -> np.ndarray:
         """(n, 3) state indices of the pose each frame's measurements were taken from (current pose or clone)."""
-        out = np.tile(np.arange(3), (frames.shape[0], 1))
+        out = np.empty((frames.shape[0], 3), dtype=np.int64)
+        out[:] = _POSE
         for f, idx in self.clones.items():
             out[frames == f] = idx
         return out
+
+    def _pair_covariances(self, pidx, Hx, Hm):
+        """(L, 2, 2) innovation covariances H P H^T + R of every landmark seen from the pose at state indices pidx.
+
+        H = [H_x, H_m] touches the pose's 3 and the landmark's 2 state entries, so S = H P_5 H^T with P_5 the (5, 5)
+        block of the joint covariance over those entries, one small product per landmark.
+        """
+        L = self.lm_idx.shape[0]
+        idx5 = np.empty((L, 5), dtype=np.int64)
+        idx5[:, :3] = pidx
+        idx5[:, 3:] = self.lm_idx
+        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
+        P5 = self.P[idx5[:, :, None], idx5[:, None, :]]  # (L, 5, 5)
+        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R
 
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
@@ -142,46 +149,57 @@ class EkfSlamBackend:
         if self._problem is not None:
             return self._problem
         n, L = self.n_pending, self.lm_ids.shape[0]
+        x, P, lm_idx = self.x, self.P, self.lm_idx
         z_pose_index = self._pose_index_of(self.pframe)
-        lm_mean = self.landmark_means
-        lm_flat = self.lm_idx.reshape(-1)
-        Pmm = self.P[self.lm_idx[:, :, None], self.lm_idx[:, None, :]]  # (L, 2, 2)
-        z_pred = np.empty((n, L, 2))
-        H_pose = np.empty((n, L, 2, 3))
-        H_lm = np.empty((n, L, 2, 2))
-        S = np.empty((n, L, 2, 2))
-        p_detect = np.zeros(L)
-        groups = {self.frame: np.arange(3)}
-        groups.update({f: idx for f, idx in self.clones.items()})
-        for f, pidx in groups.items():
-            rows = np.flatnonzero(self.pframe == f)
-            if f != self.frame and rows.size == 0:
-                continue
-            zp, Hx, Hm = self.sensor_model.measure(self.x[pidx], lm_mean)
-            if f == self.frame:
-                inview = self.sensor.contains(zp)
-                p_detect = np.where(inview, self.p_detect_fn(zp[:, 0]), 0.0)
-            if rows.size == 0 or L == 0:
-                continue
-            Pxx = self.P[np.ix_(pidx, pidx)]
-            Pxm = self.P[pidx][:, lm_flat].reshape(3, L, 2).transpose(1, 0, 2)  # (L, 3, 2)
-            cross = np.einsum("lia,lab,ljb->lij", Hx, Pxm, Hm)
-            Sg = (np.einsum("lia,ab,ljb->lij", Hx, Pxx, Hx) + cross + cross.transpose(0, 2, 1)
-                  + np.einsum("lia,lab,ljb->lij", Hm, Pmm, Hm) + self.R)
-            z_pred[rows] = zp
-            H_pose[rows] = Hx
-            H_lm[rows] = Hm
-            S[rows] = Sg
-        innov = self.sensor_model.residual(self.pz[:, None, :], z_pred) if n else np.zeros((0, L, 2))
-        det, Sinv = _inv2(S) if S.size else (np.zeros((n, L)), S)
-        d2 = np.einsum("nla,nlab,nlb->nl", innov, Sinv, innov) if S.size else np.zeros((n, L))
-        d2 = np.where(det > 0, d2, np.inf)
+        lm_mean = x[lm_idx].reshape(L, 2)
+        Pmm = P[lm_idx[:, :, None], lm_idx[:, None, :]]  # (L, 2, 2)
+        # the current pose always (p_detect), and each clone that pending measurements were taken from
+        zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
+        p_detect = np.where(self.sensor.contains(zp), self.p_detect_fn(zp[:, 0]), 0.0) if L else np.zeros(0)
+        if n == 0 or L == 0:
+            z_pred, S = np.zeros((n, L, 2)), np.zeros((n, L, 2, 2))
+            H_pose, H_lm = np.zeros((n, L, 2, 3)), np.zeros((n, L, 2, 2))
+            innov, d2 = np.zeros((n, L, 2)), np.zeros((n, L))
+        else:
+            groups = [(_POSE, None, zp, Hx, Hm)]
+            if self.clones:
+                current = self.pframe == self.frame
+                groups[0] = (_POSE, np.flatnonzero(current), zp, Hx, Hm)
+                for f, pidx in self.clones.items():
+                    rows = np.flatnonzero(self.pframe == f)
+                    if rows.size:
+                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
+            if len(groups) == 1:  # every pending measurement is from the current frame: broadcast, no scatter
+                Sg = self._pair_covariances(_POSE, Hx, Hm)
+                z_pred = np.broadcast_to(zp, (n, L, 2)).copy()
+                H_pose = np.broadcast_to(Hx, (n, L, 2, 3)).copy()
+                H_lm = np.broadcast_to(Hm, (n, L, 2, 2)).copy()
+                S = np.broadcast_to(Sg, (n, L, 2, 2)).copy()
+            else:
+                z_pred = np.empty((n, L, 2))
+                H_pose = np.empty((n, L, 2, 3))
+                H_lm = np.empty((n, L, 2, 2))
+                S = np.empty((n, L, 2, 2))
+                for pidx, rows, zg, Hxg, Hmg in groups:
+                    if rows.size:
+                        z_pred[rows] = zg
+                        H_pose[rows] = Hxg
+                        H_lm[rows] = Hmg
+                        S[rows] = self._pair_covariances(pidx, Hxg, Hmg)
+            innov = self.sensor_model.residual(self.pz[:, None, :], z_pred)
+            # d2 = nu^T S^-1 nu with the closed-form 2x2 inverse; inf where S is not positive definite
+            a, b, c, e = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+            det = a * e - b * c
+            v0, v1 = innov[..., 0], innov[..., 1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d2 = (v0 * v0 * e - v0 * v1 * (b + c) + v1 * v1 * a) / det
+            d2[~(det > 0)] = np.inf
         self._problem = AssociationProblem(
             frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
             can_defer=(self.frame - self.pframe) < self.max_deferral,
             landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
-            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=self.x.copy(), state_cov=self.P.copy(),
-            pose_index=np.arange(3), landmark_index=self.lm_idx.copy(), z_pose_index=z_pose_index,
+            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P.copy(),
+            pose_index=np.arange(3), landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
             clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,

@@ -35,19 +35,29 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     """
     n = problem.n_measurements
     out = np.full(n, CLUTTER, dtype=np.int64)
-    gated = problem.gated
-    for i in range(n):
-        t = origin[i]
-        if t < 0:
-            continue
-        cols = np.flatnonzero(landmark_truth == t)
-        if cols.size == 0:
-            out[i] = NEW
-            continue
-        ok = cols[gated[i, cols]]
-        if ok.size:
-            out[i] = problem.landmark_ids[ok[np.argmin(problem.d2[i, ok])]]
+    origin = np.asarray(origin)
+    real = origin >= 0
+    if not real.any():
+        return out
+    if problem.n_landmarks == 0:
+        out[real] = NEW
+        return out
+    same = (origin[:, None] == np.asarray(landmark_truth)[None, :]) & real[:, None]  # (n, L) started from the same one
+    ok = same & (problem.d2 <= problem.gate)
+    # the first column of smallest d2 among the gated ones (as a loop over the columns in order would pick)
+    best = np.argmin(np.where(ok, problem.d2, np.inf), axis=1)
+    out[real & ~same.any(axis=1)] = NEW
+    has = ok.any(axis=1)
+    for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
+        cols = np.flatnonzero(ok[i])
+        best[i] = cols[np.argmin(problem.d2[i, cols])]
+    out[has] = problem.landmark_ids[best[has]]
     return out
+
+
+_PAIR_LOW = np.array([-_BIG, -np.pi, -_BIG], np.float32)  # meas clip bounds: range, bearing, age
+_PAIR_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
+_S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
 
 
 def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int):
@@ -72,31 +82,42 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
     amask = np.zeros((M, K + 3), dtype=np.int8)
     amask[:, K + 1] = 1  # CLUTTER is always allowed (and the only choice of an empty slot)
     if n:
-        meas[:n, :2] = problem.z[:n]
-        meas[:n, 2] = problem.z_age[:n]
+        m = meas[:n]
+        m[:, :2] = problem.z[:n]
+        m[:, 2] = problem.z_age[:n]
+        np.clip(m, _PAIR_LOW, _PAIR_HIGH, out=m)
         meas_mask[:n] = 1
         amask[:n, K] = 1
         amask[:n, K + 2] = problem.can_defer[:n]
         if L:
-            dd = np.where(problem.gated[:n], problem.d2[:n], np.inf)
-            k = min(K, L)
-            top = np.argpartition(dd, k - 1, axis=1)[:, :k] if L > k else np.tile(np.arange(L), (n, 1))
-            order = np.argsort(np.take_along_axis(dd, top, axis=1), axis=1, kind="stable")
-            top = np.take_along_axis(top, order, axis=1)
-            rows = np.arange(n)[:, None]
-            valid = np.isfinite(dd[rows, top])
-            cand_cols[:n, :k] = np.where(valid, top, -1)
-            innov[:n, :k] = np.where(valid[..., None], problem.innovation[:n][rows, top], 0.0)
-            S = problem.S[:n][rows, top]
-            Sflat[:n, :k] = np.where(valid[..., None], np.stack([S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]], -1), 0.0)
-            d2[:n, :k] = np.where(valid, dd[rows, top], 0.0)
-            conf[:n, :k] = np.where(valid, problem.landmark_confirmed[top], 0)
-            cmask[:n, :k] = valid
-            amask[:n, :k] = valid
-    P = problem.state_cov[np.ix_(problem.pose_index, problem.pose_index)]
-    for a in (meas, innov, Sflat, d2):
-        np.clip(a, -_BIG, _BIG, out=a)
-    meas[:, 1] = np.clip(meas[:, 1], -np.pi, np.pi)
+            # the gated pairs, by row and then by d2 (ties: lower column first); the first K of each row are kept
+            dd = problem.d2[:n]
+            inside = dd <= problem.gate
+            if not np.isfinite(problem.gate):
+                inside &= np.isfinite(dd)
+            rows, cols = np.nonzero(inside)
+            if rows.size:
+                dv = dd[rows, cols]
+                order = np.lexsort((dv, rows))
+                rows, cols, dv = rows[order], cols[order], dv[order]
+                rank = np.arange(rows.size) - np.searchsorted(rows, rows)
+                keep = rank < K
+                if not keep.all():
+                    rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
+                vals = np.empty((rows.size, 6))
+                vals[:, :2] = problem.innovation[rows, cols]
+                vals[:, 2:5] = problem.S[rows, cols].reshape(-1, 4)[:, _S_FLAT]
+                vals[:, 5] = dv
+                np.clip(vals, -_BIG, _BIG, out=vals)
+                cand_cols[rows, rank] = cols
+                innov[rows, rank] = vals[:, :2]
+                Sflat[rows, rank] = vals[:, 2:5]
+                d2[rows, rank] = vals[:, 5]
+                conf[rows, rank] = problem.landmark_confirmed[cols]
+                cmask[rows, rank] = 1
+                amask[rows, rank] = 1
+    var = problem.state_cov.diagonal()[problem.pose_index]
+    n_conf = int(np.count_nonzero(problem.landmark_confirmed))
     obs = {
         "meas": meas,
         "meas_mask": meas_mask,
@@ -106,8 +127,8 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "cand_confirmed": conf,
         "cand_mask": cmask,
         "action_mask": amask,
-        "pose_std": np.minimum(np.sqrt(np.maximum(np.diag(P), 0.0)), _BIG).astype(np.float32),
-        "map_size": np.array([problem.landmark_confirmed.sum(), (~problem.landmark_confirmed).sum()], np.float32),
+        "pose_std": np.minimum(np.sqrt(np.maximum(var, 0.0)), _BIG).astype(np.float32),
+        "map_size": np.array([n_conf, L - n_conf], np.float32),
     }
     return obs, cand_cols
 

@@ -61,9 +61,17 @@ class Decisions:
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a)
+    if type(a) is not np.ndarray:
+        a = np.asarray(a)
     a.flags.writeable = False
     return a
+
+
+_ARRAY_FIELDS = (
+    "z", "z_frame", "can_defer", "landmark_ids", "landmark_confirmed", "landmark_mean", "landmark_cov",
+    "state_mean", "state_cov", "pose_index", "landmark_index", "z_pose_index", "z_pred", "innovation", "S",
+    "H_pose", "H_landmark", "d2", "R", "Q", "p_detect", "controls", "control_dts",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,13 +147,14 @@ class AssociationProblem:
     _column: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
-        for name in (
-            "z", "z_frame", "can_defer", "landmark_ids", "landmark_confirmed", "landmark_mean", "landmark_cov",
-            "state_mean", "state_cov", "pose_index", "landmark_index", "z_pose_index", "z_pred", "innovation", "S",
-            "H_pose", "H_landmark", "d2", "R", "Q", "p_detect", "controls", "control_dts",
-        ):
-            object.__setattr__(self, name, _readonly(getattr(self, name)))
-        object.__setattr__(self, "_column", {int(j): c for c, j in enumerate(self.landmark_ids)})
+        d = self.__dict__
+        for name in _ARRAY_FIELDS:
+            a = d[name]
+            if type(a) is np.ndarray:
+                a.flags.writeable = False
+            else:
+                object.__setattr__(self, name, _readonly(a))
+        # ``_column`` (landmark id -> column) is filled on first use: most steps never look an id up one by one
 
     # ---- sizes and look-ups ---------------------------------------------------------------------------------
     @property
@@ -166,12 +175,20 @@ class AssociationProblem:
         """(n, L) bool, pairs inside the gate."""
         return self.d2 <= self.gate
 
+    def _column_map(self) -> dict:
+        """{landmark id: column}, filled on first use."""
+        column = self._column
+        if not column and self.landmark_ids.size:
+            column.update({j: c for c, j in enumerate(self.landmark_ids.tolist())})
+        return column
+
     def column(self, landmark_id: int) -> int:
         """Column (index into the landmark axis) of a landmark id; KeyError names unknown ids."""
+        column = self._column_map()
         try:
-            return self._column[int(landmark_id)]
+            return column[int(landmark_id)]
         except KeyError:
-            raise KeyError(f"landmark id {landmark_id} is not in the map (ids: {sorted(self._column)})") from None
+            raise KeyError(f"landmark id {landmark_id} is not in the map (ids: {sorted(column)})") from None
 
     def columns(self, landmark_ids) -> np.ndarray:
         """Columns of many landmark ids at once (ids are kept in increasing order); KeyError names unknown ids."""
@@ -225,8 +242,18 @@ class AssociationProblem:
         if d.size and not np.issubdtype(d.dtype, np.integer):
             raise ValueError(f"decisions must be integers, got dtype {d.dtype}")
         d = d.astype(np.int64)
-        bad = [int(x) for x in d if x < DEFER or (x >= 0 and int(x) not in self._column)]
-        if bad:
+        unknown = d < DEFER
+        lm = d >= 0
+        if lm.any():
+            ids = self.landmark_ids
+            # a sorted look-up first (the back-end keeps ids in increasing order), then the id map for the misses
+            miss = lm & (ids[np.minimum(np.searchsorted(ids, d), ids.size - 1)] != d) if ids.size else lm
+            if miss.any():
+                known = self._column_map()
+                miss[miss] = [x not in known for x in d[miss].tolist()]
+            unknown |= miss
+        if unknown.any():
+            bad = d[unknown].tolist()
             raise ValueError(
                 f"unknown decisions {bad}: use a landmark id from problem.landmark_ids "
                 f"or NEW ({NEW}), CLUTTER ({CLUTTER}), DEFER ({DEFER})"
