@@ -92,7 +92,7 @@ class EkfSlamBackend:
 
     def next_frame(self, frame: int, time: float, controls, dts, z):
         """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
-        if self.pframe.size and np.any(self.pframe == self.frame) and self.frame not in self.clones:
+        if self.pframe.size and (self.pframe == self.frame).any() and self.frame not in self.clones:
             self._add_clone(self.frame)
         controls = np.asarray(controls, dtype=float).reshape(-1, self.Q.shape[0])
         dts = np.asarray(dts, dtype=float).reshape(-1)
@@ -219,43 +219,55 @@ class EkfSlamBackend:
         d = np.asarray(decisions, dtype=np.int64)
         if d.shape != (self.n_pending,):
             raise ValueError(f"expected {self.n_pending} decisions, got shape {d.shape}")
+        lm_ids = self.lm_ids
         assoc = np.flatnonzero(d >= 0)
-        cols = np.searchsorted(self.lm_ids, d[assoc])  # ids are kept in increasing order
-        if cols.size and (cols.max() >= self.lm_ids.size or np.any(self.lm_ids[cols] != d[assoc])):
-            raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(self.lm_ids))}")
+        cols = np.searchsorted(lm_ids, d[assoc])  # ids are kept in increasing order
+        if cols.size and (cols.max() >= lm_ids.size or (lm_ids[cols] != d[assoc]).any()):
+            raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
-        if np.any(defer & ((self.frame - self.pframe) >= self.max_deferral)):
+        any_defer = bool(defer.any())
+        if any_defer and (defer & ((self.frame - self.pframe) >= self.max_deferral)).any():
             raise ValueError("DEFER given for a measurement at the deferral limit")
-        pose_idx = self._pose_index_of(self.pframe)
-        tentative_before = ~self.lm_confirmed.copy()
-        p_detect = self.problem().p_detect
-        # 1. confirmed associations update the whole state, in one batch
-        conf = self.lm_confirmed[cols] if cols.size else np.zeros(0, dtype=bool)
-        if np.any(conf):
-            self._update(self.pz[assoc[conf]], pose_idx[assoc[conf]], cols[conf])
-        # 2. tentative associations update their own landmark only (Schmidt gain)
-        if np.any(~conf):
-            self._update(self.pz[assoc[~conf]], pose_idx[assoc[~conf]], cols[~conf], restrict=True)
-        # 3. landmark maintenance
-        hit = np.zeros(self.lm_ids.shape[0], dtype=bool)
-        hit[cols] = True
-        self.lm_hits = np.where(hit, self.lm_hits + 1, self.lm_hits)
-        newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
-        self.lm_confirmed = self.lm_confirmed | newly_confirmed
-        drop = self._missed_tentative(assoc, cols, defer, tentative_before, p_detect)
-        confirmed_ids = self.lm_ids[newly_confirmed].copy()
-        deleted_ids = self.lm_ids[drop].copy()
+        problem = self.problem()  # its pose indices and p_detect are those of the state before this update
+        pose_idx = problem.z_pose_index
+        tentative_before = ~self.lm_confirmed
+        newly_confirmed = np.zeros(lm_ids.shape[0], dtype=bool)
+        if cols.size:
+            # 1. confirmed associations update the whole state, in one batch
+            conf = self.lm_confirmed[cols]
+            if conf.all():
+                self._update(self.pz[assoc], pose_idx[assoc], cols)
+            else:
+                if conf.any():
+                    self._update(self.pz[assoc[conf]], pose_idx[assoc[conf]], cols[conf])
+                # 2. tentative associations update their own landmark only (Schmidt gain)
+                tent = ~conf
+                self._update(self.pz[assoc[tent]], pose_idx[assoc[tent]], cols[tent], restrict=True)
+            # 3. landmark maintenance
+            hit = np.zeros(lm_ids.shape[0], dtype=bool)
+            hit[cols] = True
+            self.lm_hits = self.lm_hits + hit
+            newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
+            self.lm_confirmed = self.lm_confirmed | newly_confirmed
+        drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
+        confirmed_ids = lm_ids[newly_confirmed]
+        deleted_ids = lm_ids[drop]
         # 4. new tentative landmarks, from the posterior pose of each measurement's frame
         new_rows = np.flatnonzero(d == NEW)
         created = (self._add_landmarks(self.pz[new_rows], pose_idx[new_rows], self.pframe[new_rows]) if new_rows.size
                    else np.zeros(0, np.int64))
-        if np.any(drop):
+        if drop.any():
             self._remove_landmarks(np.flatnonzero(drop))
         # 5. pending measurements: keep the deferred ones; drop clones nobody needs
-        self.pz, self.pframe = self.pz[defer], self.pframe[defer]
-        stale = [f for f in self.clones if not np.any(self.pframe == f)]
-        if stale:
-            self._remove_indices(np.concatenate([self.clones[f] for f in stale]))  # also forgets those clones
+        if any_defer:
+            self.pz, self.pframe = self.pz[defer], self.pframe[defer]
+        else:
+            self.pz, self.pframe = np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+        if self.clones:
+            waiting = set(self.pframe.tolist())
+            stale = [f for f in self.clones if f not in waiting]
+            if stale:
+                self._remove_indices(np.concatenate([self.clones[f] for f in stale]))  # also forgets those clones
         self._problem = None
         return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
 
@@ -268,31 +280,38 @@ class EkfSlamBackend:
         associated with any of its measurements (at this step or an earlier one) is deleted. Without deferral this
         is "missed in the current frame"; with deferral each frame is judged when its last decision is made.
         """
-        L = self.lm_ids.shape[0]
+        lm_ids = self.lm_ids
+        L = lm_ids.shape[0]
         drop = np.zeros(L, dtype=bool)
-        for f, c in zip(self.pframe[assoc], cols):
-            self._frame_hits.setdefault(int(f), set()).add(int(self.lm_ids[c]))
-        frames = set(int(f) for f in np.unique(self.pframe[~defer]))
+        pframe = self.pframe
+        for f, j in zip(pframe[assoc].tolist(), lm_ids[cols].tolist()):
+            self._frame_hits.setdefault(f, set()).add(j)
+        waiting = set(pframe[defer].tolist())
+        frames = set(pframe[~defer].tolist())
         frames.add(int(self.frame))
-        lm_mean = self.landmark_means
+        any_tentative = bool(tentative.any())
         for f in sorted(frames):
-            if np.any(defer & (self.pframe == f)):
+            if f in waiting:
                 continue  # not complete yet
             hits = self._frame_hits.pop(f, set())
-            if not L:
+            if not any_tentative:
                 continue
             if f == self.frame:
                 in_view = p_detect > 0
             else:
-                zp = self.sensor_model.measure(self.x[self.clones[f]], lm_mean)[0]
+                zp = self.sensor_model.measure(self.x[self.clones[f]], self.landmark_means)[0]
                 in_view = self.sensor.contains(zp) & (self.p_detect_fn(zp[:, 0]) > 0)
-            hit = np.array([int(j) in hits for j in self.lm_ids], dtype=bool)
+            hit = np.zeros(L, dtype=bool)
+            if hits:  # ids hit in frame f that are still in the map
+                h = np.fromiter(hits, dtype=np.int64, count=len(hits))
+                pos = np.minimum(np.searchsorted(lm_ids, h), L - 1)
+                hit[pos[lm_ids[pos] == h]] = True
             drop |= tentative & (self.lm_born < f) & ~hit & in_view
         return drop
 
     def _add_pending(self, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)
-        self.pz = np.concatenate([self.pz, z])
+        self.pz = np.concatenate([self.pz, z]) if self.pz.shape[0] else z  # never written in place
         self.pframe = np.concatenate([self.pframe, np.full(z.shape[0], self.frame, dtype=np.int64)])
         self._problem = None
 
@@ -309,6 +328,9 @@ class EkfSlamBackend:
     def _measure_pairs(self, pose_idx, cols):
         """z_pred (k, 2) and H (k, 2, 5) of each (pose, landmark) pair at the current mean."""
         k = cols.shape[0]
+        if not self.clones:  # every measurement is from the current pose
+            z_pred, Hx, Hm = self.sensor_model.measure(self.x[:3], self.x[self.lm_idx[cols]])
+            return z_pred, np.concatenate([Hx, Hm], axis=2)
         z_pred = np.empty((k, 2))
         H = np.empty((k, 2, 5))
         starts = pose_idx[:, 0]

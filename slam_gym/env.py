@@ -17,6 +17,8 @@ from .sources import ORIGIN_CLUTTER, SimulatedSource
 __all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation"]
 
 _RESET_OPTIONS = ("landmarks",)
+_NO_ORIGIN = np.zeros(0, dtype=np.int64)
+_NO_ORIGIN.flags.writeable = False
 _BIG = 1e6  # bound of the observation's unbounded quantities (values are clipped to it)
 
 
@@ -283,7 +285,9 @@ class SlamGymEnv(gym.Env):
         reward, correct = self._score(problem, decisions)
         for k, v in counts.items():
             self.counts[k] += v
-        self.counts["deferred"] += int(np.sum(decisions == DEFER))
+        deferred = decisions == DEFER
+        n_deferred = int(np.count_nonzero(deferred))
+        self.counts["deferred"] += n_deferred
         origin = self._origin
         result = self.backend.apply(decisions)
         created = result["created"]
@@ -292,17 +296,18 @@ class SlamGymEnv(gym.Env):
             if grow > 0:
                 self._truth_of_id = np.concatenate([self._truth_of_id, np.full(grow, ORIGIN_CLUTTER, np.int64)])
             self._truth_of_id[created] = origin[result["new_rows"]]
-        self._origin = origin[decisions == DEFER]
-        self.metrics.add_pose(self._frame.true_pose, self.backend.pose, self.backend.pose_cov)
-        self.est_path.append(self.backend.pose)
+        self._origin = origin[deferred] if n_deferred else _NO_ORIGIN
+        pose = self.backend.pose
+        self.metrics.add_pose(self._frame.true_pose, pose, self.backend.P[:3, :3])
+        self.est_path.append(pose)
         self._last_decided = (problem, decisions, origin, correct)
         frame = self.source.next()
         if frame is None:
             self._terminated = True
         else:
             self.backend.next_frame(frame.index, frame.time, frame.controls, frame.control_dts, frame.z)
-            self._origin = np.concatenate([self._origin, frame.origin])
-            self._observed.update(int(t) for t in frame.origin if t >= 0)
+            self._origin = np.concatenate([self._origin, frame.origin]) if self._origin.size else frame.origin
+            self._observed.update(frame.origin[frame.origin >= 0].tolist())
             self._frame = frame
             self.true_path.append(frame.true_pose.copy())
         obs = self._observe()  # before the info: truth_action refers to this observation's candidates
@@ -449,21 +454,30 @@ class SlamGymEnv(gym.Env):
     def _score(self, problem: AssociationProblem, d: np.ndarray):
         """Reward and per-decision correctness against truth; metrics updated for the decided measurements."""
         origin = self._origin
-        alive = self._truth_of_id[self.backend.lm_ids]
-        mapped_truth = alive[alive >= 0]
         decided = d != DEFER
-        t = origin[decided]
-        dd = d[decided]
+        n_defer = d.shape[0] - int(np.count_nonzero(decided))
+        t = origin[decided] if n_defer else origin
+        dd = d[decided] if n_defer else d
         is_lm = t >= 0
-        mapped = np.isin(t, mapped_truth) & is_lm
+        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices)
+        alive = self._truth_of_id[self.backend.lm_ids]
+        if alive.size and t.size:
+            table = np.zeros(max(int(alive.max()), int(t.max()), 0) + 1, dtype=bool)
+            table[alive[alive >= 0]] = True
+            mapped = table[np.where(is_lm, t, 0)] & is_lm
+        else:
+            mapped = np.zeros(t.shape, dtype=bool)
         assoc = dd >= 0
+        new = dd == NEW
         lm_of = np.where(assoc, self._truth_of_id[np.maximum(dd, 0)] if self._truth_of_id.size else ORIGIN_CLUTTER,
                          ORIGIN_CLUTTER)
-        correct = np.where(assoc, is_lm & (lm_of == t),
-                           np.where(dd == NEW, is_lm & ~mapped, ~is_lm))
+        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, ~is_lm))
         self.metrics.add_decisions(is_lm, correct, mapped, assoc)
-        r = np.where(correct, 1.0, np.where((dd == NEW) & ~is_lm, -0.5, -1.0))
-        reward = float(r.sum()) - self.scenario.defer_cost * float(np.sum(~decided))
+        # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
+        n_correct = int(np.count_nonzero(correct))
+        n_spurious = int(np.count_nonzero(new & ~is_lm))
+        r = float(n_correct - 0.5 * n_spurious - (dd.shape[0] - n_correct - n_spurious))
+        reward = r - self.scenario.defer_cost * float(n_defer)
         return reward, correct
 
     # ---- rendering ---------------------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ it is decided):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,12 +76,35 @@ def gospa(truth: np.ndarray, estimate: np.ndarray, c: float = 20.0, p: float = 2
 
 def nees(error: np.ndarray, cov: np.ndarray) -> float:
     """Normalised estimation error squared e^T P^-1 e (Cholesky solve); NaN when P is not positive definite."""
+    error = np.asarray(error, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    if error.ndim == 1 and error.shape[0] <= 3 and cov.shape == (error.shape[0],) * 2:
+        return _nees_small(error.tolist(), cov.tolist())
     try:
         L = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
         return float("nan")
     y = np.linalg.solve(L, error)
     return float(y @ y)
+
+
+def _nees_small(e: list, P: list) -> float:
+    """:func:`nees` of a 1-3 dimensional error in scalar arithmetic (the per-frame pose NEES; numpy's per-call cost
+    dominates at this size): Cholesky P = L L^T from the lower triangle, then forward substitution L y = e."""
+    n = len(e)
+    L = [[0.0] * n for _ in range(n)]
+    y = [0.0] * n
+    for j in range(n):
+        Lj = L[j]
+        piv = P[j][j] - sum(Lj[k] * Lj[k] for k in range(j))
+        if not piv > 0.0:  # also NaN
+            return float("nan")
+        Lj[j] = ljj = math.sqrt(piv)
+        for i in range(j + 1, n):
+            Li = L[i]
+            Li[j] = (P[i][j] - sum(Li[k] * Lj[k] for k in range(j))) / ljj
+        y[j] = (e[j] - sum(Lj[k] * y[k] for k in range(j))) / ljj
+    return float(sum(v * v for v in y))
 
 
 def nees_band(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -110,29 +134,31 @@ class EpisodeMetrics:
         correct = np.asarray(correct, dtype=bool)
         mapped = np.asarray(mapped, dtype=bool)
         associated = np.asarray(associated, dtype=bool)
-        self.landmark_total += int(is_landmark.sum())
-        self.landmark_correct += int((is_landmark & correct).sum())
-        false = ~is_landmark
-        self.false_total += int(false.sum())
-        self.false_negative_ok += int((false & ~associated).sum())
+        count = np.count_nonzero
+        n_landmark = int(count(is_landmark))
+        self.landmark_total += n_landmark
+        self.landmark_correct += int(count(is_landmark & correct))
+        self.false_total += is_landmark.shape[0] - n_landmark
+        self.false_negative_ok += int(count(~(is_landmark | associated)))
         m = is_landmark & mapped
-        self.mapped_total += int(m.sum())
-        self.mapped_missed += int((m & ~correct).sum())
+        self.mapped_total += int(count(m))
+        self.mapped_missed += int(count(m & ~correct))
 
     def add_pose(self, true_pose, est_pose, est_cov):
         """One frame's pose error (skipped where the truth is NaN, e.g. no GPS fix)."""
-        true_pose = np.asarray(true_pose, dtype=float)
-        if not np.all(np.isfinite(true_pose[:2])):
+        tx, ty, th = np.asarray(true_pose, dtype=float).tolist()
+        if not (math.isfinite(tx) and math.isfinite(ty)):
             return
-        e = np.asarray(est_pose, dtype=float) - true_pose
-        self.pos_sq.append(float(e[0] ** 2 + e[1] ** 2))
-        if np.isfinite(true_pose[2]):
-            e[2] = wrap_angle(e[2])
-            self.heading_sq.append(float(e[2] ** 2))
+        ex, ey, eh = np.asarray(est_pose, dtype=float).tolist()
+        ex, ey = ex - tx, ey - ty
+        self.pos_sq.append(ex**2 + ey**2)
+        if math.isfinite(th):
+            eh = (eh - th + math.pi) % (2.0 * math.pi) - math.pi  # wrap_angle, in scalar arithmetic
+            self.heading_sq.append(eh**2)
             if est_cov is not None:
-                self.nees_values.append(nees(e, est_cov))
+                self.nees_values.append(nees(np.array([ex, ey, eh]), est_cov))
         elif est_cov is not None:
-            self.nees_values.append(nees(e[:2], np.asarray(est_cov)[:2, :2]))
+            self.nees_values.append(nees(np.array([ex, ey]), np.asarray(est_cov)[:2, :2]))
 
     def result(self, true_landmarks=None, est_landmarks=None, gospa_c: float = 20.0) -> dict:
         """The metric columns (``ms_per_step`` NaN: the harness times the agent)."""

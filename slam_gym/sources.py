@@ -122,6 +122,7 @@ class SimulatedSource:
         self._world_landmarks = None if world_landmarks is None else np.asarray(world_landmarks, dtype=float)
         self.true_poses, self.true_controls = true_trajectory(scenario, world_controls)
         self._chol_Q = np.sqrt(scenario.Q)  # diagonal
+        self._sigma = np.array([scenario.range_noise, scenario.bearing_noise])  # measurement noise std [m, rad]
         self._rng: np.random.Generator | None = None
         self.landmarks = np.zeros((0, 2))
         self._k = 0
@@ -189,12 +190,11 @@ class SimulatedSource:
     def _frame(self, k: int, controls: np.ndarray, dts: np.ndarray) -> Frame:
         sc, rng = self.scenario, self._rng
         pose = self.true_poses[k]
-        z_lm, _, _ = models.range_bearing(pose, self.landmarks)
+        z_lm = _range_bearing(pose, self.landmarks)
         in_view = np.flatnonzero(self._in_view(z_lm))
         if self.objects.shape[0]:
-            z_obj, _, _ = models.range_bearing(pose, self.objects)
-            obj_view = np.flatnonzero(self._in_view(z_obj))
-            zo = z_obj[obj_view]
+            z_obj = _range_bearing(pose, self.objects)
+            zo = z_obj[self._in_view(z_obj)]
             # a landmark is hidden when an object nearer than it crosses the ray to it
             dth = models.wrap_angle(z_lm[in_view, 1][:, None] - zo[None, :, 1])
             perp = zo[None, :, 0] * np.abs(np.sin(dth))
@@ -202,30 +202,37 @@ class SimulatedSource:
                       & (perp < sc.moving_object_radius)).any(axis=1)
             in_view = in_view[~hidden]
         else:
-            zo = np.zeros((0, 2))
-        z_true = [z_lm[in_view], zo]
-        origin = [in_view, np.full(zo.shape[0], ORIGIN_MOVING)]
+            zo = _NO_Z
+        n_view, n_obj = in_view.shape[0], zo.shape[0]
         n_clutter = rng.poisson(sc.expected_clutter)
         u = rng.random((n_clutter, 2))
+        # every return, true ones first: landmarks in view, moving objects, then clutter
+        z = np.empty((n_view + n_obj + n_clutter, 2))
+        z[:n_view] = z_lm[in_view]
+        z[n_view:n_view + n_obj] = zo
+        c = z[n_view + n_obj:]
         if sc.clutter_model == "area":
-            cr = sc.max_range * np.sqrt(u[:, 0])
+            c[:, 0] = sc.max_range * np.sqrt(u[:, 0])
         else:
-            cr = sc.max_range * u[:, 0]
-        clutter = np.column_stack([cr, sc.half_fov * (2.0 * u[:, 1] - 1.0)])
-        sigma = np.array([sc.range_noise, sc.bearing_noise])
+            c[:, 0] = sc.max_range * u[:, 0]
+        c[:, 1] = sc.half_fov * (2.0 * u[:, 1] - 1.0)
+        org = np.empty(z.shape[0], dtype=np.int64)
+        org[:n_view] = in_view
+        org[n_view:n_view + n_obj] = ORIGIN_MOVING
+        org[n_view + n_obj:] = ORIGIN_CLUTTER
+        sigma = self._sigma
         if sc.thin_after_noise:
-            z = np.concatenate(z_true + [clutter])
-            org = np.concatenate(origin + [np.full(n_clutter, ORIGIN_CLUTTER)])
             z = z + sigma * rng.standard_normal(z.shape)
             keep = rng.random(z.shape[0]) < sc.p_detect
             z, org = z[keep], org[keep]
         else:
-            zt = np.concatenate(z_true)
-            ot = np.concatenate(origin)
-            keep = rng.random(zt.shape[0]) < self._p_detect(zt[:, 0])
-            zt = zt[keep] + sigma * rng.standard_normal((int(keep.sum()), 2))
-            z = np.concatenate([zt, clutter])
-            org = np.concatenate([ot[keep], np.full(n_clutter, ORIGIN_CLUTTER)])
+            n_true = n_view + n_obj
+            zt = z[:n_true]
+            keep = np.ones(z.shape[0], dtype=bool)
+            keep[:n_true] = rng.random(n_true) < self._p_detect(zt[:, 0])
+            z, org = z[keep], org[keep]
+            n_kept = z.shape[0] - n_clutter
+            z[:n_kept] += sigma * rng.standard_normal((n_kept, 2))
         z[:, 0] = np.abs(z[:, 0])
         z[:, 1] = models.wrap_angle(z[:, 1])
         perm = rng.permutation(z.shape[0])
@@ -236,6 +243,20 @@ class SimulatedSource:
             control_dts=dts,
             z=z[perm],
             true_pose=pose.copy(),
-            origin=org[perm].astype(np.int64),
+            origin=org[perm],
             detectable=in_view.astype(np.int64),
         )
+
+
+_NO_Z = np.zeros((0, 2))
+_NO_Z.flags.writeable = False
+
+
+def _range_bearing(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(n, 2) range-bearing of points (n, 2) from a pose, as :func:`slam_gym.models.range_bearing` without Jacobians."""
+    dx = points[:, 0] - pose[0]
+    dy = points[:, 1] - pose[1]
+    z = np.empty((points.shape[0], 2))
+    z[:, 0] = np.sqrt(dx * dx + dy * dy)
+    z[:, 1] = models.wrap_angle(np.arctan2(dy, dx) - pose[2])
+    return z
