@@ -21,11 +21,14 @@ keeps the covariance right for that sub-optimal gain).
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import get_lapack_funcs
 
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
 __all__ = ["EkfSlamBackend", "BackendError"]
 
+
+_potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
 
 _POSE = np.arange(3)  # state indices of the current pose
 _POSE.flags.writeable = False
@@ -33,6 +36,14 @@ _POSE.flags.writeable = False
 
 class BackendError(RuntimeError):
     """The filter cannot proceed (e.g. a non-positive-definite innovation covariance)."""
+
+
+def _pairs_of(problem: AssociationProblem, rows: np.ndarray, cols: np.ndarray):
+    """Innovations (k, 2) and Jacobians H = [H_pose, H_landmark] (k, 2, 5) of k (measurement, landmark) pairs."""
+    H = np.empty((rows.shape[0], 2, 5))
+    H[:, :, :3] = problem.H_pose[rows, cols]
+    H[:, :, 3:] = problem.H_landmark[rows, cols]
+    return problem.innovation[rows, cols], H
 
 
 class EkfSlamBackend:
@@ -170,11 +181,14 @@ class EkfSlamBackend:
                     if rows.size:
                         groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
             if len(groups) == 1:  # every pending measurement is from the current frame: broadcast, no scatter
-                Sg = self._pair_covariances(_POSE, Hx, Hm)
-                z_pred = np.broadcast_to(zp, (n, L, 2)).copy()
-                H_pose = np.broadcast_to(Hx, (n, L, 2, 3)).copy()
-                H_lm = np.broadcast_to(Hm, (n, L, 2, 2)).copy()
-                S = np.broadcast_to(Sg, (n, L, 2, 2)).copy()
+                z_pred = np.empty((n, L, 2))
+                z_pred[:] = zp
+                H_pose = np.empty((n, L, 2, 3))
+                H_pose[:] = Hx
+                H_lm = np.empty((n, L, 2, 2))
+                H_lm[:] = Hm
+                S = np.empty((n, L, 2, 2))
+                S[:] = self._pair_covariances(_POSE, Hx, Hm)
             else:
                 z_pred = np.empty((n, L, 2))
                 H_pose = np.empty((n, L, 2, 3))
@@ -234,15 +248,20 @@ class EkfSlamBackend:
         newly_confirmed = np.zeros(lm_ids.shape[0], dtype=bool)
         if cols.size:
             # 1. confirmed associations update the whole state, in one batch
+            # the first batch is linearised at the problem's mean: its innovations and Jacobians are the problem's
             conf = self.lm_confirmed[cols]
             if conf.all():
-                self._update(self.pz[assoc], pose_idx[assoc], cols)
+                self._update(self.pz[assoc], pose_idx[assoc], cols, linearised=_pairs_of(problem, assoc, cols))
             else:
-                if conf.any():
-                    self._update(self.pz[assoc[conf]], pose_idx[assoc[conf]], cols[conf])
-                # 2. tentative associations update their own landmark only (Schmidt gain)
                 tent = ~conf
-                self._update(self.pz[assoc[tent]], pose_idx[assoc[tent]], cols[tent], restrict=True)
+                if conf.any():
+                    a, c = assoc[conf], cols[conf]
+                    self._update(self.pz[a], pose_idx[a], c, linearised=_pairs_of(problem, a, c))
+                    lin = None  # the mean has moved
+                else:
+                    lin = _pairs_of(problem, assoc, cols)
+                # 2. tentative associations update their own landmark only (Schmidt gain)
+                self._update(self.pz[assoc[tent]], pose_idx[assoc[tent]], cols[tent], restrict=True, linearised=lin)
             # 3. landmark maintenance
             hit = np.zeros(lm_ids.shape[0], dtype=bool)
             hit[cols] = True
@@ -342,8 +361,11 @@ class EkfSlamBackend:
             H[rows, :, 3:] = Hm
         return z_pred, H
 
-    def _update(self, z, pose_idx, cols, restrict=False):
+    def _update(self, z, pose_idx, cols, restrict=False, linearised=None):
         """Batch EKF update with measurements z (k, 2) of landmarks ``cols`` from poses ``pose_idx`` (k, 3).
+
+        ``linearised``: the innovations (k, 2) and Jacobians H (k, 2, 5) at the current mean when the caller has them
+        (the association problem's); otherwise they are evaluated here.
 
         The Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T expands, for any gain K and with M = P H^T and
         S = H P H^T + R, to P+ = P - K M^T - M K^T + K S K^T; it is evaluated through that expansion and H's
@@ -357,18 +379,24 @@ class EkfSlamBackend:
         k = cols.shape[0]
         d = self.x.shape[0]
         idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
-        z_pred, H = self._measure_pairs(pose_idx, cols)
-        nu = self.sensor_model.residual(z, z_pred).reshape(-1)
+        if linearised is None:
+            z_pred, H = self._measure_pairs(pose_idx, cols)
+            nu = self.sensor_model.residual(z, z_pred).reshape(-1)
+        else:
+            nu, H = linearised
+            nu = nu.reshape(-1)
         P = self.P
         M = np.einsum("dka,kia->dki", P[:, idx], H).reshape(d, 2 * k)  # P H^T
         R_blk = self._R_block(k)
         S = np.einsum("kia,kac->kic", H, M[idx]).reshape(2 * k, 2 * k) + R_blk
         S = 0.5 * (S + S.T)
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError as exc:
-            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite") from exc
-        L_inv = np.linalg.inv(L)  # (2k, 2k), lower triangular; S^-1 = L^-T L^-1
+        # S = L L^T and L^-1 straight from LAPACK (numpy's wrappers cost more than the work at these sizes)
+        L, info = _potrf(S, lower=1, clean=1)
+        if info != 0:
+            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite")
+        L_inv, info = _trtri(L, lower=1)  # (2k, 2k), lower triangular; S^-1 = L^-T L^-1
+        if info != 0:
+            raise BackendError(f"innovation covariance of {k} measurement(s) is singular")
         if not restrict:
             G = M @ L_inv.T  # (d, 2k)
             self.x += G @ (L_inv @ nu)
