@@ -244,7 +244,9 @@ class SlamGymEnv(gym.Env):
         sc = self.scenario
         if sc.p_detect_model == "linear":
             return sc.p_detect * np.clip(1.0 - r / sc.max_range, 0.0, 1.0)
-        return np.full(np.shape(r), sc.p_detect)
+        out = np.empty(np.shape(r))
+        out.fill(sc.p_detect)
+        return out
 
     # ---- gym API -------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -327,17 +329,7 @@ class SlamGymEnv(gym.Env):
     def encode(self, decisions) -> np.ndarray:
         """Action codes for problem decisions (landmark ids must be among the slot's candidates)."""
         d = self.problem.validate(decisions)
-        act = np.full(self.M, self.K + 1, dtype=np.int64)
-        for i, di in enumerate(d[: self.M]):
-            if di >= 0:
-                col = self.problem.column(di)
-                hit = np.flatnonzero(self._cand_cols[i] == col)
-                if hit.size == 0:
-                    raise ValueError(f"landmark {di} is not among the {self.K} candidates of measurement {i}")
-                act[i] = hit[0]
-            else:
-                act[i] = {NEW: self.K, CLUTTER: self.K + 1, DEFER: self.K + 2}[int(di)]
-        return act
+        return self._codes_for(d, strict=True)
 
     # ---- harness-only accessors (truth) ------------------------------------------------------------------------
     def oracle_view(self) -> tuple[np.ndarray, np.ndarray]:
@@ -395,60 +387,77 @@ class SlamGymEnv(gym.Env):
             info["episode_metrics"] = self.episode_metrics() if self.expose_truth else None
         return info
 
-    def _codes_for(self, decisions: np.ndarray) -> np.ndarray:
-        act = np.full(self.M, self.K + 1, dtype=np.int64)
-        for i, di in enumerate(decisions[: self.M]):
-            if di >= 0:
-                hit = np.flatnonzero(self._cand_cols[i] == self.problem.column(di))
-                act[i] = hit[0] if hit.size else self.K + 1
-            else:
-                act[i] = {NEW: self.K, CLUTTER: self.K + 1, DEFER: self.K + 2}[int(di)]
+    def _codes_for(self, decisions: np.ndarray, strict: bool = False) -> np.ndarray:
+        """Action codes of valid decisions; a landmark outside its slot's candidates raises (``strict``) or gets
+        CLUTTER. Pending measurements beyond the M slots have no code."""
+        K = self.K
+        act = np.full(self.M, K + 1, dtype=np.int64)
+        d = decisions[: self.M]
+        act[: d.shape[0]] = K - 1 - d  # NEW (-1) -> K, CLUTTER (-2) -> K + 1, DEFER (-3) -> K + 2
+        rows = (d >= 0).nonzero()[0]
+        if rows.size:
+            hit = self._cand_cols[rows] == self.problem.columns(d[rows])[:, None]  # (r, K)
+            found = hit.any(axis=1)
+            if strict and not found.all():
+                i = int(rows[~found][0])
+                raise ValueError(f"landmark {d[i]} is not among the {K} candidates of measurement {i}")
+            act[rows] = np.where(found, hit.argmax(axis=1), K + 1)
         return act
 
     def _resolve(self, problem: AssociationProblem, action):
         """Turn an action (codes or Decisions) into consistent decisions; count what the rules changed."""
         counts = dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0)
         n = problem.n_measurements
+        K = self.K
         if isinstance(action, Decisions):
-            d = problem.validate(action).copy()
-            lm = np.flatnonzero(d >= 0)
+            d = problem.validate(action)  # a fresh int64 array
+            lm = (d >= 0).nonzero()[0]
+            cols = problem.columns(d[lm]) if lm.size else lm
             if lm.size:
-                cols = problem.columns(d[lm])
-                out = ~problem.gated[lm, cols]
-                counts["gated_out"] = int(out.sum())
-                d[lm[out]] = CLUTTER
+                out = ~(problem.d2[lm, cols] <= problem.gate)
+                n_out = int(np.count_nonzero(out))
+                if n_out:
+                    counts["gated_out"] = n_out
+                    d[lm[out]] = CLUTTER
+                    inside = ~out
+                    lm, cols = lm[inside], cols[inside]
         else:
             a = np.asarray(action)
             if a.shape != (self.M,):
                 raise ValueError(f"action must have shape ({self.M},) (one code per measurement slot), got {a.shape}")
-            if not np.issubdtype(a.dtype, np.integer):
+            if a.dtype.kind not in "iu":
                 raise ValueError(f"action must be integer codes, got dtype {a.dtype}")
-            if np.any(a < 0) or np.any(a >= self.K + 3):
-                bad = np.flatnonzero((a < 0) | (a >= self.K + 3))
-                raise ValueError(f"action codes must be in [0, {self.K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
+            if a.min() < 0 or a.max() >= K + 3:
+                bad = ((a < 0) | (a >= K + 3)).nonzero()[0]
+                raise ValueError(f"action codes must be in [0, {K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
             d = np.full(n, CLUTTER, dtype=np.int64)
             m = min(n, self.M)
             counts["overflow"] = n - m
             codes = a[:m].astype(np.int64)
-            is_cand = codes < self.K
-            cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, self.K - 1)], -1)
-            counts["invalid"] = int(np.sum(is_cand & (cols < 0)))
-            d[:m] = np.where(cols >= 0, problem.landmark_ids[np.maximum(cols, 0)] if problem.n_landmarks else -2,
-                             np.select([codes == self.K, codes == self.K + 2], [NEW, DEFER], CLUTTER))
+            is_cand = codes < K
+            slot_cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, K - 1)], -1)
+            counts["invalid"] = int(np.count_nonzero(is_cand & (slot_cols < 0)))
+            special = np.where(codes == K, NEW, np.where(codes == K + 2, DEFER, CLUTTER))
+            lm = (slot_cols >= 0).nonzero()[0]
+            cols = slot_cols[lm]
+            d[:m] = special
+            d[lm] = problem.landmark_ids[cols]
         # deferral limit
         forced = (d == DEFER) & ~problem.can_defer
-        counts["forced"] = int(forced.sum())
-        d[forced] = CLUTTER
-        # one landmark per frame
-        lm = np.flatnonzero(d >= 0)
+        n_forced = int(np.count_nonzero(forced))
+        if n_forced:
+            counts["forced"] = n_forced
+            d[forced] = CLUTTER
+        # one landmark per frame: of the measurements of one frame that name one landmark, the smallest d2 keeps it
         if lm.size > 1:
-            cols = problem.columns(d[lm])
-            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1 if problem.n_landmarks else 1) + d[lm]
-            order = np.lexsort((problem.d2[lm, cols], key))
-            dup = np.zeros(lm.size, dtype=bool)
-            dup[order[1:]] = key[order[1:]] == key[order[:-1]]
-            counts["conflicts"] = int(dup.sum())
-            d[lm[dup]] = CLUTTER
+            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
+            sorted_key = np.sort(key)
+            if (sorted_key[1:] == sorted_key[:-1]).any():
+                order = np.lexsort((problem.d2[lm, cols], key))
+                dup = np.zeros(lm.size, dtype=bool)
+                dup[order[1:]] = key[order[1:]] == key[order[:-1]]
+                counts["conflicts"] = int(dup.sum())
+                d[lm[dup]] = CLUTTER
         return d, counts
 
     def _score(self, problem: AssociationProblem, d: np.ndarray):

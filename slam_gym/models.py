@@ -15,6 +15,7 @@ References
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -41,21 +42,6 @@ def wrap_angle(angle):
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _sinc(a: np.ndarray) -> np.ndarray:
-    """sin(a) / a, smooth through a = 0."""
-    return np.sinc(a / np.pi)
-
-
-def _dsinc(a: np.ndarray) -> np.ndarray:
-    """Derivative of sin(a) / a; a series below |a| < 1e-3 where the closed form cancels."""
-    a = np.asarray(a, dtype=float)
-    small = np.abs(a) < 1e-3
-    safe = np.where(small, 1.0, a)
-    closed = (safe * np.cos(safe) - np.sin(safe)) / safe**2
-    series = -a / 3.0 + a**3 / 30.0
-    return np.where(small, series, closed)
-
-
 def velocity_motion(pose: np.ndarray, control: np.ndarray, dt: float):
     """Velocity motion model, PHD-SLAM 3.0 eq. (49), with its Jacobians.
 
@@ -75,13 +61,15 @@ def velocity_motion(pose: np.ndarray, control: np.ndarray, dt: float):
     F_x : (3, 3) Jacobian with respect to the pose
     F_u : (3, 2) Jacobian with respect to the control
     """
-    x, y, th = pose
-    v, w = control
+    # one pose at a time: scalar arithmetic (numpy's per-call cost is most of the time at this size)
+    x, y, th = _floats(pose, 3)
+    v, w = _floats(control, 2)
+    dt = float(dt)
     half = 0.5 * w * dt
     c = th + half
-    s = _sinc(half)
-    ds = _dsinc(half)
-    cos_c, sin_c = np.cos(c), np.sin(c)
+    s = _sinc_scalar(half)
+    ds = _dsinc_scalar(half)
+    cos_c, sin_c = math.cos(c), math.sin(c)
     vts = v * dt * s
     new_pose = np.array([x + vts * cos_c, y + vts * sin_c, th + w * dt])
     F_x = np.array([[1.0, 0.0, -vts * sin_c], [0.0, 1.0, vts * cos_c], [0.0, 0.0, 1.0]])
@@ -95,6 +83,26 @@ def velocity_motion(pose: np.ndarray, control: np.ndarray, dt: float):
         ]
     )
     return new_pose, F_x, F_u
+
+
+def _floats(a, n: int) -> list:
+    """The n entries of a small vector as Python floats (ValueError naming the length otherwise)."""
+    out = np.asarray(a, dtype=float).reshape(-1).tolist()
+    if len(out) != n:
+        raise ValueError(f"expected {n} values, got {len(out)}")
+    return out
+
+
+def _sinc_scalar(a: float) -> float:
+    """sin(a) / a for one float, smooth through a = 0."""
+    return math.sin(a) / a if a != 0.0 else 1.0
+
+
+def _dsinc_scalar(a: float) -> float:
+    """Derivative of sin(a) / a for one float; a series below |a| < 1e-3 where the closed form cancels."""
+    if abs(a) < 1e-3:
+        return -a / 3.0 + a**3 / 30.0
+    return (a * math.cos(a) - math.sin(a)) / a**2
 
 
 def ackermann_motion(
@@ -132,16 +140,18 @@ def ackermann_motion(
     -------
     new_pose : (3,) array; F_x : (3, 3); F_u : (3, 2)
     """
-    x, y, phi = pose
-    v, alpha = control
-    L, H, a, b = wheelbase, encoder_offset, laser_a, laser_b
-    t = np.tan(alpha)
+    # one pose at a time: scalar arithmetic (numpy's per-call cost is most of the time at this size)
+    x, y, phi = _floats(pose, 3)
+    v, alpha = _floats(control, 2)
+    L, H, a, b = float(wheelbase), float(encoder_offset), float(laser_a), float(laser_b)
+    dt = float(dt)
+    t = math.tan(alpha)
     sec2 = 1.0 + t * t
     denom = 1.0 - t * H / L
     vc = v / denom
     dvc_dv = 1.0 / denom
     dvc_da = v * (H / L) * sec2 / denom**2
-    cphi, sphi = np.cos(phi), np.sin(phi)
+    cphi, sphi = math.cos(phi), math.sin(phi)
     lat_x = a * sphi + b * cphi  # lever-arm terms
     lat_y = a * cphi - b * sphi
     gx = cphi - t / L * lat_x

@@ -55,7 +55,7 @@ class Decisions:
 
     def __post_init__(self):
         v = np.asarray(self.values)
-        if v.ndim != 1 or (v.size and not np.issubdtype(v.dtype, np.integer)):
+        if v.ndim != 1 or (v.size and v.dtype.kind not in "iu"):  # signed or unsigned integers
             raise ValueError(f"Decisions.values must be a 1-D integer array, got shape {v.shape} dtype {v.dtype}")
         object.__setattr__(self, "values", v.astype(np.int64))
 
@@ -239,7 +239,7 @@ class AssociationProblem:
         d = decisions.values if isinstance(decisions, Decisions) else np.asarray(decisions)
         if d.shape != (self.n_measurements,):
             raise ValueError(f"expected {self.n_measurements} decisions (one per pending measurement), got shape {d.shape}")
-        if d.size and not np.issubdtype(d.dtype, np.integer):
+        if d.size and d.dtype.kind not in "iu":  # signed or unsigned integers
             raise ValueError(f"decisions must be integers, got dtype {d.dtype}")
         d = d.astype(np.int64)
         unknown = d < DEFER

@@ -181,7 +181,9 @@ class SimulatedSource:
         sc = self.scenario
         if sc.p_detect_model == "linear":
             return sc.p_detect * np.clip(1.0 - r / sc.max_range, 0.0, 1.0)
-        return np.full(r.shape, sc.p_detect)
+        out = np.empty(r.shape)
+        out.fill(sc.p_detect)
+        return out
 
     def _in_view(self, z: np.ndarray) -> np.ndarray:
         sc = self.scenario
@@ -191,7 +193,7 @@ class SimulatedSource:
         sc, rng = self.scenario, self._rng
         pose = self.true_poses[k]
         z_lm = _range_bearing(pose, self.landmarks)
-        in_view = np.flatnonzero(self._in_view(z_lm))
+        in_view = self._in_view(z_lm).nonzero()[0]
         if self.objects.shape[0]:
             z_obj = _range_bearing(pose, self.objects)
             zo = z_obj[self._in_view(z_obj)]
