@@ -141,7 +141,7 @@ class EkfSlamBackend:
         return out
 
     def _pair_covariances(self, pidx, Hx, Hm):
-        """(L, 2, 2) innovation covariances H P H^T + R of every landmark seen from the pose at state indices pidx.
+        """The (L, 2, 2) innovation covariances H P H^T + R of every landmark seen from the pose at state indices pidx.
 
         H = [H_x, H_m] touches the pose's 3 and the landmark's 2 state entries, so S = H P_5 H^T with P_5 the (5, 5)
         block of the joint covariance over those entries, one small product per landmark.
@@ -152,7 +152,7 @@ class EkfSlamBackend:
         idx5[:, 3:] = self.lm_idx
         H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
         P5 = self.P[idx5[:, :, None], idx5[:, None, :]]  # (L, 5, 5)
-        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R
+        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
 
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
@@ -163,11 +163,11 @@ class EkfSlamBackend:
         x, P, lm_idx = self.x, self.P, self.lm_idx
         z_pose_index = self._pose_index_of(self.pframe)
         lm_mean = x[lm_idx].reshape(L, 2)
-        Pmm = P[lm_idx[:, :, None], lm_idx[:, None, :]]  # (L, 2, 2)
         # the current pose always (p_detect), and each clone that pending measurements were taken from
         zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
         p_detect = np.where(self.sensor.contains(zp), self.p_detect_fn(zp[:, 0]), 0.0) if L else np.zeros(0)
         if n == 0 or L == 0:
+            Pmm = P[lm_idx[:, :, None], lm_idx[:, None, :]]  # (L, 2, 2)
             z_pred, S = np.zeros((n, L, 2)), np.zeros((n, L, 2, 2))
             H_pose, H_lm = np.zeros((n, L, 2, 3)), np.zeros((n, L, 2, 2))
             innov, d2 = np.zeros((n, L, 2)), np.zeros((n, L))
@@ -175,39 +175,39 @@ class EkfSlamBackend:
             groups = [(_POSE, None, zp, Hx, Hm)]
             if self.clones:
                 current = self.pframe == self.frame
-                groups[0] = (_POSE, np.flatnonzero(current), zp, Hx, Hm)
+                groups[0] = (_POSE, current.nonzero()[0], zp, Hx, Hm)
                 for f, pidx in self.clones.items():
-                    rows = np.flatnonzero(self.pframe == f)
+                    rows = (self.pframe == f).nonzero()[0]
                     if rows.size:
                         groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
-            if len(groups) == 1:  # every pending measurement is from the current frame: broadcast, no scatter
-                z_pred = np.empty((n, L, 2))
+            z_pred = np.empty((n, L, 2))
+            H_pose = np.empty((n, L, 2, 3))
+            H_lm = np.empty((n, L, 2, 2))
+            S = np.empty((n, L, 2, 2))
+            if len(groups) == 1:  # every pending measurement is from the current frame: one S per landmark
                 z_pred[:] = zp
-                H_pose = np.empty((n, L, 2, 3))
                 H_pose[:] = Hx
-                H_lm = np.empty((n, L, 2, 2))
                 H_lm[:] = Hm
-                S = np.empty((n, L, 2, 2))
-                S[:] = self._pair_covariances(_POSE, Hx, Hm)
+                S_pair, P5 = self._pair_covariances(_POSE, Hx, Hm)
+                S[:] = S_pair  # (L, 2, 2), broadcast over the measurements below too
             else:
-                z_pred = np.empty((n, L, 2))
-                H_pose = np.empty((n, L, 2, 3))
-                H_lm = np.empty((n, L, 2, 2))
-                S = np.empty((n, L, 2, 2))
                 for pidx, rows, zg, Hxg, Hmg in groups:
                     if rows.size:
                         z_pred[rows] = zg
                         H_pose[rows] = Hxg
                         H_lm[rows] = Hmg
-                        S[rows] = self._pair_covariances(pidx, Hxg, Hmg)
+                        S[rows], P5 = self._pair_covariances(pidx, Hxg, Hmg)
+                S_pair = S
+            Pmm = P5[:, 3:, 3:]  # (L, 2, 2) landmark blocks, the same from every pose
             innov = self.sensor_model.residual(self.pz[:, None, :], z_pred)
             # d2 = nu^T S^-1 nu with the closed-form 2x2 inverse; inf where S is not positive definite
-            a, b, c, e = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+            a, b, c, e = S_pair[..., 0, 0], S_pair[..., 0, 1], S_pair[..., 1, 0], S_pair[..., 1, 1]
             det = a * e - b * c
+            ok = det > 0
+            inv_det = 1.0 / np.where(ok, det, 1.0)
+            A, B, C = e * inv_det, (b + c) * inv_det, a * inv_det
             v0, v1 = innov[..., 0], innov[..., 1]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                d2 = (v0 * v0 * e - v0 * v1 * (b + c) + v1 * v1 * a) / det
-            d2[~(det > 0)] = np.inf
+            d2 = np.where(ok, v0 * (v0 * A - v1 * B) + v1 * v1 * C, np.inf)
         self._problem = AssociationProblem(
             frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
             can_defer=(self.frame - self.pframe) < self.max_deferral,

@@ -92,19 +92,29 @@ def _nees_small(e: list, P: list) -> float:
     """:func:`nees` of a 1-3 dimensional error in scalar arithmetic (the per-frame pose NEES; numpy's per-call cost
     dominates at this size): Cholesky P = L L^T from the lower triangle, then forward substitution L y = e."""
     n = len(e)
-    L = [[0.0] * n for _ in range(n)]
-    y = [0.0] * n
-    for j in range(n):
-        Lj = L[j]
-        piv = P[j][j] - sum(Lj[k] * Lj[k] for k in range(j))
-        if not piv > 0.0:  # also NaN
-            return float("nan")
-        Lj[j] = ljj = math.sqrt(piv)
-        for i in range(j + 1, n):
-            Li = L[i]
-            Li[j] = (P[i][j] - sum(Li[k] * Lj[k] for k in range(j))) / ljj
-        y[j] = (e[j] - sum(Lj[k] * y[k] for k in range(j))) / ljj
-    return float(sum(v * v for v in y))
+    nan = float("nan")
+    p = P[0][0]
+    if not p > 0.0:  # not positive definite (also NaN)
+        return nan
+    l00 = math.sqrt(p)
+    y0 = e[0] / l00
+    if n == 1:
+        return y0 * y0
+    l10 = P[1][0] / l00
+    p = P[1][1] - l10 * l10
+    if not p > 0.0:
+        return nan
+    l11 = math.sqrt(p)
+    y1 = (e[1] - l10 * y0) / l11
+    if n == 2:
+        return y0 * y0 + y1 * y1
+    l20 = P[2][0] / l00
+    l21 = (P[2][1] - l20 * l10) / l11
+    p = P[2][2] - l20 * l20 - l21 * l21
+    if not p > 0.0:
+        return nan
+    y2 = (e[2] - l20 * y0 - l21 * y1) / math.sqrt(p)
+    return y0 * y0 + y1 * y1 + y2 * y2
 
 
 def nees_band(dof: int, n_samples: int, confidence: float = 0.95) -> tuple[float, float]:
