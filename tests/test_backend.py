@@ -7,7 +7,7 @@ import pytest
 import agents
 import slam_gym  # noqa: F401  (registers the ids)
 from slam_gym import models
-from slam_gym.backend import EkfSlamBackend
+from slam_gym.backend import BackendError, EkfSlamBackend
 from slam_gym.evaluation import run_episode
 from slam_gym.problem import CLUTTER, DEFER, NEW, Decisions, SensorGeometry
 
@@ -175,3 +175,52 @@ def test_clutter_as_new_gets_deleted():
         if done:
             break
     assert env.backend.lm_ids.size < created / 4
+
+
+def dense_problem_reference(p):
+    """Per-pair z_pred, S and d2 of a problem straight from its joint state (pose or clone of each measurement)."""
+    n, L = p.n_measurements, p.n_landmarks
+    S = np.empty((n, L, 2, 2))
+    d2 = np.empty((n, L))
+    for i in range(n):
+        pidx = p.z_pose_index[i]
+        zp, Hx, Hm = p.sensor_model.measure(p.state_mean[pidx], p.landmark_mean)
+        for c in range(L):
+            idx = np.concatenate([pidx, p.landmark_index[c]])
+            H = np.concatenate([Hx[c], Hm[c]], axis=1)
+            S[i, c] = H @ p.state_cov[np.ix_(idx, idx)] @ H.T + p.R
+            nu = p.sensor_model.residual(p.z[i], zp[c])
+            d2[i, c] = nu @ np.linalg.solve(S[i, c], nu)
+    return S, d2
+
+
+def test_problem_pairs_with_pose_clones_match_the_dense_formulas():
+    """The batched problem build (one S per landmark and pose, closed-form d2) against a per-pair computation, on
+    steps where deferred measurements refer to pose clones."""
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=120).unwrapped
+    agent = agents.make("random", seed=4)
+    env.reset(seed=4)
+    checked = 0
+    done = False
+    while not done:
+        p = env.problem
+        if env.backend.clones and p.n_landmarks and checked < 5:
+            S, d2 = dense_problem_reference(p)
+            np.testing.assert_allclose(p.S, S, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(p.d2, d2, rtol=1e-9, atol=1e-9)
+            np.testing.assert_array_equal(p.landmark_cov, p.state_cov[p.landmark_index[:, :, None],
+                                                                      p.landmark_index[:, None, :]])
+            assert len(set(map(tuple, p.z_pose_index.tolist()))) > 1  # measurements from more than one pose
+            checked += 1
+        _, _, done, _, _ = env.step(Decisions(agent.act(p)))
+    assert checked == 5
+
+
+def test_non_positive_definite_innovation_covariance_raises_backend_error():
+    b = linear_backend()
+    b.reset(np.zeros(3), cov=np.diag([0.1, 0.1, 0.01]), z=[[1.0, 2.0]])
+    b.apply(np.array([NEW]))
+    b.next_frame(1, 1.0, np.zeros((1, 3)), [1.0], [[1.0, 2.0]])
+    b.R = -10.0 * np.eye(2)  # makes S = H P H^T + R negative definite
+    with pytest.raises(BackendError, match="not positive definite"):
+        b._update(np.array([[1.0, 2.0]]), np.arange(3)[None, :], np.array([0]))

@@ -239,3 +239,48 @@ def test_vector_env_rollout_with_masks():
         obs, rew, term, trunc, info = envs.step(act)
         assert rew.shape == (2,)
     envs.close()
+
+
+def _loop_oracle(p, origin, lm_truth):
+    out = np.full(p.n_measurements, CLUTTER)
+    for i, t in enumerate(origin):
+        if t < 0:
+            continue
+        cols = np.flatnonzero(lm_truth == t)
+        if cols.size == 0:
+            out[i] = NEW
+            continue
+        ok = cols[p.gated[i, cols]]
+        if ok.size:
+            out[i] = p.landmark_ids[ok[np.argmin(p.d2[i, ok])]]
+    return out
+
+
+@pytest.mark.parametrize("n_candidates", [1, 2])
+def test_vectorised_observation_and_oracle_match_per_measurement_loops(n_candidates):
+    """Candidate slots (the K nearest gated landmarks, nearest first) and oracle decisions against plain loops,
+    along a rollout in the dense world (many candidates per measurement)."""
+    from slam_gym.env import encode_observation, oracle_decisions
+
+    env = gym.make("SlamGym/MdaDense-v0", episode_steps=80, n_candidates=n_candidates, max_range=40.0,
+                   max_measurements=128).unwrapped
+    agent = agents.make("nn")
+    env.reset(seed=3)
+    M, K = env.M, env.K
+    many = 0
+    done = False
+    while not done:
+        p = env.problem
+        obs, cand_cols = encode_observation(p, M, K)
+        for i in range(min(p.n_measurements, M)):
+            ref = p.candidates(i)
+            many += ref.size >= 2  # the order of the candidates, or which are left out, matters
+            ref = ref[:K]
+            np.testing.assert_array_equal(cand_cols[i, : ref.size], ref)
+            assert np.all(cand_cols[i, ref.size:] == -1)
+            np.testing.assert_allclose(obs["cand_d2"][i, : ref.size], p.d2[i, ref].astype(np.float32))
+            np.testing.assert_array_equal(obs["action_mask"][i, :K], cand_cols[i] >= 0)
+        origin, lm_truth = env.oracle_view()
+        np.testing.assert_array_equal(oracle_decisions(p, origin, lm_truth), _loop_oracle(p, origin, lm_truth))
+        _, _, done, _, _ = env.step(Decisions(agent.act(p)))
+    assert many > 50

@@ -55,3 +55,16 @@ def test_confusion_counts():
     assert r["heading_rmse"] == pytest.approx(0.1)
     assert r["gospa"] == pytest.approx(3.0)
     assert r["nees"] == pytest.approx((25.01 + 0.0) / 2)
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_small_nees_matches_the_cholesky_solve(dim):
+    """The scalar path of nees (pose NEES, dim <= 3) against a dense solve, and NaN where P is not SPD."""
+    rng = np.random.default_rng(dim)
+    for _ in range(200):
+        A = rng.normal(size=(dim, dim))
+        P = A @ A.T + 1e-3 * np.eye(dim)
+        e = rng.normal(size=dim)
+        assert nees(e, P) == pytest.approx(float(e @ np.linalg.solve(P, e)), rel=1e-10)
+    assert np.isnan(nees(np.ones(dim), -np.eye(dim)))
+    assert np.isnan(nees(np.ones(dim), np.full((dim, dim), np.nan)))
