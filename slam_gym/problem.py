@@ -151,7 +151,7 @@ class AssociationProblem:
         for name in _ARRAY_FIELDS:
             a = d[name]
             if type(a) is np.ndarray:
-                a.flags.writeable = False
+                a.setflags(write=False)
             else:
                 object.__setattr__(self, name, _readonly(a))
         # ``_column`` (landmark id -> column) is filled on first use: most steps never look an id up one by one

@@ -235,8 +235,11 @@ class SimulatedSource:
             z, org = z[keep], org[keep]
             n_kept = z.shape[0] - n_clutter
             z[:n_kept] += sigma * rng.standard_normal((n_kept, 2))
-        z[:, 0] = np.abs(z[:, 0])
-        z[:, 1] = models.wrap_angle(z[:, 1])
+        np.abs(z[:, 0], out=z[:, 0])
+        b = z[:, 1]  # wrap_angle in place: (b + pi) mod 2 pi - pi
+        b += np.pi
+        np.remainder(b, 2.0 * np.pi, out=b)
+        b -= np.pi
         perm = rng.permutation(z.shape[0])
         return Frame(
             index=k,
