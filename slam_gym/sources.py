@@ -149,8 +149,24 @@ class SimulatedSource:
         x0, x1, y0, y1 = sc.world_box
         self.objects = np.column_stack([rng.uniform(x0, x1, n_obj), rng.uniform(y0, y1, n_obj)])
         self.object_vel = rng.normal(0.0, sc.moving_object_speed, (n_obj, 2))
+        self._landmark_views = self._views_along_path(self.landmarks)
         self._k = 0
         return self._frame(0, np.zeros((0, 2)), np.zeros(0))
+
+    def _views_along_path(self, landmarks: np.ndarray) -> list:
+        """Per frame of the (fixed) true path: the landmarks in the field of view and their true range-bearing,
+        (indices (v,), z (v, 2)), computed for the whole episode in one pass (the path and the world are fixed)."""
+        poses = self.true_poses
+        dx = landmarks[None, :, 0] - poses[:, 0, None]
+        dy = landmarks[None, :, 1] - poses[:, 1, None]
+        z = np.empty(dx.shape + (2,))
+        z[..., 0] = np.sqrt(dx * dx + dy * dy)
+        z[..., 1] = models.wrap_angle(np.arctan2(dy, dx) - poses[:, 2, None])
+        view = (z[..., 0] <= self.scenario.max_range) & (np.abs(z[..., 1]) <= self.scenario.half_fov)
+        frame, idx = view.nonzero()
+        bounds = np.searchsorted(frame, np.arange(poses.shape[0] + 1))
+        zv = z[frame, idx]
+        return [(idx[a:b], zv[a:b]) for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist())]
 
     def next(self) -> Frame | None:
         """The next frame, or None after the last one."""
@@ -192,17 +208,16 @@ class SimulatedSource:
     def _frame(self, k: int, controls: np.ndarray, dts: np.ndarray) -> Frame:
         sc, rng = self.scenario, self._rng
         pose = self.true_poses[k]
-        z_lm = _range_bearing(pose, self.landmarks)
-        in_view = self._in_view(z_lm).nonzero()[0]
+        in_view, z_view = self._landmark_views[k]
         if self.objects.shape[0]:
             z_obj = _range_bearing(pose, self.objects)
             zo = z_obj[self._in_view(z_obj)]
             # a landmark is hidden when an object nearer than it crosses the ray to it
-            dth = models.wrap_angle(z_lm[in_view, 1][:, None] - zo[None, :, 1])
+            dth = models.wrap_angle(z_view[:, 1][:, None] - zo[None, :, 1])
             perp = zo[None, :, 0] * np.abs(np.sin(dth))
-            hidden = ((zo[None, :, 0] < z_lm[in_view, 0][:, None]) & (np.abs(dth) < np.pi / 2)
+            hidden = ((zo[None, :, 0] < z_view[:, 0][:, None]) & (np.abs(dth) < np.pi / 2)
                       & (perp < sc.moving_object_radius)).any(axis=1)
-            in_view = in_view[~hidden]
+            in_view, z_view = in_view[~hidden], z_view[~hidden]
         else:
             zo = _NO_Z
         n_view, n_obj = in_view.shape[0], zo.shape[0]
@@ -210,7 +225,7 @@ class SimulatedSource:
         u = rng.random((n_clutter, 2))
         # every return, true ones first: landmarks in view, moving objects, then clutter
         z = np.empty((n_view + n_obj + n_clutter, 2))
-        z[:n_view] = z_lm[in_view]
+        z[:n_view] = z_view
         z[n_view:n_view + n_obj] = zo
         c = z[n_view + n_obj:]
         if sc.clutter_model == "area":
