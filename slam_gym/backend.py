@@ -386,9 +386,11 @@ class EkfSlamBackend:
             nu, H = linearised
             nu = nu.reshape(-1)
         P = self.P
-        M = np.einsum("dka,kia->dki", P[:, idx], H).reshape(d, 2 * k)  # P H^T
-        R_blk = self._R_block(k)
-        S = np.einsum("kia,kac->kic", H, M[idx]).reshape(2 * k, 2 * k) + R_blk
+        # M^T = H P, (2k, d): the rows P[idx_j, :] of the (exactly symmetric) P are the columns P H_j^T needs
+        Mt = np.matmul(H, P[idx]).reshape(2 * k, d)
+        # S = H P H^T + R: the entries of M^T at each measurement's 5 state indices, times that measurement's H
+        S = np.matmul(Mt[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(2 * k, 2 * k)
+        S += self._R_block(k)
         S = 0.5 * (S + S.T)
         # S = L L^T and L^-1 straight from LAPACK (numpy's wrappers cost more than the work at these sizes)
         L, info = _potrf(S, lower=1, clean=1)
@@ -398,14 +400,14 @@ class EkfSlamBackend:
         if info != 0:
             raise BackendError(f"innovation covariance of {k} measurement(s) is singular")
         if not restrict:
-            G = M @ L_inv.T  # (d, 2k)
-            self.x += G @ (L_inv @ nu)
-            P -= G @ G.T  # in place: the problem snapshots hold copies of P
+            Gt = L_inv @ Mt  # (2k, d) = G^T
+            self.x += (L_inv @ nu) @ Gt
+            P -= Gt.T @ Gt  # in place (the problem snapshots hold copies of P); G G^T is exactly symmetric
             return
         rows = np.unique(self.lm_idx[cols].reshape(-1))  # the state rows the Schmidt gain may change
-        K_r = (M[rows] @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
+        K_r = (Mt[:, rows].T @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
         self.x[rows] += K_r @ nu
-        T = K_r @ M.T  # (r, d) = rows of K M^T
+        T = K_r @ Mt  # (r, d) = rows of K M^T
         P[rows] -= T
         P[:, rows] -= T.T
         block = rows[:, None], rows[None, :]
