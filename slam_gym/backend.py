@@ -110,7 +110,7 @@ class EkfSlamBackend:
         for u, dt in zip(controls, dts):
             self._predict(u, dt)
         if controls.shape[0]:
-            self.P[:3, :3] += self.pose_noise
+            self._own_P()[:3, :3] += self.pose_noise
         self.frame, self.time = frame, time
         self._controls, self._dts = controls, dts
         self._add_pending(z)
@@ -156,7 +156,7 @@ class EkfSlamBackend:
 
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
-        """The association problem of the current frame (arrays are copies; nothing here is ground truth)."""
+        """The association problem of the current frame (read-only snapshots of the state; no ground truth)."""
         if self._problem is not None:
             return self._problem
         n, L = self.n_pending, self.lm_ids.shape[0]
@@ -212,7 +212,7 @@ class EkfSlamBackend:
             frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
             can_defer=(self.frame - self.pframe) < self.max_deferral,
             landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
-            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P.copy(),
+            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
             pose_index=np.arange(3), landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
@@ -334,10 +334,21 @@ class EkfSlamBackend:
         self.pframe = np.concatenate([self.pframe, np.full(z.shape[0], self.frame, dtype=np.int64)])
         self._problem = None
 
+    def _own_P(self) -> np.ndarray:
+        """The joint covariance, ready to be written in place.
+
+        The association problem holds ``P`` itself, read-only (a snapshot that nothing may change), rather than a
+        copy; the first in-place change after that works on a copy (copy on write), and most steps never need one:
+        the update replaces ``P`` with a new array anyway.
+        """
+        if not self.P.flags.writeable:
+            self.P = self.P.copy()
+        return self.P
+
     def _predict(self, u, dt):
         x_new, F, Fu = self.motion_model.predict(self.x[:3], u, dt)
         self.x[:3] = x_new
-        P = self.P
+        P = self._own_P()
         rows = F @ P[:3, 3:]
         P[:3, 3:] = rows
         P[3:, :3] = rows.T
@@ -402,12 +413,17 @@ class EkfSlamBackend:
         if not restrict:
             Gt = L_inv @ Mt  # (2k, d) = G^T
             self.x += (L_inv @ nu) @ Gt
-            P -= Gt.T @ Gt  # in place (the problem snapshots hold copies of P); G G^T is exactly symmetric
+            GGt = Gt.T @ Gt  # exactly symmetric
+            if P.flags.writeable:
+                P -= GGt
+            else:  # held by the association problem: a new array (no extra copy)
+                self.P = P - GGt
             return
         rows = np.unique(self.lm_idx[cols].reshape(-1))  # the state rows the Schmidt gain may change
         K_r = (Mt[:, rows].T @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
         self.x[rows] += K_r @ nu
         T = K_r @ Mt  # (r, d) = rows of K M^T
+        P = self._own_P()
         P[rows] -= T
         P[:, rows] -= T.T
         block = rows[:, None], rows[None, :]

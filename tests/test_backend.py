@@ -224,3 +224,21 @@ def test_non_positive_definite_innovation_covariance_raises_backend_error():
     b.R = -10.0 * np.eye(2)  # makes S = H P H^T + R negative definite
     with pytest.raises(BackendError, match="not positive definite"):
         b._update(np.array([[1.0, 2.0]]), np.arange(3)[None, :], np.array([0]))
+
+
+def test_problem_snapshots_stay_unchanged_by_later_steps():
+    """The problem holds read-only views of the state; the back-end copies before it writes (copy on write)."""
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=60).unwrapped
+    agent = agents.make("random", seed=2)
+    env.reset(seed=2)
+    kept = []
+    done = False
+    while not done:
+        p = env.problem
+        kept.append((p, p.state_cov.copy(), p.state_mean.copy(), p.landmark_cov.copy()))
+        assert not p.state_cov.flags.writeable
+        _, _, done, _, _ = env.step(Decisions(agent.act(p)))
+    for p, P, x, lc in kept:
+        np.testing.assert_array_equal(p.state_cov, P)
+        np.testing.assert_array_equal(p.state_mean, x)
+        np.testing.assert_array_equal(p.landmark_cov, lc)
