@@ -57,8 +57,8 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     return out
 
 
-_PAIR_LOW = np.array([-_BIG, -np.pi, -_BIG], np.float32)  # meas clip bounds: range, bearing, age
-_PAIR_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
+_MEAS_LOW = np.array([-_BIG, -np.pi, -_BIG], np.float32)  # meas clip bounds: range, bearing, age
+_MEAS_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
 _S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
 
 
@@ -87,7 +87,7 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         m = meas[:n]
         m[:, :2] = problem.z[:n]
         m[:, 2] = problem.z_age[:n]
-        np.clip(m, _PAIR_LOW, _PAIR_HIGH, out=m)
+        np.clip(m, _MEAS_LOW, _MEAS_HIGH, out=m)
         meas_mask[:n] = 1
         amask[:n, K] = 1
         amask[:n, K + 2] = problem.can_defer[:n]
