@@ -21,26 +21,29 @@ keeps the covariance right for that sub-optimal gain).
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import get_lapack_funcs
 
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
 __all__ = ["EkfSlamBackend", "BackendError"]
 
 
+_potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
+
+_POSE = np.arange(3)  # state indices of the current pose
+_POSE.flags.writeable = False
+
+
 class BackendError(RuntimeError):
     """The filter cannot proceed (e.g. a non-positive-definite innovation covariance)."""
 
 
-def _inv2(S: np.ndarray):
-    """Determinant and inverse of stacked 2x2 matrices (..., 2, 2)."""
-    a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
-    det = a * d - b * c
-    inv = np.empty_like(S)
-    inv[..., 0, 0] = d / det
-    inv[..., 0, 1] = -b / det
-    inv[..., 1, 0] = -c / det
-    inv[..., 1, 1] = a / det
-    return det, inv
+def _pairs_of(problem: AssociationProblem, rows: np.ndarray, cols: np.ndarray):
+    """Innovations (k, 2) and Jacobians H = [H_pose, H_landmark] (k, 2, 5) of k (measurement, landmark) pairs."""
+    H = np.empty((rows.shape[0], 2, 5))
+    H[:, :, :3] = problem.H_pose[rows, cols]
+    H[:, :, 3:] = problem.H_landmark[rows, cols]
+    return problem.innovation[rows, cols], H
 
 
 class EkfSlamBackend:
@@ -100,14 +103,14 @@ class EkfSlamBackend:
 
     def next_frame(self, frame: int, time: float, controls, dts, z):
         """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
-        if self.pframe.size and np.any(self.pframe == self.frame) and self.frame not in self.clones:
+        if self.pframe.size and (self.pframe == self.frame).any() and self.frame not in self.clones:
             self._add_clone(self.frame)
         controls = np.asarray(controls, dtype=float).reshape(-1, self.Q.shape[0])
         dts = np.asarray(dts, dtype=float).reshape(-1)
         for u, dt in zip(controls, dts):
             self._predict(u, dt)
         if controls.shape[0]:
-            self.P[:3, :3] += self.pose_noise
+            self._own_P()[:3, :3] += self.pose_noise
         self.frame, self.time = frame, time
         self._controls, self._dts = controls, dts
         self._add_pending(z)
@@ -131,57 +134,86 @@ class EkfSlamBackend:
 
     def _pose_index_of(self, frames: np.ndarray) -> np.ndarray:
         """(n, 3) state indices of the pose each frame's measurements were taken from (current pose or clone)."""
-        out = np.tile(np.arange(3), (frames.shape[0], 1))
+        out = np.empty((frames.shape[0], 3), dtype=np.int64)
+        out[:] = _POSE
         for f, idx in self.clones.items():
             out[frames == f] = idx
         return out
 
+    def _pair_covariances(self, pidx, Hx, Hm):
+        """The (L, 2, 2) innovation covariances H P H^T + R of every landmark seen from the pose at state indices pidx.
+
+        H = [H_x, H_m] touches the pose's 3 and the landmark's 2 state entries, so S = H P_5 H^T with P_5 the (5, 5)
+        block of the joint covariance over those entries, one small product per landmark.
+        """
+        L = self.lm_idx.shape[0]
+        idx5 = np.empty((L, 5), dtype=np.int64)
+        idx5[:, :3] = pidx
+        idx5[:, 3:] = self.lm_idx
+        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
+        P5 = self.P[idx5[:, :, None], idx5[:, None, :]]  # (L, 5, 5)
+        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
+
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
-        """The association problem of the current frame (arrays are copies; nothing here is ground truth)."""
+        """The association problem of the current frame (read-only snapshots of the state; no ground truth)."""
         if self._problem is not None:
             return self._problem
         n, L = self.n_pending, self.lm_ids.shape[0]
+        x, P, lm_idx = self.x, self.P, self.lm_idx
         z_pose_index = self._pose_index_of(self.pframe)
-        lm_mean = self.landmark_means
-        lm_flat = self.lm_idx.reshape(-1)
-        Pmm = self.P[self.lm_idx[:, :, None], self.lm_idx[:, None, :]]  # (L, 2, 2)
-        z_pred = np.empty((n, L, 2))
-        H_pose = np.empty((n, L, 2, 3))
-        H_lm = np.empty((n, L, 2, 2))
-        S = np.empty((n, L, 2, 2))
-        p_detect = np.zeros(L)
-        groups = {self.frame: np.arange(3)}
-        groups.update({f: idx for f, idx in self.clones.items()})
-        for f, pidx in groups.items():
-            rows = np.flatnonzero(self.pframe == f)
-            if f != self.frame and rows.size == 0:
-                continue
-            zp, Hx, Hm = self.sensor_model.measure(self.x[pidx], lm_mean)
-            if f == self.frame:
-                inview = self.sensor.contains(zp)
-                p_detect = np.where(inview, self.p_detect_fn(zp[:, 0]), 0.0)
-            if rows.size == 0 or L == 0:
-                continue
-            Pxx = self.P[np.ix_(pidx, pidx)]
-            Pxm = self.P[pidx][:, lm_flat].reshape(3, L, 2).transpose(1, 0, 2)  # (L, 3, 2)
-            cross = np.einsum("lia,lab,ljb->lij", Hx, Pxm, Hm)
-            Sg = (np.einsum("lia,ab,ljb->lij", Hx, Pxx, Hx) + cross + cross.transpose(0, 2, 1)
-                  + np.einsum("lia,lab,ljb->lij", Hm, Pmm, Hm) + self.R)
-            z_pred[rows] = zp
-            H_pose[rows] = Hx
-            H_lm[rows] = Hm
-            S[rows] = Sg
-        innov = self.sensor_model.residual(self.pz[:, None, :], z_pred) if n else np.zeros((0, L, 2))
-        det, Sinv = _inv2(S) if S.size else (np.zeros((n, L)), S)
-        d2 = np.einsum("nla,nlab,nlb->nl", innov, Sinv, innov) if S.size else np.zeros((n, L))
-        d2 = np.where(det > 0, d2, np.inf)
+        lm_mean = x[lm_idx].reshape(L, 2)
+        # the current pose always (p_detect), and each clone that pending measurements were taken from
+        zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
+        p_detect = np.where(self.sensor.contains(zp), self.p_detect_fn(zp[:, 0]), 0.0) if L else np.zeros(0)
+        if n == 0 or L == 0:
+            Pmm = P[lm_idx[:, :, None], lm_idx[:, None, :]]  # (L, 2, 2)
+            z_pred, S = np.zeros((n, L, 2)), np.zeros((n, L, 2, 2))
+            H_pose, H_lm = np.zeros((n, L, 2, 3)), np.zeros((n, L, 2, 2))
+            innov, d2 = np.zeros((n, L, 2)), np.zeros((n, L))
+        else:
+            groups = [(_POSE, None, zp, Hx, Hm)]
+            if self.clones:
+                current = self.pframe == self.frame
+                groups[0] = (_POSE, current.nonzero()[0], zp, Hx, Hm)
+                for f, pidx in self.clones.items():
+                    rows = (self.pframe == f).nonzero()[0]
+                    if rows.size:
+                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
+            z_pred = np.empty((n, L, 2))
+            H_pose = np.empty((n, L, 2, 3))
+            H_lm = np.empty((n, L, 2, 2))
+            S = np.empty((n, L, 2, 2))
+            if len(groups) == 1:  # every pending measurement is from the current frame: one S per landmark
+                z_pred[:] = zp
+                H_pose[:] = Hx
+                H_lm[:] = Hm
+                S_pair, P5 = self._pair_covariances(_POSE, Hx, Hm)
+                S[:] = S_pair  # (L, 2, 2), broadcast over the measurements below too
+            else:
+                for pidx, rows, zg, Hxg, Hmg in groups:
+                    if rows.size:
+                        z_pred[rows] = zg
+                        H_pose[rows] = Hxg
+                        H_lm[rows] = Hmg
+                        S[rows], P5 = self._pair_covariances(pidx, Hxg, Hmg)
+                S_pair = S
+            Pmm = P5[:, 3:, 3:]  # (L, 2, 2) landmark blocks, the same from every pose
+            innov = self.sensor_model.residual(self.pz[:, None, :], z_pred)
+            # d2 = nu^T S^-1 nu with the closed-form 2x2 inverse; inf where S is not positive definite
+            a, b, c, e = S_pair[..., 0, 0], S_pair[..., 0, 1], S_pair[..., 1, 0], S_pair[..., 1, 1]
+            det = a * e - b * c
+            ok = det > 0
+            inv_det = 1.0 / np.where(ok, det, 1.0)
+            A, B, C = e * inv_det, (b + c) * inv_det, a * inv_det
+            v0, v1 = innov[..., 0], innov[..., 1]
+            d2 = np.where(ok, v0 * (v0 * A - v1 * B) + v1 * v1 * C, np.inf)
         self._problem = AssociationProblem(
             frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
             can_defer=(self.frame - self.pframe) < self.max_deferral,
             landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
-            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=self.x.copy(), state_cov=self.P.copy(),
-            pose_index=np.arange(3), landmark_index=self.lm_idx.copy(), z_pose_index=z_pose_index,
+            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
+            pose_index=np.arange(3), landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
             clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,
@@ -201,43 +233,60 @@ class EkfSlamBackend:
         d = np.asarray(decisions, dtype=np.int64)
         if d.shape != (self.n_pending,):
             raise ValueError(f"expected {self.n_pending} decisions, got shape {d.shape}")
+        lm_ids = self.lm_ids
         assoc = np.flatnonzero(d >= 0)
-        cols = np.searchsorted(self.lm_ids, d[assoc])  # ids are kept in increasing order
-        if cols.size and (cols.max() >= self.lm_ids.size or np.any(self.lm_ids[cols] != d[assoc])):
-            raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(self.lm_ids))}")
+        cols = np.searchsorted(lm_ids, d[assoc])  # ids are kept in increasing order
+        if cols.size and (cols.max() >= lm_ids.size or (lm_ids[cols] != d[assoc]).any()):
+            raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
-        if np.any(defer & ((self.frame - self.pframe) >= self.max_deferral)):
+        any_defer = bool(defer.any())
+        if any_defer and (defer & ((self.frame - self.pframe) >= self.max_deferral)).any():
             raise ValueError("DEFER given for a measurement at the deferral limit")
-        pose_idx = self._pose_index_of(self.pframe)
-        tentative_before = ~self.lm_confirmed.copy()
-        p_detect = self.problem().p_detect
-        # 1. confirmed associations update the whole state, in one batch
-        conf = self.lm_confirmed[cols] if cols.size else np.zeros(0, dtype=bool)
-        if np.any(conf):
-            self._update(self.pz[assoc[conf]], pose_idx[assoc[conf]], cols[conf])
-        # 2. tentative associations update their own landmark only (Schmidt gain)
-        if np.any(~conf):
-            self._update(self.pz[assoc[~conf]], pose_idx[assoc[~conf]], cols[~conf], restrict=True)
-        # 3. landmark maintenance
-        hit = np.zeros(self.lm_ids.shape[0], dtype=bool)
-        hit[cols] = True
-        self.lm_hits = np.where(hit, self.lm_hits + 1, self.lm_hits)
-        newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
-        self.lm_confirmed = self.lm_confirmed | newly_confirmed
-        drop = self._missed_tentative(assoc, cols, defer, tentative_before, p_detect)
-        confirmed_ids = self.lm_ids[newly_confirmed].copy()
-        deleted_ids = self.lm_ids[drop].copy()
+        problem = self.problem()  # its pose indices and p_detect are those of the state before this update
+        pose_idx = problem.z_pose_index
+        tentative_before = ~self.lm_confirmed
+        newly_confirmed = np.zeros(lm_ids.shape[0], dtype=bool)
+        if cols.size:
+            # 1. confirmed associations update the whole state, in one batch
+            # the first batch is linearised at the problem's mean: its innovations and Jacobians are the problem's
+            conf = self.lm_confirmed[cols]
+            if conf.all():
+                self._update(self.pz[assoc], pose_idx[assoc], cols, linearised=_pairs_of(problem, assoc, cols))
+            else:
+                tent = ~conf
+                if conf.any():
+                    a, c = assoc[conf], cols[conf]
+                    self._update(self.pz[a], pose_idx[a], c, linearised=_pairs_of(problem, a, c))
+                    lin = None  # the mean has moved
+                else:
+                    lin = _pairs_of(problem, assoc, cols)
+                # 2. tentative associations update their own landmark only (Schmidt gain)
+                self._update(self.pz[assoc[tent]], pose_idx[assoc[tent]], cols[tent], restrict=True, linearised=lin)
+            # 3. landmark maintenance
+            hit = np.zeros(lm_ids.shape[0], dtype=bool)
+            hit[cols] = True
+            self.lm_hits = self.lm_hits + hit
+            newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
+            self.lm_confirmed = self.lm_confirmed | newly_confirmed
+        drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
+        confirmed_ids = lm_ids[newly_confirmed]
+        deleted_ids = lm_ids[drop]
         # 4. new tentative landmarks, from the posterior pose of each measurement's frame
         new_rows = np.flatnonzero(d == NEW)
         created = (self._add_landmarks(self.pz[new_rows], pose_idx[new_rows], self.pframe[new_rows]) if new_rows.size
                    else np.zeros(0, np.int64))
-        if np.any(drop):
+        if drop.any():
             self._remove_landmarks(np.flatnonzero(drop))
         # 5. pending measurements: keep the deferred ones; drop clones nobody needs
-        self.pz, self.pframe = self.pz[defer], self.pframe[defer]
-        stale = [f for f in self.clones if not np.any(self.pframe == f)]
-        if stale:
-            self._remove_indices(np.concatenate([self.clones[f] for f in stale]))  # also forgets those clones
+        if any_defer:
+            self.pz, self.pframe = self.pz[defer], self.pframe[defer]
+        else:
+            self.pz, self.pframe = np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+        if self.clones:
+            waiting = set(self.pframe.tolist())
+            stale = [f for f in self.clones if f not in waiting]
+            if stale:
+                self._remove_indices(np.concatenate([self.clones[f] for f in stale]))  # also forgets those clones
         self._problem = None
         return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
 
@@ -250,38 +299,56 @@ class EkfSlamBackend:
         associated with any of its measurements (at this step or an earlier one) is deleted. Without deferral this
         is "missed in the current frame"; with deferral each frame is judged when its last decision is made.
         """
-        L = self.lm_ids.shape[0]
+        lm_ids = self.lm_ids
+        L = lm_ids.shape[0]
         drop = np.zeros(L, dtype=bool)
-        for f, c in zip(self.pframe[assoc], cols):
-            self._frame_hits.setdefault(int(f), set()).add(int(self.lm_ids[c]))
-        frames = set(int(f) for f in np.unique(self.pframe[~defer]))
+        pframe = self.pframe
+        for f, j in zip(pframe[assoc].tolist(), lm_ids[cols].tolist()):
+            self._frame_hits.setdefault(f, set()).add(j)
+        waiting = set(pframe[defer].tolist())
+        frames = set(pframe[~defer].tolist())
         frames.add(int(self.frame))
-        lm_mean = self.landmark_means
+        any_tentative = bool(tentative.any())
         for f in sorted(frames):
-            if np.any(defer & (self.pframe == f)):
+            if f in waiting:
                 continue  # not complete yet
             hits = self._frame_hits.pop(f, set())
-            if not L:
+            if not any_tentative:
                 continue
             if f == self.frame:
                 in_view = p_detect > 0
             else:
-                zp = self.sensor_model.measure(self.x[self.clones[f]], lm_mean)[0]
+                zp = self.sensor_model.measure(self.x[self.clones[f]], self.landmark_means)[0]
                 in_view = self.sensor.contains(zp) & (self.p_detect_fn(zp[:, 0]) > 0)
-            hit = np.array([int(j) in hits for j in self.lm_ids], dtype=bool)
+            hit = np.zeros(L, dtype=bool)
+            if hits:  # ids hit in frame f that are still in the map
+                h = np.fromiter(hits, dtype=np.int64, count=len(hits))
+                pos = np.minimum(np.searchsorted(lm_ids, h), L - 1)
+                hit[pos[lm_ids[pos] == h]] = True
             drop |= tentative & (self.lm_born < f) & ~hit & in_view
         return drop
 
     def _add_pending(self, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)
-        self.pz = np.concatenate([self.pz, z])
+        self.pz = np.concatenate([self.pz, z]) if self.pz.shape[0] else z  # never written in place
         self.pframe = np.concatenate([self.pframe, np.full(z.shape[0], self.frame, dtype=np.int64)])
         self._problem = None
+
+    def _own_P(self) -> np.ndarray:
+        """The joint covariance, ready to be written in place.
+
+        The association problem holds ``P`` itself, read-only (a snapshot that nothing may change), rather than a
+        copy; the first in-place change after that works on a copy (copy on write), and most steps never need one:
+        the update replaces ``P`` with a new array anyway.
+        """
+        if not self.P.flags.writeable:
+            self.P = self.P.copy()
+        return self.P
 
     def _predict(self, u, dt):
         x_new, F, Fu = self.motion_model.predict(self.x[:3], u, dt)
         self.x[:3] = x_new
-        P = self.P
+        P = self._own_P()
         rows = F @ P[:3, 3:]
         P[:3, 3:] = rows
         P[3:, :3] = rows.T
@@ -291,6 +358,9 @@ class EkfSlamBackend:
     def _measure_pairs(self, pose_idx, cols):
         """z_pred (k, 2) and H (k, 2, 5) of each (pose, landmark) pair at the current mean."""
         k = cols.shape[0]
+        if not self.clones:  # every measurement is from the current pose
+            z_pred, Hx, Hm = self.sensor_model.measure(self.x[:3], self.x[self.lm_idx[cols]])
+            return z_pred, np.concatenate([Hx, Hm], axis=2)
         z_pred = np.empty((k, 2))
         H = np.empty((k, 2, 5))
         starts = pose_idx[:, 0]
@@ -302,37 +372,64 @@ class EkfSlamBackend:
             H[rows, :, 3:] = Hm
         return z_pred, H
 
-    def _update(self, z, pose_idx, cols, restrict=False):
+    def _update(self, z, pose_idx, cols, restrict=False, linearised=None):
         """Batch EKF update with measurements z (k, 2) of landmarks ``cols`` from poses ``pose_idx`` (k, 3).
 
-        Joseph form, P+ = (I - K H) P (I - K H)^T + K R K^T, evaluated through H's sparsity (each measurement row
-        touches 5 state entries): with M = P H^T, B = P - K M^T = (I - K H) P and P+ = B - (B H^T) K^T + K R K^T.
-        With ``restrict`` the gain is the Schmidt gain: rows outside the landmarks ``cols`` are zero.
+        ``linearised``: the innovations (k, 2) and Jacobians H (k, 2, 5) at the current mean when the caller has them
+        (the association problem's); otherwise they are evaluated here.
+
+        The Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T expands, for any gain K and with M = P H^T and
+        S = H P H^T + R, to P+ = P - K M^T - M K^T + K S K^T; it is evaluated through that expansion and H's
+        sparsity (each measurement row touches 5 state entries), without forming a d x d product more than needed:
+
+        - optimal gain K = M S^-1: with S = L L^T and G = M L^-T, K S K^T = M K^T = K M^T = G G^T, so
+          P+ = P - G G^T and x+ = x + G (L^-1 nu). G G^T is exactly symmetric, so P stays exactly symmetric.
+        - ``restrict`` (Schmidt "consider" gain): rows of K outside the landmarks ``cols`` are zero, so only those
+          rows and columns of P change (P - K M^T - M K^T + K S K^T applied there), at a cost linear in d.
         """
         k = cols.shape[0]
         d = self.x.shape[0]
         idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
-        z_pred, H = self._measure_pairs(pose_idx, cols)
-        nu = self.sensor_model.residual(z, z_pred).reshape(-1)
+        if linearised is None:
+            z_pred, H = self._measure_pairs(pose_idx, cols)
+            nu = self.sensor_model.residual(z, z_pred).reshape(-1)
+        else:
+            nu, H = linearised
+            nu = nu.reshape(-1)
         P = self.P
-        M = np.einsum("dka,kia->dki", P[:, idx], H).reshape(d, 2 * k)  # P H^T
-        R_blk = self._R_block(k)
-        S = np.einsum("kia,kac->kic", H, M[idx]).reshape(2 * k, 2 * k) + R_blk
+        # M^T = H P, (2k, d): the rows P[idx_j, :] of the (exactly symmetric) P are the columns P H_j^T needs
+        Mt = np.matmul(H, P[idx]).reshape(2 * k, d)
+        # S = H P H^T + R: the entries of M^T at each measurement's 5 state indices, times that measurement's H
+        S = np.matmul(Mt[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(2 * k, 2 * k)
+        S += self._R_block(k)
         S = 0.5 * (S + S.T)
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError as exc:
-            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite") from exc
-        K = np.linalg.solve(L.T, np.linalg.solve(L, M.T)).T  # Kalman gain P H^T S^-1 through S = L L^T, (d, 2k)
-        if restrict:
-            rows = np.zeros(d, dtype=bool)
-            rows[self.lm_idx[cols].reshape(-1)] = True
-            K[~rows] = 0.0
-        self.x += K @ nu
-        B = P - K @ M.T
-        BHt = np.einsum("dka,kia->dki", B[:, idx], H).reshape(d, 2 * k)
-        P_new = B - BHt @ K.T + (K @ R_blk) @ K.T
-        self.P = 0.5 * (P_new + P_new.T)
+        # S = L L^T and L^-1 straight from LAPACK (numpy's wrappers cost more than the work at these sizes)
+        L, info = _potrf(S, lower=1, clean=1)
+        if info != 0:
+            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite")
+        L_inv, info = _trtri(L, lower=1)  # (2k, 2k), lower triangular; S^-1 = L^-T L^-1
+        if info != 0:
+            raise BackendError(f"innovation covariance of {k} measurement(s) is singular")
+        if not restrict:
+            Gt = L_inv @ Mt  # (2k, d) = G^T
+            self.x += (L_inv @ nu) @ Gt
+            GGt = Gt.T @ Gt  # exactly symmetric
+            if P.flags.writeable:
+                P -= GGt
+            else:  # held by the association problem: a new array (no extra copy)
+                self.P = P - GGt
+            return
+        rows = np.unique(self.lm_idx[cols].reshape(-1))  # the state rows the Schmidt gain may change
+        K_r = (Mt[:, rows].T @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
+        self.x[rows] += K_r @ nu
+        T = K_r @ Mt  # (r, d) = rows of K M^T
+        P = self._own_P()
+        P[rows] -= T
+        P[:, rows] -= T.T
+        block = rows[:, None], rows[None, :]
+        W = K_r @ S @ K_r.T
+        P[block] += W
+        P[block] = 0.5 * (P[block] + P[block].T)  # the only entries whose two updates above differ in rounding
 
     def _R_block(self, k: int) -> np.ndarray:
         """blockdiag(R, ..., R) for k measurements (cached: the same few sizes recur every step)."""

@@ -17,6 +17,8 @@ from .sources import ORIGIN_CLUTTER, SimulatedSource
 __all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation"]
 
 _RESET_OPTIONS = ("landmarks",)
+_NO_ORIGIN = np.zeros(0, dtype=np.int64)
+_NO_ORIGIN.flags.writeable = False
 _BIG = 1e6  # bound of the observation's unbounded quantities (values are clipped to it)
 
 
@@ -35,19 +37,29 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     """
     n = problem.n_measurements
     out = np.full(n, CLUTTER, dtype=np.int64)
-    gated = problem.gated
-    for i in range(n):
-        t = origin[i]
-        if t < 0:
-            continue
-        cols = np.flatnonzero(landmark_truth == t)
-        if cols.size == 0:
-            out[i] = NEW
-            continue
-        ok = cols[gated[i, cols]]
-        if ok.size:
-            out[i] = problem.landmark_ids[ok[np.argmin(problem.d2[i, ok])]]
+    origin = np.asarray(origin)
+    real = origin >= 0
+    if not real.any():
+        return out
+    if problem.n_landmarks == 0:
+        out[real] = NEW
+        return out
+    same = (origin[:, None] == np.asarray(landmark_truth)[None, :]) & real[:, None]  # (n, L) started from the same one
+    ok = same & (problem.d2 <= problem.gate)
+    # the first column of smallest d2 among the gated ones (as a loop over the columns in order would pick)
+    best = np.argmin(np.where(ok, problem.d2, np.inf), axis=1)
+    out[real & ~same.any(axis=1)] = NEW
+    has = ok.any(axis=1)
+    for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
+        cols = np.flatnonzero(ok[i])
+        best[i] = cols[np.argmin(problem.d2[i, cols])]
+    out[has] = problem.landmark_ids[best[has]]
     return out
+
+
+_MEAS_LOW = np.array([-_BIG, -np.pi, -_BIG], np.float32)  # meas clip bounds: range, bearing, age
+_MEAS_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
+_S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
 
 
 def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int):
@@ -72,31 +84,42 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
     amask = np.zeros((M, K + 3), dtype=np.int8)
     amask[:, K + 1] = 1  # CLUTTER is always allowed (and the only choice of an empty slot)
     if n:
-        meas[:n, :2] = problem.z[:n]
-        meas[:n, 2] = problem.z_age[:n]
+        m = meas[:n]
+        m[:, :2] = problem.z[:n]
+        m[:, 2] = problem.z_age[:n]
+        np.clip(m, _MEAS_LOW, _MEAS_HIGH, out=m)
         meas_mask[:n] = 1
         amask[:n, K] = 1
         amask[:n, K + 2] = problem.can_defer[:n]
         if L:
-            dd = np.where(problem.gated[:n], problem.d2[:n], np.inf)
-            k = min(K, L)
-            top = np.argpartition(dd, k - 1, axis=1)[:, :k] if L > k else np.tile(np.arange(L), (n, 1))
-            order = np.argsort(np.take_along_axis(dd, top, axis=1), axis=1, kind="stable")
-            top = np.take_along_axis(top, order, axis=1)
-            rows = np.arange(n)[:, None]
-            valid = np.isfinite(dd[rows, top])
-            cand_cols[:n, :k] = np.where(valid, top, -1)
-            innov[:n, :k] = np.where(valid[..., None], problem.innovation[:n][rows, top], 0.0)
-            S = problem.S[:n][rows, top]
-            Sflat[:n, :k] = np.where(valid[..., None], np.stack([S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]], -1), 0.0)
-            d2[:n, :k] = np.where(valid, dd[rows, top], 0.0)
-            conf[:n, :k] = np.where(valid, problem.landmark_confirmed[top], 0)
-            cmask[:n, :k] = valid
-            amask[:n, :k] = valid
-    P = problem.state_cov[np.ix_(problem.pose_index, problem.pose_index)]
-    for a in (meas, innov, Sflat, d2):
-        np.clip(a, -_BIG, _BIG, out=a)
-    meas[:, 1] = np.clip(meas[:, 1], -np.pi, np.pi)
+            # the gated pairs, by row and then by d2 (ties: lower column first); the first K of each row are kept
+            dd = problem.d2[:n]
+            inside = dd <= problem.gate
+            if not np.isfinite(problem.gate):
+                inside &= np.isfinite(dd)
+            rows, cols = np.nonzero(inside)
+            if rows.size:
+                dv = dd[rows, cols]
+                order = np.lexsort((dv, rows))
+                rows, cols, dv = rows[order], cols[order], dv[order]
+                rank = np.arange(rows.size) - np.searchsorted(rows, rows)
+                keep = rank < K
+                if not keep.all():
+                    rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
+                vals = np.empty((rows.size, 6))
+                vals[:, :2] = problem.innovation[rows, cols]
+                vals[:, 2:5] = problem.S[rows, cols].reshape(-1, 4)[:, _S_FLAT]
+                vals[:, 5] = dv
+                np.clip(vals, -_BIG, _BIG, out=vals)
+                cand_cols[rows, rank] = cols
+                innov[rows, rank] = vals[:, :2]
+                Sflat[rows, rank] = vals[:, 2:5]
+                d2[rows, rank] = vals[:, 5]
+                conf[rows, rank] = problem.landmark_confirmed[cols]
+                cmask[rows, rank] = 1
+                amask[rows, rank] = 1
+    var = problem.state_cov.diagonal()[problem.pose_index]
+    n_conf = int(np.count_nonzero(problem.landmark_confirmed))
     obs = {
         "meas": meas,
         "meas_mask": meas_mask,
@@ -106,8 +129,8 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "cand_confirmed": conf,
         "cand_mask": cmask,
         "action_mask": amask,
-        "pose_std": np.minimum(np.sqrt(np.maximum(np.diag(P), 0.0)), _BIG).astype(np.float32),
-        "map_size": np.array([problem.landmark_confirmed.sum(), (~problem.landmark_confirmed).sum()], np.float32),
+        "pose_std": np.minimum(np.sqrt(np.maximum(var, 0.0)), _BIG).astype(np.float32),
+        "map_size": np.array([n_conf, L - n_conf], np.float32),
     }
     return obs, cand_cols
 
@@ -221,7 +244,9 @@ class SlamGymEnv(gym.Env):
         sc = self.scenario
         if sc.p_detect_model == "linear":
             return sc.p_detect * np.clip(1.0 - r / sc.max_range, 0.0, 1.0)
-        return np.full(np.shape(r), sc.p_detect)
+        out = np.empty(np.shape(r))
+        out.fill(sc.p_detect)
+        return out
 
     # ---- gym API -------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -262,7 +287,9 @@ class SlamGymEnv(gym.Env):
         reward, correct = self._score(problem, decisions)
         for k, v in counts.items():
             self.counts[k] += v
-        self.counts["deferred"] += int(np.sum(decisions == DEFER))
+        deferred = decisions == DEFER
+        n_deferred = int(np.count_nonzero(deferred))
+        self.counts["deferred"] += n_deferred
         origin = self._origin
         result = self.backend.apply(decisions)
         created = result["created"]
@@ -271,17 +298,18 @@ class SlamGymEnv(gym.Env):
             if grow > 0:
                 self._truth_of_id = np.concatenate([self._truth_of_id, np.full(grow, ORIGIN_CLUTTER, np.int64)])
             self._truth_of_id[created] = origin[result["new_rows"]]
-        self._origin = origin[decisions == DEFER]
-        self.metrics.add_pose(self._frame.true_pose, self.backend.pose, self.backend.pose_cov)
-        self.est_path.append(self.backend.pose)
+        self._origin = origin[deferred] if n_deferred else _NO_ORIGIN
+        pose = self.backend.pose
+        self.metrics.add_pose(self._frame.true_pose, pose, self.backend.P[:3, :3])
+        self.est_path.append(pose)
         self._last_decided = (problem, decisions, origin, correct)
         frame = self.source.next()
         if frame is None:
             self._terminated = True
         else:
             self.backend.next_frame(frame.index, frame.time, frame.controls, frame.control_dts, frame.z)
-            self._origin = np.concatenate([self._origin, frame.origin])
-            self._observed.update(int(t) for t in frame.origin if t >= 0)
+            self._origin = np.concatenate([self._origin, frame.origin]) if self._origin.size else frame.origin
+            self._observed.update(frame.origin[frame.origin >= 0].tolist())
             self._frame = frame
             self.true_path.append(frame.true_pose.copy())
         obs = self._observe()  # before the info: truth_action refers to this observation's candidates
@@ -301,17 +329,7 @@ class SlamGymEnv(gym.Env):
     def encode(self, decisions) -> np.ndarray:
         """Action codes for problem decisions (landmark ids must be among the slot's candidates)."""
         d = self.problem.validate(decisions)
-        act = np.full(self.M, self.K + 1, dtype=np.int64)
-        for i, di in enumerate(d[: self.M]):
-            if di >= 0:
-                col = self.problem.column(di)
-                hit = np.flatnonzero(self._cand_cols[i] == col)
-                if hit.size == 0:
-                    raise ValueError(f"landmark {di} is not among the {self.K} candidates of measurement {i}")
-                act[i] = hit[0]
-            else:
-                act[i] = {NEW: self.K, CLUTTER: self.K + 1, DEFER: self.K + 2}[int(di)]
-        return act
+        return self._codes_for(d, strict=True)
 
     # ---- harness-only accessors (truth) ------------------------------------------------------------------------
     def oracle_view(self) -> tuple[np.ndarray, np.ndarray]:
@@ -369,80 +387,106 @@ class SlamGymEnv(gym.Env):
             info["episode_metrics"] = self.episode_metrics() if self.expose_truth else None
         return info
 
-    def _codes_for(self, decisions: np.ndarray) -> np.ndarray:
-        act = np.full(self.M, self.K + 1, dtype=np.int64)
-        for i, di in enumerate(decisions[: self.M]):
-            if di >= 0:
-                hit = np.flatnonzero(self._cand_cols[i] == self.problem.column(di))
-                act[i] = hit[0] if hit.size else self.K + 1
-            else:
-                act[i] = {NEW: self.K, CLUTTER: self.K + 1, DEFER: self.K + 2}[int(di)]
+    def _codes_for(self, decisions: np.ndarray, strict: bool = False) -> np.ndarray:
+        """Action codes of valid decisions; a landmark outside its slot's candidates raises (``strict``) or gets
+        CLUTTER. Pending measurements beyond the M slots have no code."""
+        K = self.K
+        act = np.full(self.M, K + 1, dtype=np.int64)
+        d = decisions[: self.M]
+        act[: d.shape[0]] = K - 1 - d  # NEW (-1) -> K, CLUTTER (-2) -> K + 1, DEFER (-3) -> K + 2
+        rows = (d >= 0).nonzero()[0]
+        if rows.size:
+            hit = self._cand_cols[rows] == self.problem.columns(d[rows])[:, None]  # (r, K)
+            found = hit.any(axis=1)
+            if strict and not found.all():
+                i = int(rows[~found][0])
+                raise ValueError(f"landmark {d[i]} is not among the {K} candidates of measurement {i}")
+            act[rows] = np.where(found, hit.argmax(axis=1), K + 1)
         return act
 
     def _resolve(self, problem: AssociationProblem, action):
         """Turn an action (codes or Decisions) into consistent decisions; count what the rules changed."""
         counts = dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0)
         n = problem.n_measurements
+        K = self.K
         if isinstance(action, Decisions):
-            d = problem.validate(action).copy()
-            lm = np.flatnonzero(d >= 0)
+            d = problem.validate(action)  # a fresh int64 array
+            lm = (d >= 0).nonzero()[0]
+            cols = problem.columns(d[lm]) if lm.size else lm
             if lm.size:
-                cols = problem.columns(d[lm])
-                out = ~problem.gated[lm, cols]
-                counts["gated_out"] = int(out.sum())
-                d[lm[out]] = CLUTTER
+                out = ~(problem.d2[lm, cols] <= problem.gate)
+                n_out = int(np.count_nonzero(out))
+                if n_out:
+                    counts["gated_out"] = n_out
+                    d[lm[out]] = CLUTTER
+                    inside = ~out
+                    lm, cols = lm[inside], cols[inside]
         else:
             a = np.asarray(action)
             if a.shape != (self.M,):
                 raise ValueError(f"action must have shape ({self.M},) (one code per measurement slot), got {a.shape}")
-            if not np.issubdtype(a.dtype, np.integer):
+            if a.dtype.kind not in "iu":
                 raise ValueError(f"action must be integer codes, got dtype {a.dtype}")
-            if np.any(a < 0) or np.any(a >= self.K + 3):
-                bad = np.flatnonzero((a < 0) | (a >= self.K + 3))
-                raise ValueError(f"action codes must be in [0, {self.K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
+            if a.min() < 0 or a.max() >= K + 3:
+                bad = ((a < 0) | (a >= K + 3)).nonzero()[0]
+                raise ValueError(f"action codes must be in [0, {K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
             d = np.full(n, CLUTTER, dtype=np.int64)
             m = min(n, self.M)
             counts["overflow"] = n - m
             codes = a[:m].astype(np.int64)
-            is_cand = codes < self.K
-            cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, self.K - 1)], -1)
-            counts["invalid"] = int(np.sum(is_cand & (cols < 0)))
-            d[:m] = np.where(cols >= 0, problem.landmark_ids[np.maximum(cols, 0)] if problem.n_landmarks else -2,
-                             np.select([codes == self.K, codes == self.K + 2], [NEW, DEFER], CLUTTER))
+            is_cand = codes < K
+            slot_cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, K - 1)], -1)
+            counts["invalid"] = int(np.count_nonzero(is_cand & (slot_cols < 0)))
+            special = np.where(codes == K, NEW, np.where(codes == K + 2, DEFER, CLUTTER))
+            lm = (slot_cols >= 0).nonzero()[0]
+            cols = slot_cols[lm]
+            d[:m] = special
+            d[lm] = problem.landmark_ids[cols]
         # deferral limit
         forced = (d == DEFER) & ~problem.can_defer
-        counts["forced"] = int(forced.sum())
-        d[forced] = CLUTTER
-        # one landmark per frame
-        lm = np.flatnonzero(d >= 0)
+        n_forced = int(np.count_nonzero(forced))
+        if n_forced:
+            counts["forced"] = n_forced
+            d[forced] = CLUTTER
+        # one landmark per frame: of the measurements of one frame that name one landmark, the smallest d2 keeps it
         if lm.size > 1:
-            cols = problem.columns(d[lm])
-            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1 if problem.n_landmarks else 1) + d[lm]
-            order = np.lexsort((problem.d2[lm, cols], key))
-            dup = np.zeros(lm.size, dtype=bool)
-            dup[order[1:]] = key[order[1:]] == key[order[:-1]]
-            counts["conflicts"] = int(dup.sum())
-            d[lm[dup]] = CLUTTER
+            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
+            sorted_key = np.sort(key)
+            if (sorted_key[1:] == sorted_key[:-1]).any():
+                order = np.lexsort((problem.d2[lm, cols], key))
+                dup = np.zeros(lm.size, dtype=bool)
+                dup[order[1:]] = key[order[1:]] == key[order[:-1]]
+                counts["conflicts"] = int(dup.sum())
+                d[lm[dup]] = CLUTTER
         return d, counts
 
     def _score(self, problem: AssociationProblem, d: np.ndarray):
         """Reward and per-decision correctness against truth; metrics updated for the decided measurements."""
         origin = self._origin
-        alive = self._truth_of_id[self.backend.lm_ids]
-        mapped_truth = alive[alive >= 0]
         decided = d != DEFER
-        t = origin[decided]
-        dd = d[decided]
+        n_defer = d.shape[0] - int(np.count_nonzero(decided))
+        t = origin[decided] if n_defer else origin
+        dd = d[decided] if n_defer else d
         is_lm = t >= 0
-        mapped = np.isin(t, mapped_truth) & is_lm
+        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices)
+        alive = self._truth_of_id[self.backend.lm_ids]
+        if alive.size and t.size:
+            table = np.zeros(max(int(alive.max()), int(t.max()), 0) + 1, dtype=bool)
+            table[alive[alive >= 0]] = True
+            mapped = table[np.where(is_lm, t, 0)] & is_lm
+        else:
+            mapped = np.zeros(t.shape, dtype=bool)
         assoc = dd >= 0
+        new = dd == NEW
         lm_of = np.where(assoc, self._truth_of_id[np.maximum(dd, 0)] if self._truth_of_id.size else ORIGIN_CLUTTER,
                          ORIGIN_CLUTTER)
-        correct = np.where(assoc, is_lm & (lm_of == t),
-                           np.where(dd == NEW, is_lm & ~mapped, ~is_lm))
+        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, ~is_lm))
         self.metrics.add_decisions(is_lm, correct, mapped, assoc)
-        r = np.where(correct, 1.0, np.where((dd == NEW) & ~is_lm, -0.5, -1.0))
-        reward = float(r.sum()) - self.scenario.defer_cost * float(np.sum(~decided))
+        # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
+        n_correct = int(np.count_nonzero(correct))
+        n_spurious = int(np.count_nonzero(new & ~is_lm))
+        r = float(n_correct - 0.5 * n_spurious - (dd.shape[0] - n_correct - n_spurious))
+        reward = r - self.scenario.defer_cost * float(n_defer)
         return reward, correct
 
     # ---- rendering ---------------------------------------------------------------------------------------------
