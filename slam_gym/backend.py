@@ -378,14 +378,16 @@ class EkfSlamBackend:
         ``linearised``: the innovations (k, 2) and Jacobians H (k, 2, 5) at the current mean when the caller has them
         (the association problem's); otherwise they are evaluated here.
 
-        The Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T expands, for any gain K and with M = P H^T and
-        S = H P H^T + R, to P+ = P - K M^T - M K^T + K S K^T; it is evaluated through that expansion and H's
-        sparsity (each measurement row touches 5 state entries), without forming a d x d product more than needed:
+        The Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T, evaluated through H's sparsity (each measurement row
+        touches 5 state entries) and never forming I - K H:
 
-        - optimal gain K = M S^-1: with S = L L^T and G = M L^-T, K S K^T = M K^T = K M^T = G G^T, so
-          P+ = P - G G^T and x+ = x + G (L^-1 nu). G G^T is exactly symmetric, so P stays exactly symmetric.
-        - ``restrict`` (Schmidt "consider" gain): rows of K outside the landmarks ``cols`` are zero, so only those
-          rows and columns of P change (P - K M^T - M K^T + K S K^T applied there), at a cost linear in d.
+        - full gain K = M S^-1 (M = P H^T, S = H P H^T + R = L L^T): with B = P - K M^T = (I - K H) P,
+          (I - K H) P (I - K H)^T = B - (B H^T) K^T, so P+ = B - (B H^T - K R) K^T, then symmetrised. Unlike the
+          short form P - K S K^T, every term is computed from the gain actually used, so rounding in K cannot make
+          P+ indefinite (the reason for the Joseph form).
+        - ``restrict`` (Schmidt "consider" gain): rows of K outside the landmarks ``cols`` are zero. The Joseph form
+          holds for any gain and expands to P - K M^T - M K^T + K S K^T, which changes only those rows and columns
+          of P, at a cost linear in d.
         """
         k = cols.shape[0]
         d = self.x.shape[0]
@@ -411,13 +413,16 @@ class EkfSlamBackend:
         if info != 0:
             raise BackendError(f"innovation covariance of {k} measurement(s) is singular")
         if not restrict:
-            Gt = L_inv @ Mt  # (2k, d) = G^T
-            self.x += (L_inv @ nu) @ Gt
-            GGt = Gt.T @ Gt  # exactly symmetric
-            if P.flags.writeable:
-                P -= GGt
-            else:  # held by the association problem: a new array (no extra copy)
-                self.P = P - GGt
+            Kt = L_inv.T @ (L_inv @ Mt)  # (2k, d) = K^T
+            self.x += nu @ Kt
+            B = P - Kt.T @ Mt  # (I - K H) P, a new array (P may be held by the association problem)
+            # B H^T: each measurement's 5 columns of B times its H^T, (d, 2k)
+            BHt = np.matmul(B[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(d, 2 * k)
+            BHt -= Kt.T @ self._R_block(k)
+            B -= BHt @ Kt
+            B += B.T  # numpy buffers the overlapping transpose
+            B *= 0.5
+            self.P = B
             return
         rows = np.unique(self.lm_idx[cols].reshape(-1))  # the state rows the Schmidt gain may change
         K_r = (Mt[:, rows].T @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
