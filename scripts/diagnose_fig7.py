@@ -1,0 +1,260 @@
+"""Why the Fig. 7 ordering comes out as it does: per-episode diagnostics of NN / JCBB / MDA / oracle on MdaDense.
+
+    python scripts/diagnose_fig7.py --out results/fig7_diag [--densities 0.0025,0.03] [--runs 4] [--steps 300]
+        [--agents nn,jcbb,mda,oracle,jcbb+tentative=\"after\"] [--env-kwarg dt=0.3 ...]
+
+Per episode (seeds 0 .. runs-1, the same worlds for every agent) it plays the agent through the env and, at every
+step, compares its decisions with the truth (the harness's ``oracle_view``; nothing of it reaches the agent):
+
+- missed associations (the ``missed_assoc_pct`` of slam_gym.metrics: a decided return of a landmark already in the
+  map that is not associated with it) split by cause: ``gated_out`` (the true map landmark is outside the
+  measurement's gate), ``to_other`` (associated with another landmark), ``left`` (gated but left unassociated),
+- gate occupancy: for every map landmark predicted in view, the gate's area in measurement space
+  pi * gate * sqrt(det S) [m rad] times the clutter intensity there, density * r [1 / (m rad)] = the expected number
+  of clutter returns per gate per frame; and the observed count of clutter returns inside some landmark's gate,
+- back-end consistency: pose NEES (3 dof) and landmark NEES (2 dof, confirmed landmarks, against their true
+  positions) averaged over steps, and the fraction above the 99 % chi-square quantile,
+- for JCBB, every frame where the chosen hypothesis differs from the true one (the oracle's pairings of gated
+  mapped returns), classified: ``truth_rejected`` (the true hypothesis fails the joint test, D2 > chi2_{2k, p}),
+  ``more_pairings`` (a jointly compatible hypothesis with more pairings than the truth, so at least one false
+  pairing), ``smaller_nis`` (as many pairings, smaller joint NIS), ``fewer_pairings`` (the tree did not reach the
+  true hypothesis: a prefix fails its own, smaller threshold, or the budget), and the true hypothesis's NIS
+  rejection rate over all frames (about 1 - p for a consistent filter).
+
+Writes ``diag_runs.csv`` (one row per episode) and ``diag.csv`` (mean and sd over runs per agent and density).
+"""
+
+from __future__ import annotations
+
+import _assoc_runs  # noqa: F401  (sets one BLAS thread before numpy loads)
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import chi2
+
+
+def _parse_kv(items):
+    out = {}
+    for it in items or []:
+        k, v = it.split("=", 1)
+        out[k] = json.loads(v)
+    return out
+
+
+def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict, agent_kwargs: dict) -> dict:
+    import gymnasium as gym
+
+    import agents
+    import slam_gym  # noqa: F401
+    from agents._common import joint_thresholds
+    from agents.jcbb import jcbb_search
+    from slam_gym.env import oracle_decisions
+    from slam_gym.metrics import nees
+    from slam_gym.problem import DEFER, Decisions
+
+    env = gym.make("SlamGym/MdaDense-v0", clutter_density=density, episode_steps=steps, **env_kwargs)
+    base = env.unwrapped
+    agent_name = label.split("+")[0]
+    agent = agents.make(agent_name, **agent_kwargs)
+    agent.reset(seed=seed)
+    env.reset(seed=seed)
+    true_lm = base.source.landmarks
+    jp = agent_kwargs.get("joint_probability")
+    c = dict(mapped=0, missed=0, gated_out=0, to_other=0, left=0, gates=0, exp_clutter=0.0, clutter=0,
+             clutter_in_gate=0, lm_in_view=0, frames=0, truth_frames=0, truth_rejected_nis=0, truth_pairs=0,
+             truth_nis_sum=0.0, truth_dof_sum=0, j_diff=0, j_truth_rejected=0, j_more=0, j_smaller=0, j_fewer=0,
+             m_truth_rejected=0, m_free=0, m_stolen_by_false=0,
+             m_stolen_by_landmark_return=0, fp_confirmed_real=0, fp_tentative_real=0, fp_confirmed_clutter_born=0,
+             fp_tentative_clutter_born=0)
+    pose_nees, lm_nees, lm_out = [], [], []
+    q99 = chi2.ppf(0.99, 2)
+    terminated = False
+    while not terminated:
+        p = base.problem
+        origin, lm_truth = base.oracle_view()
+        t0 = time.perf_counter()
+        if getattr(agent, "uses_truth", False):
+            d = agent.act(p, truth=(origin, lm_truth))
+        else:
+            d = agent.act(p)
+        d = np.asarray(d, dtype=np.int64)
+        c["frames"] += 1
+        cur = np.flatnonzero(p.z_frame == p.frame)
+        # ---- gate occupancy (current frame, every map landmark predicted in view) --------------------------
+        inview = np.flatnonzero(p.p_detect > 0)
+        if cur.size and inview.size:
+            S = p.S[cur[0], inview]
+            det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+            area = np.pi * p.gate * np.sqrt(np.maximum(det, 0.0))  # [m rad]
+            r = p.z_pred[cur[0], inview, 0]
+            c["gates"] += inview.size
+            c["exp_clutter"] += float(np.sum(area * density * r))
+        cl = cur[origin[cur] < 0]
+        c["clutter"] += cl.size
+        if cl.size and p.n_landmarks:
+            c["clutter_in_gate"] += int(p.gated[cl].any(axis=1).sum())
+        c["lm_in_view"] += int(inview.size)
+        # ---- missed associations by cause -------------------------------------------------------------------
+        oracle = oracle_decisions(p, origin, lm_truth)
+        ids = p.landmark_ids
+        truth_of = dict(zip(ids.tolist(), lm_truth.tolist()))
+        decided = np.flatnonzero(d != DEFER)
+        taken_by = {}  # (frame, landmark id) -> measurement that took it
+        for i in decided:
+            if d[i] >= 0:
+                taken_by[(int(p.z_frame[i]), int(d[i]))] = int(i)
+            if d[i] >= 0 and origin[i] < 0:  # a false return associated with a map landmark
+                conf = bool(p.landmark_confirmed[p.column(d[i])])
+                born = "real" if truth_of[int(d[i])] >= 0 else "clutter_born"
+                c[f"fp_{'confirmed' if conf else 'tentative'}_{born}"] += 1
+        rej_frame = False
+        tp_all = [(int(i), int(p.column(oracle[i]))) for i in cur if oracle[i] >= 0]
+        if tp_all:
+            nu, Sj = p.joint_innovation(tp_all)
+            y = np.linalg.solve(np.linalg.cholesky(Sj), nu)
+            rej_frame = float(y @ y) > joint_thresholds(p, len(tp_all), jp)[len(tp_all)]
+        for i in decided:
+            t = origin[i]
+            if t < 0 or not np.any(lm_truth == t):
+                continue
+            c["mapped"] += 1
+            di = int(d[i])
+            if di >= 0 and truth_of.get(di) == t:
+                continue
+            c["missed"] += 1
+            if oracle[i] < 0:
+                c["gated_out"] += 1
+                continue
+            if di >= 0:
+                c["to_other"] += 1
+            else:
+                c["left"] += 1
+            if rej_frame and p.z_frame[i] == p.frame:
+                c["m_truth_rejected"] += 1
+            thief = taken_by.get((int(p.z_frame[i]), int(oracle[i])))
+            if thief is None:
+                c["m_free"] += 1
+            elif origin[thief] < 0:
+                c["m_stolen_by_false"] += 1
+            else:
+                c["m_stolen_by_landmark_return"] += 1
+        # ---- the true hypothesis of the current frame and JCBB's -------------------------------------------
+        tp = [(int(i), int(p.column(oracle[i]))) for i in cur if oracle[i] >= 0]
+        if tp:
+            nu, Sj = p.joint_innovation(tp)
+            try:
+                L = np.linalg.cholesky(Sj)
+                y = np.linalg.solve(L, nu)
+                nis_t = float(y @ y)
+            except np.linalg.LinAlgError:
+                nis_t = np.inf
+            k = len(tp)
+            thr = joint_thresholds(p, k, jp)
+            c["truth_frames"] += 1
+            c["truth_pairs"] += k
+            c["truth_nis_sum"] += nis_t
+            c["truth_dof_sum"] += 2 * k
+            rejected = nis_t > thr[k]
+            c["truth_rejected_nis"] += int(rejected)
+            if agent_name == "jcbb" and agent_kwargs.get("tentative", "joint") == "joint":
+                r = jcbb_search(p, jp, agent_kwargs.get("max_nodes"), None)
+                got = set(map(tuple, r.pairs.tolist()))
+                want = set(tp)
+                if got != want:
+                    c["j_diff"] += 1
+                    if rejected:
+                        key = "truth_rejected"
+                    elif len(got) > len(want):
+                        key = "more"
+                    elif len(got) == len(want) and r.nis < nis_t:
+                        key = "smaller"
+                    else:
+                        key = "fewer"
+                    c[f"j_{key}"] += 1
+        # ---- consistency of the back-end ---------------------------------------------------------------------
+        tpose = base.true_pose()
+        e = base.backend.pose - tpose
+        e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+        pose_nees.append(nees(e, base.backend.pose_cov))
+        conf = np.flatnonzero(p.landmark_confirmed & (lm_truth >= 0))
+        if conf.size:
+            err = p.landmark_mean[conf] - true_lm[lm_truth[conf]]
+            Pl = p.landmark_cov[conf]
+            det = Pl[:, 0, 0] * Pl[:, 1, 1] - Pl[:, 0, 1] ** 2
+            m = (Pl[:, 1, 1] * err[:, 0] ** 2 - 2 * Pl[:, 0, 1] * err[:, 0] * err[:, 1]
+                 + Pl[:, 0, 0] * err[:, 1] ** 2) / det
+            lm_nees.append(float(m.mean()))
+            lm_out.append(float(np.mean(m > q99)))
+        _, _, terminated, _, _ = env.step(Decisions(d))
+    met = base.episode_metrics()
+    n = max(c["mapped"], 1)
+    row = dict(agent=label, clutter_density=density, seed=seed, steps=steps,
+               missed_pct=100.0 * c["missed"] / n, env_missed_pct=met["missed_assoc_pct"],
+               gated_out_pct=100.0 * c["gated_out"] / n, to_other_pct=100.0 * c["to_other"] / n,
+               left_pct=100.0 * c["left"] / n, mapped_returns=c["mapped"],
+               **{f"miss_{k[2:]}_pct": 100.0 * c[k] / n for k in ("m_truth_rejected", "m_free", "m_stolen_by_false",
+                                                                  "m_stolen_by_landmark_return")},
+               **{f"{k}_per_frame": c[k] / c["frames"] for k in ("fp_confirmed_real", "fp_tentative_real",
+                                                                 "fp_confirmed_clutter_born",
+                                                                 "fp_tentative_clutter_born")},
+               exp_clutter_per_gate=c["exp_clutter"] / max(c["gates"], 1),
+               clutter_per_frame=c["clutter"] / c["frames"],
+               clutter_in_some_gate_frac=c["clutter_in_gate"] / max(c["clutter"], 1),
+               landmarks_in_view=c["lm_in_view"] / c["frames"],
+               truth_pairs_per_frame=c["truth_pairs"] / max(c["truth_frames"], 1),
+               truth_nis_per_dof=c["truth_nis_sum"] / max(c["truth_dof_sum"], 1),
+               truth_rejected_frac=c["truth_rejected_nis"] / max(c["truth_frames"], 1),
+               pose_nees=float(np.nanmean(pose_nees)), landmark_nees=float(np.mean(lm_nees)) if lm_nees else np.nan,
+               landmark_nees_out99=float(np.mean(lm_out)) if lm_out else np.nan, pos_rmse=met["pos_rmse"])
+    if agent_name == "jcbb" and agent_kwargs.get("tentative", "joint") == "joint":
+        row.update(jcbb_diff_frames_frac=c["j_diff"] / max(c["truth_frames"], 1))
+        for key in ("truth_rejected", "more", "smaller", "fewer"):
+            row[f"jcbb_{key}_frames"] = c[f"j_{key}"]
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--densities", default="0.0025,0.03")
+    ap.add_argument("--runs", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--agents", default="nn,jcbb,mda,oracle")
+    ap.add_argument("--env-kwarg", action="append", help="KEY=JSON scenario override (a sensitivity experiment)")
+    ap.add_argument("--jcbb-kwarg", action="append", help="KEY=JSON JCBB setting")
+    a = ap.parse_args(argv)
+    env_kwargs = _parse_kv(a.env_kwarg)
+    jk = {"max_nodes": 200_000, **_parse_kv(a.jcbb_kwarg)}
+    rows = []
+    t0 = time.perf_counter()
+    for dens in [float(x) for x in a.densities.split(",")]:
+        for name in a.agents.split(","):
+            base, *extra = name.split("+")  # e.g. jcbb+tentative="after": an agent with settings
+            kw = {**(jk if base == "jcbb" else {}), **_parse_kv(extra)}
+            for seed in range(a.runs):
+                r = episode(name, dens, seed, a.steps, env_kwargs, kw)
+                rows.append(r)
+                print(f"[{time.perf_counter() - t0:7.1f}s] {name} d={dens} seed={seed} missed={r['missed_pct']:.2f}% "
+                      f"(gated_out {r['gated_out_pct']:.2f} other {r['to_other_pct']:.2f} left {r['left_pct']:.2f}) "
+                      f"clutter/gate={r['exp_clutter_per_gate']:.4f} truth_rej={r['truth_rejected_frac']:.3f} "
+                      f"nis/dof={r['truth_nis_per_dof']:.2f} poseNEES={r['pose_nees']:.2f} "
+                      f"lmNEES={r['landmark_nees']:.2f}", flush=True)
+    a.out.mkdir(parents=True, exist_ok=True)
+    df = pd.DataFrame(rows)
+    df.to_csv(a.out / "diag_runs.csv", index=False)
+    num = df.drop(columns=["seed", "steps"]).groupby(["clutter_density", "agent"], sort=False)
+    summ = pd.concat([num.mean().add_suffix(""), num.std(ddof=1).add_suffix("_sd")], axis=1).reset_index()
+    summ.to_csv(a.out / "diag.csv", index=False)
+    with pd.option_context("display.width", 250, "display.max_columns", 80):
+        print(num.mean().T.to_string())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
