@@ -20,6 +20,14 @@ A pending measurement that an agent leaves without a landmark becomes
   starts a tentative landmark, as in Wijesoma et al. 2006, section III-B: the back-end's confirmation rule
   (``confirm_after`` consecutive associated frames, deletion when missed) removes the spurious ones.
 - ``CLUTTER`` always when ``new_landmarks=False``.
+
+Tentative landmarks (the ``tentative`` setting of nn and jcbb)
+--------------------------------------------------------------
+``"together"`` (the default): tentative landmarks are candidates like confirmed ones. ``"after"``: the agent
+associates with confirmed landmarks only, and the measurements it leaves unassociated then go to gated tentative
+landmarks, nearest (smallest d2) first, one measurement per landmark and frame (:func:`pair_tentative`). A
+tentative landmark born from a clutter return is broad, so its Mahalanobis distance to a mapped landmark's return
+is often the smaller one; with ``"after"`` it cannot take that return (see :mod:`agents.jcbb` for the numbers).
 """
 
 from __future__ import annotations
@@ -45,7 +53,12 @@ __all__ = [
     "clutter_intensity",
     "validate_fields",
     "likelihood_assignment",
+    "TENTATIVE_RULES",
+    "pair_tentative",
 ]
+
+#: values of the ``tentative`` setting (module docstring)
+TENTATIVE_RULES = ("together", "after")
 
 #: internal marker of a measurement that an agent has not associated (turned into NEW / CLUTTER at the end)
 UNDECIDED = -99
@@ -126,6 +139,31 @@ def finish_decisions(problem: AssociationProblem, decisions: np.ndarray, new_lan
     rows = np.flatnonzero(d == UNDECIDED)
     d[rows] = unassociated_codes(problem, rows, new_landmarks, birth_density)
     return d
+
+
+def pair_tentative(problem: AssociationProblem, decisions: np.ndarray) -> None:
+    """Give measurements still :data:`UNDECIDED` in ``decisions`` (n,) to gated tentative landmarks, in place.
+
+    Pairs are taken nearest (smallest d2) first, one measurement per tentative landmark and frame; ties by
+    measurement, then landmark column. A landmark already named in ``decisions`` for a frame is not used again in it.
+    """
+    if problem.n_landmarks == 0:
+        return
+    tent = ~np.asarray(problem.landmark_confirmed, dtype=bool)
+    free = decisions == UNDECIDED
+    ii, cc = np.nonzero(problem.gated & tent[None, :] & free[:, None])
+    if ii.size == 0:
+        return
+    used_fc = {(int(problem.z_frame[i]), int(problem.column(decisions[i]))) for i in np.flatnonzero(decisions >= 0)}
+    used_i: set[int] = set()
+    for q in np.lexsort((cc, ii, problem.d2[ii, cc])):
+        i, c = int(ii[q]), int(cc[q])
+        key = (int(problem.z_frame[i]), c)
+        if i in used_i or key in used_fc:
+            continue
+        used_i.add(i)
+        used_fc.add(key)
+        decisions[i] = problem.landmark_ids[c]
 
 
 def log_gauss2(nu: np.ndarray, S: np.ndarray) -> np.ndarray:

@@ -24,6 +24,44 @@ p is the probability behind the individual gate (``problem.gate``) unless ``join
 optional node or time budget stops the search early with the best hypothesis found so far; the agent counts such
 steps in its statistics. Within one frame a landmark is paired at most once. Unpaired measurements become NEW or
 CLUTTER by the rule of :mod:`agents._common`. JCBB never defers.
+
+Tentative landmarks (``tentative``) and what limits JCBB on MdaDense
+-------------------------------------------------------------------
+Neira and Tardos maximise the number of pairings with the features of the stochastic map: a spurious pairing is
+unlikely to be jointly compatible, so "more pairings" means "more of the truth". That premise fails for the
+back-end's *tentative* landmarks: every clutter return outside every gate starts one (Wijesoma et al., section
+III-B), it is broad (initialised from one return) and so it is jointly compatible with the next frame's clutter
+at almost no cost in joint NIS. With ``tentative="together"`` (the default, the published algorithm on this
+back-end's map) tentative landmarks are candidates of the tree like confirmed ones. With ``tentative="after"`` the
+tree runs over the *confirmed* landmarks only (the map the pose is estimated from: a tentative landmark's update
+touches that landmark alone), and the measurements it leaves unpaired then go to gated tentative landmarks, nearest
+first (:func:`agents._common.pair_tentative`; nn has the same setting).
+
+Measured on ``SlamGym/MdaDense-v0`` (``scripts/diagnose_fig7.py``, 8 runs x 300 steps, seeds 0-7, 99 % gate) at
+clutter density 0.03 m^-2 with ``"together"``: 53 % of JCBB's pairings with tentative landmarks were clutter
+returns paired with tentative landmarks born from clutter (940 of 1787), against 0.5 % false pairings with
+confirmed ones (43 of 9108); JCBB chose a hypothesis with more pairings than the true one in 108 of 300 frames per
+run. Those pairings cost true ones in two ways. (1) A tentative landmark born from clutter next to a mapped one
+competes for that landmark's return: either pairing gives the same count, and the broad tentative one the smaller
+joint NIS, so it wins; after ``confirm_after`` such frames it is a confirmed duplicate that keeps taking returns
+(missed "to another landmark": 0.40 percentage points, as for nn, whose Mahalanobis nearest neighbour prefers the
+broad landmark the same way; 0.06 with ``"after"``). (2) Of the 26 true returns left unassociated although their
+landmark was gated and free, 19 lost to a hypothesis holding a clutter-tentative pairing (in 11 the true pairings
+together with JCBB's false ones failed the joint test, so a hypothesis with as many or more pairings holding the
+false ones won). Missed associations [%], mean of the 8 runs, nn / jcbb with "together" and with "after":
+0.0025: 1.19 / 1.30 and 1.20 / 1.39; 0.03: 1.72 / 1.86 and 1.45 / 1.47; 0.1: 3.12 / 4.06 and 2.78 / 2.78. The rule
+helps nn as much as JCBB: with "after" for both, JCBB - nn is +0.02 (standard error 0.07) at 0.03.
+
+Why JCBB does not beat nn here: clutter seldom lands in a confirmed landmark's gate (expected clutter returns per
+gate per frame, pi * gate * sqrt(det S) * density * r: 0.001 at 0.0025 m^-2, 0.016 at 0.03, 0.05 at 0.1), so nearest
+neighbour is rarely fooled and joint compatibility has little to correct, while the joint test costs JCBB true
+pairings of its own: with a consistent filter (oracle, mean of 8 runs per density: pose NEES 2.4-3.2 for 3 dof,
+landmark NEES 1.5-2.2 for 2, true-hypothesis NIS per dof 0.96-0.98) the true hypothesis fails the 99 % joint test in
+0.2-0.5 % of frames (0.06-0.12 points of missed associations), and a hypothesis that passes at its full size can
+still be out of reach because a prefix in the tree's measurement order fails its own, smaller threshold (10 of the
+26 returns above; 5 more were lost to a rejected true hypothesis). Both are the algorithm as published, kept as
+such. About 1 % of the returns of mapped landmarks (the oracle's own missed associations: 0.98-1.13 %) fall outside
+the 99 % gate for every agent.
 """
 
 from __future__ import annotations
@@ -35,8 +73,8 @@ import numpy as np
 
 from slam_gym.problem import AssociationProblem
 
-from ._common import (UNDECIDED, check_problem, finish_decisions, is_int, is_number, joint_thresholds,
-                      make_settings, validate_fields)
+from ._common import (TENTATIVE_RULES, UNDECIDED, check_problem, finish_decisions, is_int, is_number,
+                      joint_thresholds, make_settings, pair_tentative, validate_fields)
 
 __all__ = ["JCBBSettings", "JcbbResult", "JCBBAgent", "jcbb", "jcbb_search"]
 
@@ -51,6 +89,9 @@ class JCBBSettings:
     max_nodes : stop after this many tree nodes (None: no limit), keeping the best hypothesis so far
     max_time_ms : stop after this much search time [ms] (None: no limit)
     new_landmarks, birth_density : the NEW / CLUTTER rule of agents._common
+    tentative : "together" (tentative landmarks are candidates of the tree like confirmed ones) or "after" (the tree
+        pairs confirmed landmarks only; measurements it leaves unpaired then go to gated tentative landmarks,
+        nearest first)
     """
 
     joint_probability: float | None = None
@@ -58,9 +99,11 @@ class JCBBSettings:
     max_time_ms: float | None = None
     new_landmarks: bool = True
     birth_density: float | None = None
+    tentative: str = "together"
 
     def __post_init__(self):
         validate_fields(self, [
+            ("tentative", self.tentative in TENTATIVE_RULES, f"must be one of {TENTATIVE_RULES}"),
             ("joint_probability", self.joint_probability is None
              or (is_number(self.joint_probability) and 0.0 < self.joint_probability < 1.0),
              "must be None or a number in (0, 1)"),
@@ -94,16 +137,27 @@ class _Stop(Exception):
 
 
 def jcbb_search(problem: AssociationProblem, joint_probability: float | None = None, max_nodes: int | None = None,
-                max_time_ms: float | None = None) -> JcbbResult:
-    """Run the branch and bound on a problem; see the module docstring."""
+                max_time_ms: float | None = None, columns: np.ndarray | None = None) -> JcbbResult:
+    """Run the branch and bound on a problem; see the module docstring.
+
+    ``columns`` : optional (L,) bool, the landmark columns the tree may pair (None: all).
+    """
     check_problem(problem, "jcbb")
     n = problem.n_measurements
     gated = problem.gated if problem.n_landmarks else np.zeros((n, 0), dtype=bool)
+    if columns is not None:
+        columns = np.asarray(columns, dtype=bool)
+        if columns.shape != (problem.n_landmarks,):
+            raise ValueError(f"jcbb: columns must be an (L,) bool array, L = {problem.n_landmarks}, "
+                             f"got shape {columns.shape}")
+        gated = gated & columns[None, :]
     meas = [i for i in range(n) if gated[i].any()]
     M = len(meas)
     if M == 0:
         return JcbbResult(np.zeros((0, 2), dtype=np.int64), 0.0, 0, False)
     cands = [problem.candidates(i) for i in meas]
+    if columns is not None:
+        cands = [c[columns[c]] for c in cands]
     thr = joint_thresholds(problem, M, joint_probability)
     P = problem.state_cov
     R = problem.R
@@ -203,18 +257,25 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
     return JcbbResult(best["pairs"], float(best["nis"]), count["nodes"], truncated)
 
 
+def _search(problem: AssociationProblem, s: JCBBSettings) -> JcbbResult:
+    check_problem(problem, "jcbb")
+    cols = None if s.tentative == "together" else np.asarray(problem.landmark_confirmed, dtype=bool)
+    return jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms, cols)
+
+
 def _decisions(problem: AssociationProblem, result: JcbbResult, s: JCBBSettings) -> np.ndarray:
     out = np.full(problem.n_measurements, UNDECIDED, dtype=np.int64)
     if result.pairs.size:
         out[result.pairs[:, 0]] = problem.landmark_ids[result.pairs[:, 1]]
+    if s.tentative == "after" and problem.n_landmarks and not np.all(problem.landmark_confirmed):
+        pair_tentative(problem, out)
     return finish_decisions(problem, out, s.new_landmarks, s.birth_density)
 
 
 def jcbb(problem: AssociationProblem, **settings) -> np.ndarray:
     """JCBB decisions (n,) for a problem: landmark ids, NEW or CLUTTER. Settings: :class:`JCBBSettings`."""
     s = make_settings(JCBBSettings, "jcbb", settings)
-    r = jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms)
-    return _decisions(problem, r, s)
+    return _decisions(problem, _search(problem, s), s)
 
 
 class JCBBAgent:
@@ -238,7 +299,7 @@ class JCBBAgent:
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
         s = self.settings
-        r = jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms)
+        r = _search(problem, s)
         self._steps += 1
         self._nodes += r.nodes
         self._max_nodes = max(self._max_nodes, r.nodes)

@@ -27,7 +27,8 @@ from scipy.optimize import linear_sum_assignment
 
 from slam_gym.problem import CLUTTER, NEW, AssociationProblem
 
-from ._common import UNDECIDED, check_problem, finish_decisions, frame_groups, is_number, make_settings, validate_fields
+from ._common import (TENTATIVE_RULES, UNDECIDED, check_problem, finish_decisions, frame_groups, is_number,
+                      make_settings, pair_tentative, validate_fields)
 
 __all__ = ["NNSettings", "NearestNeighbourAgent", "nn"]
 
@@ -47,6 +48,8 @@ class NNSettings:
     new_cost : cost of starting a landmark from it (NEW) in the global assignment (None: equal to miss_cost)
     new_landmarks : start a tentative landmark from a measurement outside every gate (see agents._common)
     birth_density : intensity of unmapped landmarks [m^-2]; None: no clutter check on NEW
+    tentative : "together" (tentative landmarks are candidates like confirmed ones) or "after" (confirmed landmarks
+        first; what they leave goes to gated tentative landmarks, nearest first): see agents._common
     """
 
     global_assignment: bool = False
@@ -55,9 +58,11 @@ class NNSettings:
     new_cost: float | None = None
     new_landmarks: bool = True
     birth_density: float | None = None
+    tentative: str = "together"
 
     def __post_init__(self):
         validate_fields(self, [
+            ("tentative", self.tentative in TENTATIVE_RULES, f"must be one of {TENTATIVE_RULES}"),
             ("global_assignment", isinstance(self.global_assignment, bool), "must be True or False"),
             ("metric", self.metric in _METRICS, f"must be one of {_METRICS}"),
             ("miss_cost", self.miss_cost is None or is_number(self.miss_cost), "must be None or a finite number"),
@@ -68,15 +73,18 @@ class NNSettings:
         ])
 
 
-def _pair_costs(problem: AssociationProblem, rows: np.ndarray, metric: str) -> np.ndarray:
-    """(len(rows), L) cost of each pair, inf outside the gate."""
+def _pair_costs(problem: AssociationProblem, rows: np.ndarray, metric: str, confirmed_only: bool = False) -> np.ndarray:
+    """(len(rows), L) cost of each pair, inf outside the gate (and, with ``confirmed_only``, for tentative ones)."""
     d2 = problem.d2[rows]
     cost = d2.copy()
     if metric == "likelihood":
         S = problem.S[rows]
         det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
         cost = np.where(det > 0, d2 + np.log(np.where(det > 0, det, 1.0)), np.inf)
-    return np.where(d2 <= problem.gate, cost, np.inf)
+    ok = d2 <= problem.gate
+    if confirmed_only:
+        ok = ok & np.asarray(problem.landmark_confirmed, dtype=bool)[None, :]
+    return np.where(ok, cost, np.inf)
 
 
 def _decide(problem: AssociationProblem, s: NNSettings) -> np.ndarray:
@@ -84,7 +92,7 @@ def _decide(problem: AssociationProblem, s: NNSettings) -> np.ndarray:
     out = np.full(n, UNDECIDED, dtype=np.int64)
     if n and L:
         for rows in frame_groups(problem):
-            cost = _pair_costs(problem, rows, s.metric)
+            cost = _pair_costs(problem, rows, s.metric, s.tentative == "after")
             if not np.isfinite(cost).any():
                 continue
             if s.global_assignment:
@@ -110,6 +118,8 @@ def _decide(problem: AssociationProblem, s: NNSettings) -> np.ndarray:
                     if not (used_i[i] or used_c[c]):
                         used_i[i] = used_c[c] = True
                         out[rows[i]] = problem.landmark_ids[c]
+        if s.tentative == "after":
+            pair_tentative(problem, out)
     return finish_decisions(problem, out, s.new_landmarks, s.birth_density)
 
 

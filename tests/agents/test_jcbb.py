@@ -130,14 +130,16 @@ def test_close_landmarks_fool_nn_not_jcbb():
     np.testing.assert_array_equal(jcbb(p), [0, 1, 2])
 
 
-def test_budget_is_reported():
+@pytest.mark.parametrize("tentative", ["together", "after"])
+def test_budget_is_reported(tentative):
     probs = _small(env_problems("SlamGym/MdaCircle-v0", 30, seed=5, clutter_density=0.05))
-    a = agents.make("jcbb", max_nodes=2)
+    a = agents.make("jcbb", max_nodes=2, tentative=tentative)
     hits = 0
     for p in probs:
         d = a.act(p)
         assert d.shape == (p.n_measurements,)
-        hits += jcbb_search(p, max_nodes=2).truncated
+        cols = p.landmark_confirmed if tentative == "after" else None
+        hits += jcbb_search(p, max_nodes=2, columns=cols).truncated
     assert a.stats()["truncated_steps"] == hits > 0
 
 
@@ -148,3 +150,62 @@ def test_settings_are_validated():
         JCBBSettings(joint_probability=1.5)
     with pytest.raises(ValueError, match="unknown setting"):
         agents.make("jcbb", max_node=3)
+
+
+def crowding_scene():
+    """Confirmed A and B, a broad tentative T (as one born from a clutter return is). A's return lies near its gate's
+    edge (d2 = 8.6), B's is exact, a clutter return lies in T's gate (d2 = 8.4). All three pairings together fail the
+    joint test (17.0 > chi2_6 = 16.81); of the two-pairing hypotheses {B, T} has the smaller NIS than {A, B}."""
+    lms = np.array([[10.0, 0.0], [10.0, 5.0], [10.0, -8.0]])
+    lcov = np.array([np.eye(2) * 1e-4, np.eye(2) * 1e-4, np.eye(2)])
+    R = np.eye(2) * 0.01
+    sA, sT = 1e-4 + 0.01, 1.0 + 0.01
+    z = np.array([[10.0, np.sqrt(8.6 * sA)], [10.0, 5.0], [10.0 + np.sqrt(8.4 * sT), -8.0]])
+    return single_frame_problem(np.zeros(3), np.diag([1e-12, 1e-12, 1e-14]), lms, lcov, z, R,
+                                sensor_model=CartesianSensor(), confirmed=[True, True, False])
+
+
+def test_clutter_pairing_with_a_tentative_landmark_does_not_crowd_out_a_confirmed_one():
+    p = crowding_scene()
+    np.testing.assert_allclose(p.d2[[0, 1, 2], [0, 1, 2]], [8.6, 0.0, 8.4], atol=1e-6)
+    assert p.gated.sum() == 3  # each return gated with its own landmark only
+    # the tree over every landmark keeps B and T and leaves A's return (inside A's gate: CLUTTER)
+    np.testing.assert_array_equal(jcbb(p, tentative="together"), [CLUTTER, 1, 2])
+    # confirmed landmarks first, the tentative one for what the tree left: every return paired
+    np.testing.assert_array_equal(jcbb(p, tentative="after"), [0, 1, 2])
+    np.testing.assert_array_equal(jcbb(p), jcbb(p, tentative="together"))  # the default
+
+
+def test_tentative_after_is_the_tree_on_confirmed_landmarks_then_nearest_tentative():
+    probs = env_problems("SlamGym/MdaDense-v0", 60, seed=2, agent_name="nn", clutter_density=0.03)
+    checked = 0
+    for p in probs:
+        if p.n_landmarks == 0 or p.landmark_confirmed.all():
+            continue
+        d = jcbb(p, tentative="after")
+        r = jcbb_search(p, columns=p.landmark_confirmed)
+        want = np.full(p.n_measurements, -99)
+        want[r.pairs[:, 0]] = p.landmark_ids[r.pairs[:, 1]]
+        conf_ids = set(p.landmark_ids[p.landmark_confirmed].tolist())
+        for i in range(p.n_measurements):
+            if want[i] >= 0:
+                assert d[i] == want[i]
+            elif d[i] >= 0:  # paired by the second stage: a gated tentative landmark
+                c = p.column(d[i])
+                assert int(d[i]) not in conf_ids and p.gated[i, c]
+                checked += 1
+        taken = d[d >= 0]
+        assert taken.size == np.unique(taken).size  # a landmark at most once in the frame
+    assert checked >= 5
+    # with every landmark confirmed the two settings agree
+    for p in _small(env_problems("SlamGym/MdaCircle-v0", 30, seed=5, clutter_density=0.05)):
+        if p.landmark_confirmed.all():
+            np.testing.assert_array_equal(jcbb(p, tentative="after"), jcbb(p, tentative="together"))
+
+
+def test_tentative_setting_is_validated():
+    with pytest.raises(ValueError, match="JCBBSettings.tentative"):
+        JCBBSettings(tentative="never")
+    p = crowding_scene()
+    with pytest.raises(ValueError, match="columns"):
+        jcbb_search(p, columns=np.ones(2, dtype=bool))

@@ -101,3 +101,25 @@ def test_agent_and_function_agree_and_settings_validated():
         NNSettings(global_assignment=1)
     with pytest.raises(ValueError, match="unknown setting"):
         nn(p, gate=3.0)
+
+
+def broad_tentative_scene():
+    """Confirmed A and, 0.5 m from it, a broad tentative T (as one born from a clutter return is). A's return lies
+    between them: inside A's gate (d2 6.2) but much nearer T in Mahalanobis distance (d2 0.06). A second return
+    lies in T's gate only."""
+    lms = np.array([[10.0, 0.0], [10.0, 0.5]])
+    lcov = np.array([np.eye(2) * 1e-4, np.eye(2)])
+    z = np.array([[10.0, 0.25], [11.5, 0.5]])
+    return single_frame_problem(np.zeros(3), np.diag([1e-12, 1e-12, 1e-14]), lms, lcov, z, np.eye(2) * 0.01,
+                                sensor_model=CART, confirmed=[True, False])
+
+
+def test_tentative_after_keeps_a_broad_tentative_landmark_from_taking_a_confirmed_ones_return():
+    p = broad_tentative_scene()
+    assert p.gated[0].all() and p.d2[0, 1] < p.d2[0, 0] and not p.gated[1, 0] and p.gated[1, 1]
+    np.testing.assert_array_equal(nn(p), [1, CLUTTER])  # default "together": nearest in d2, the broad one
+    np.testing.assert_array_equal(nn(p, tentative="after"), [0, 1])  # confirmed first, then the tentative one
+    a = agents.make("nn", tentative="after")
+    np.testing.assert_array_equal(a.act(p), [0, 1])
+    with pytest.raises(ValueError, match="NNSettings.tentative"):
+        NNSettings(tentative="later")
