@@ -1,7 +1,7 @@
 """Why the Fig. 7 ordering comes out as it does: per-episode diagnostics of NN / JCBB / MDA / oracle on MdaDense.
 
     python scripts/diagnose_fig7.py --out results/fig7_diag [--densities 0.0025,0.03] [--runs 4] [--steps 300]
-        [--agents nn,jcbb,mda,oracle,jcbb+tentative=\"after\"] [--env-kwarg dt=0.3 ...]
+        [--agents 'nn,jcbb,mda,oracle,jcbb+tentative="after"'] [--env-kwarg dt=0.3 ...]
 
 Per episode (seeds 0 .. runs-1, the same worlds for every agent) it plays the agent through the env and, at every
 step, compares its decisions with the truth (the harness's ``oracle_view``; nothing of it reaches the agent):
@@ -19,7 +19,11 @@ step, compares its decisions with the truth (the harness's ``oracle_view``; noth
   ``more_pairings`` (a jointly compatible hypothesis with more pairings than the truth, so at least one false
   pairing), ``smaller_nis`` (as many pairings, smaller joint NIS), ``fewer_pairings`` (the tree did not reach the
   true hypothesis: a prefix fails its own, smaller threshold, or the budget), and the true hypothesis's NIS
-  rejection rate over all frames (about 1 - p for a consistent filter).
+  rejection rate over all frames (about 1 - p for a consistent filter); and each true return JCBB left unpaired
+  although its landmark was gated and free, by why (``lf_*``, see ``_why_left``), with how many of those frames
+  had a clutter return paired with a tentative landmark born from clutter in JCBB's hypothesis,
+- every pairing an agent made, by landmark status (confirmed / tentative) and kind (``true``: the right landmark,
+  ``false``: a clutter return, ``wrong``: a landmark return with another landmark) (``pairs_*``).
 
 Writes ``diag_runs.csv`` (one row per episode) and ``diag.csv`` (mean and sd over runs per agent and density).
 """
@@ -71,7 +75,11 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
              truth_nis_sum=0.0, truth_dof_sum=0, j_diff=0, j_truth_rejected=0, j_more=0, j_smaller=0, j_fewer=0,
              m_truth_rejected=0, m_free=0, m_stolen_by_false=0,
              m_stolen_by_landmark_return=0, fp_confirmed_real=0, fp_tentative_real=0, fp_confirmed_clutter_born=0,
-             fp_tentative_clutter_born=0)
+             fp_tentative_clutter_born=0, lf_truth_rejected=0, lf_prefix=0, lf_crowded=0, lf_other=0,
+             lf_with_clutter_tentative=0)
+    for a in ("confirmed", "tentative"):
+        for b in ("true", "false", "wrong"):
+            c[f"pairs_{a}_{b}"] = 0
     pose_nees, lm_nees, lm_out = [], [], []
     q99 = chi2.ppf(0.99, 2)
     terminated = False
@@ -109,6 +117,9 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
         for i in decided:
             if d[i] >= 0:
                 taken_by[(int(p.z_frame[i]), int(d[i]))] = int(i)
+                col = p.column(d[i])
+                kind = "false" if origin[i] < 0 else ("true" if lm_truth[col] == origin[i] else "wrong")
+                c[f"pairs_{'confirmed' if p.landmark_confirmed[col] else 'tentative'}_{kind}"] += 1
             if d[i] >= 0 and origin[i] < 0:  # a false return associated with a map landmark
                 conf = bool(p.landmark_confirmed[p.column(d[i])])
                 born = "real" if truth_of[int(d[i])] >= 0 else "clutter_born"
@@ -119,6 +130,8 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             nu, Sj = p.joint_innovation(tp_all)
             y = np.linalg.solve(np.linalg.cholesky(Sj), nu)
             rej_frame = float(y @ y) > joint_thresholds(p, len(tp_all), jp)[len(tp_all)]
+        is_tree_all = agent_name == "jcbb" and agent_kwargs.get("tentative", "together") == "together"
+        r_j = jcbb_search(p, jp, agent_kwargs.get("max_nodes"), None) if is_tree_all and tp_all else None
         for i in decided:
             t = origin[i]
             if t < 0 or not np.any(lm_truth == t):
@@ -140,6 +153,10 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             thief = taken_by.get((int(p.z_frame[i]), int(oracle[i])))
             if thief is None:
                 c["m_free"] += 1
+                if di < 0 and r_j is not None and p.z_frame[i] == p.frame:
+                    c["lf_" + _why_left(p, tp_all, r_j, origin, lm_truth, rej_frame, jp)] += 1
+                    c["lf_with_clutter_tentative"] += int(any(
+                        origin[a] < 0 and lm_truth[b] < 0 and not p.landmark_confirmed[b] for a, b in r_j.pairs))
             elif origin[thief] < 0:
                 c["m_stolen_by_false"] += 1
             else:
@@ -162,8 +179,8 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             c["truth_dof_sum"] += 2 * k
             rejected = nis_t > thr[k]
             c["truth_rejected_nis"] += int(rejected)
-            if agent_name == "jcbb" and agent_kwargs.get("tentative", "joint") == "joint":
-                r = jcbb_search(p, jp, agent_kwargs.get("max_nodes"), None)
+            if r_j is not None:
+                r = r_j
                 got = set(map(tuple, r.pairs.tolist()))
                 want = set(tp)
                 if got != want:
@@ -212,11 +229,43 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
                truth_rejected_frac=c["truth_rejected_nis"] / max(c["truth_frames"], 1),
                pose_nees=float(np.nanmean(pose_nees)), landmark_nees=float(np.mean(lm_nees)) if lm_nees else np.nan,
                landmark_nees_out99=float(np.mean(lm_out)) if lm_out else np.nan, pos_rmse=met["pos_rmse"])
-    if agent_name == "jcbb" and agent_kwargs.get("tentative", "joint") == "joint":
+    row.update({k: v for k, v in c.items() if k.startswith("pairs_")})
+    if agent_name == "jcbb" and agent_kwargs.get("tentative", "together") == "together":
+        row.update({k: c[k] for k in ("lf_truth_rejected", "lf_prefix", "lf_crowded", "lf_other",
+                                      "lf_with_clutter_tentative")})
         row.update(jcbb_diff_frames_frac=c["j_diff"] / max(c["truth_frames"], 1))
         for key in ("truth_rejected", "more", "smaller", "fewer"):
             row[f"jcbb_{key}_frames"] = c[f"j_{key}"]
     return row
+
+
+def _nis(p, pairs) -> float:
+    nu, S = p.joint_innovation(pairs)
+    y = np.linalg.solve(np.linalg.cholesky(S), nu)
+    return float(y @ y)
+
+
+def _why_left(p, truth_pairs, result, origin, lm_truth, rejected, jp) -> str:
+    """Why JCBB left a true return unpaired although its landmark was gated and free: ``truth_rejected`` (the true
+    hypothesis fails the joint test), ``prefix`` (the true pairings plus JCBB's other ones pass the joint test at
+    their size, but a prefix in the tree's order fails its own threshold), ``crowded`` (the true pairings plus
+    JCBB's false ones are not jointly compatible, or conflict), ``other`` (a bug, were it ever counted)."""
+    from agents._common import joint_thresholds
+
+    if rejected:
+        return "truth_rejected"
+    hj = [tuple(map(int, q)) for q in result.pairs]
+    truth = set(truth_pairs)
+    false = [q for q in hj if q not in truth]
+    used_m = {a for a, _ in truth_pairs}
+    used_l = {b for _, b in truth_pairs}
+    extra = [(a, b) for a, b in false if a not in used_m and b not in used_l]
+    union = sorted(truth_pairs + extra)
+    thr = joint_thresholds(p, len(union) + 1, jp)
+    if len(extra) == len(false) and len(union) > len(hj) and _nis(p, union) <= thr[len(union)]:
+        ok = all(_nis(p, union[: k + 1]) <= thr[k + 1] for k in range(len(union)))
+        return "other" if ok else "prefix"
+    return "crowded"
 
 
 def main(argv=None) -> int:

@@ -2,7 +2,7 @@
 MDA, on SlamGym/MdaDense-v0 (scenario II: 100 landmarks in 100 x 100 m, the paper's noise).
 
     python scripts/reproduce_mda_fig7.py --out results/fig7 [--runs 10] [--steps 900] [--densities 0.0025,...]
-        [--extended] [--jobs 1]
+        [--extended] [--jobs 1] [--tentative together|after]
 
 Each (agent, density) is run on the same ``--runs`` seeds (0 .. runs-1: the same worlds and noise for every agent).
 Writes ``fig7_runs.csv`` (one row per episode), ``fig7.csv`` (per agent and density: mean, standard deviation and
@@ -10,6 +10,15 @@ standard error of missed_assoc_pct over the runs, and the mean paired difference
 ``fig7.png`` (mean with +-1 standard deviation bars). ``--extended`` adds densities 0.05 and 0.1 [m^-2] beyond the
 paper's range. The metric is ``missed_assoc_pct``: of the returns of landmarks already in the map, the percentage not
 associated with their landmark (slam_gym.metrics).
+
+``--tentative after`` is a sensitivity experiment, not the paper's setting: nn and jcbb associate with confirmed
+landmarks first and give tentative ones only what those leave (``tentative`` in agents._common; mda has no such
+setting and runs as always). The default ``together`` is the agents' default.
+
+What the figures show and why (``scripts/diagnose_fig7.py``; details in the agents.jcbb docstring): about 1 % of the
+returns of mapped landmarks fall outside the 99 % gate for every agent (the oracle's own missed associations), and
+at the paper's densities clutter seldom lands in a landmark's gate (0.016 expected returns per gate per frame at
+0.03 m^-2), so the agents differ by a few tenths of a percentage point, less than the spread of single runs.
 """
 
 from __future__ import annotations
@@ -42,6 +51,8 @@ def main(argv=None) -> int:
     ap.add_argument("--agents", default=",".join(AGENTS))
     ap.add_argument("--jcbb-max-nodes", type=int, default=200_000, help="JCBB node budget per step (stats count hits)")
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--tentative", choices=("together", "after"), default="together",
+                    help="nn / jcbb: tentative landmarks as candidates with confirmed ones, or after them")
     a = ap.parse_args(argv)
     dens = [float(x) for x in a.densities.split(",")] + (list(EXTENDED) if a.extended else [])
     names = a.agents.split(",")
@@ -49,6 +60,8 @@ def main(argv=None) -> int:
     for d in dens:
         for name in names:
             kw = {"max_nodes": a.jcbb_max_nodes} if name == "jcbb" else {}
+            if name in ("nn", "jcbb") and a.tentative != "together":
+                kw["tentative"] = a.tentative
             for seed in range(a.runs):
                 tasks.append(dict(env_id="SlamGym/MdaDense-v0", agent=name, agent_kwargs=kw, label=name,
                                   env_kwargs=dict(clutter_density=d, episode_steps=a.steps), seed=seed,
