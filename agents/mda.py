@@ -57,6 +57,19 @@ Unassociated measurements become NEW or CLUTTER by the rule of :mod:`agents._com
 outside every gate starts a tentative feature, as in section III-B). With ``new_needs_second_frame`` a measurement
 starts a feature only when an unassociated measurement of a later window frame is compatible with a landmark
 initialised from it (eq. 26-28, gated at ``problem.gate``): an extension, off by default.
+
+Tentative features take returns (measured, kept as the paper has it)
+--------------------------------------------------------------------
+Every feature in view must be explained by exactly one sequence (eq. 10), and a missed frame costs -ln(1 - p_d)
+(2.30 at p_d = 0.9) whether the feature is confirmed or a tentative one born from one clutter return (section
+III-B treats both alike). So a tentative feature next to a mapped one "wants" that feature's returns: on
+``SlamGym/MdaDense-v0`` (clutter density 0.03 m^-2, seed 4, frame 128) a tentative feature born from clutter 0.64 m
+from landmark 40 got both of its returns (d2 7.8 and 4.3 against the tentative one, 4.2 and 3.7 against the
+mapped one), cost -5.81, and the mapped one a clutter return, -0.04: together -5.85, against -7.36 + 4.61 = -2.75
+for the mapped landmark's own sequence and two misses of the tentative one. Confirmed after three frames, the
+duplicate kept taking landmark 40's returns (2.3 percentage points of that run's missed associations; the run's
+total 3.6 % against nn's 1.1 %). Such runs make MDA's spread over runs the largest of the three agents
+(``scripts/diagnose_fig7.py``; Fig. 7 reproduction, 32 runs at 0.03: sd 0.72 against 0.49 for nn).
 """
 
 from __future__ import annotations
