@@ -10,13 +10,12 @@ SlamGym/PhdSynthetic-v0 (seed 1, the frames of ``scripts/bench_phd.py``; filter 
 particle poses and log weights and every particle's map (log weights, means, covariances, active flags, ids), plus
 the step's association output. ``record`` writes them to an ``.npz``; ``compare`` reruns the code on PYTHONPATH and
 prints, per run, the max abs difference of each float quantity over all steps (with the quantity's largest magnitude)
-and whether every integer / bool / shape agrees exactly. Record with the reference code importable (a checkout of
-main on PYTHONPATH, run from outside the working tree so its ``agents`` is not found first), compare with the new::
+and whether every integer / bool / shape agrees exactly. Record with the reference version's code importable and
+compare with the new, e.g. from two git worktrees (the reference may predate this script: run a copy of it and of
+``bench_phd.py`` placed outside both trees)::
 
-    cd /work/main && SLAM_GYM_DATA=../shared/data PYTHONPATH=/work/main python /tmp/phd_equivalence.py record /tmp/ref.npz
-    cd $WORKTREE && SLAM_GYM_DATA=../shared/data PYTHONPATH=$PWD python scripts/phd_equivalence.py compare /tmp/ref.npz
-
-(the first with copies of this script and ``bench_phd.py`` in /tmp, as main may not have them).
+    cd OLD_TREE && SLAM_GYM_DATA=../shared/data PYTHONPATH=$PWD python /tmp/phd_equivalence.py record /tmp/ref.npz
+    cd NEW_TREE && SLAM_GYM_DATA=../shared/data PYTHONPATH=$PWD python scripts/phd_equivalence.py compare /tmp/ref.npz
 """
 
 from __future__ import annotations

@@ -238,7 +238,8 @@ class AssociationProblem:
         """
         d = decisions.values if isinstance(decisions, Decisions) else np.asarray(decisions)
         if d.shape != (self.n_measurements,):
-            raise ValueError(f"expected {self.n_measurements} decisions (one per pending measurement), got shape {d.shape}")
+            raise ValueError(
+                f"expected {self.n_measurements} decisions (one per pending measurement), got shape {d.shape}")
         if d.size and d.dtype.kind not in "iu":  # signed or unsigned integers
             raise ValueError(f"decisions must be integers, got dtype {d.dtype}")
         d = d.astype(np.int64)
