@@ -32,6 +32,17 @@ _potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
 
 _POSE = np.arange(3)  # state indices of the current pose
 _POSE.flags.writeable = False
+_POSE_ROWS = np.zeros((0, 3), dtype=np.int64)
+
+
+def _pose_rows(n: int) -> np.ndarray:
+    """(n, 3) read-only rows of the current pose's state indices (a view of one shared, growing table)."""
+    global _POSE_ROWS
+    if _POSE_ROWS.shape[0] < n:
+        rows = np.tile(_POSE, (max(n, 2 * _POSE_ROWS.shape[0], 64), 1))
+        rows.flags.writeable = False
+        _POSE_ROWS = rows
+    return _POSE_ROWS[:n]
 
 
 class BackendError(RuntimeError):
@@ -159,9 +170,10 @@ class EkfSlamBackend:
         """The association problem of the current frame (read-only snapshots of the state; no ground truth)."""
         if self._problem is not None:
             return self._problem
-        n, L = self.n_pending, self.lm_ids.shape[0]
+        n, L = self.pz.shape[0], self.lm_ids.shape[0]
         x, P, lm_idx = self.x, self.P, self.lm_idx
-        z_pose_index = self._pose_index_of(self.pframe)
+        # without clones every pending measurement is from the current pose: rows of a shared read-only table
+        z_pose_index = self._pose_index_of(self.pframe) if self.clones else _pose_rows(n)
         lm_mean = x[lm_idx].reshape(L, 2)
         # the current pose always (p_detect), and each clone that pending measurements were taken from
         zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
@@ -172,19 +184,21 @@ class EkfSlamBackend:
             H_pose, H_lm = np.zeros((n, L, 2, 3)), np.zeros((n, L, 2, 2))
             innov, d2 = np.zeros((n, L, 2)), np.zeros((n, L))
         else:
-            groups = [(_POSE, None, zp, Hx, Hm)]
-            if self.clones:
-                current = self.pframe == self.frame
-                groups[0] = (_POSE, current.nonzero()[0], zp, Hx, Hm)
-                for f, pidx in self.clones.items():
-                    rows = (self.pframe == f).nonzero()[0]
-                    if rows.size:
-                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
             z_pred = np.empty((n, L, 2))
             H_pose = np.empty((n, L, 2, 3))
             H_lm = np.empty((n, L, 2, 2))
             S = np.empty((n, L, 2, 2))
-            if len(groups) == 1:  # every pending measurement is from the current frame: one S per landmark
+            groups = None
+            if self.clones:
+                current = self.pframe == self.frame
+                groups = [(_POSE, current.nonzero()[0], zp, Hx, Hm)]
+                for f, pidx in self.clones.items():
+                    rows = (self.pframe == f).nonzero()[0]
+                    if rows.size:
+                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
+                if len(groups) == 1:
+                    groups = None
+            if groups is None:  # every pending measurement is from the current frame: one S per landmark
                 z_pred[:] = zp
                 H_pose[:] = Hx
                 H_lm[:] = Hm
@@ -204,22 +218,25 @@ class EkfSlamBackend:
             a, b, c, e = S_pair[..., 0, 0], S_pair[..., 0, 1], S_pair[..., 1, 0], S_pair[..., 1, 1]
             det = a * e - b * c
             ok = det > 0
-            inv_det = 1.0 / np.where(ok, det, 1.0)
+            all_ok = bool(ok.all())
+            inv_det = 1.0 / (det if all_ok else np.where(ok, det, 1.0))
             A, B, C = e * inv_det, (b + c) * inv_det, a * inv_det
             v0, v1 = innov[..., 0], innov[..., 1]
-            d2 = np.where(ok, v0 * (v0 * A - v1 * B) + v1 * v1 * C, np.inf)
-        self._problem = AssociationProblem(
+            d2 = v0 * (v0 * A - v1 * B) + v1 * v1 * C
+            if not all_ok:
+                d2 = np.where(ok, d2, np.inf)
+        self._problem = AssociationProblem._trusted(dict(
             frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
             can_defer=(self.frame - self.pframe) < self.max_deferral,
             landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
             landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
-            pose_index=np.arange(3), landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
+            pose_index=_POSE, landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
             clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,
             sensor_model=self.sensor_model, max_deferral=self.max_deferral, dt=self.dt,
             controls=self._controls.copy(), control_dts=self._dts.copy(),
-        )
+        ))
         return self._problem
 
     # ---- applying decisions ------------------------------------------------------------------------------------

@@ -156,6 +156,18 @@ class AssociationProblem:
                 object.__setattr__(self, name, _readonly(a))
         # ``_column`` (landmark id -> column) is filled on first use: most steps never look an id up one by one
 
+    @classmethod
+    def _trusted(cls, fields: dict) -> "AssociationProblem":
+        """A problem from the back-end's own freshly built arrays: every field given, arrays of the right types
+        already (they are only marked read-only here), so the dataclass ``__init__`` and the per-field checks of
+        ``__post_init__`` are skipped (they cost more than the step's arithmetic at small sizes)."""
+        for name in _ARRAY_FIELDS:
+            fields[name].flags.writeable = False
+        fields["_column"] = {}
+        obj = object.__new__(cls)
+        obj.__dict__.update(fields)
+        return obj
+
     # ---- sizes and look-ups ---------------------------------------------------------------------------------
     @property
     def n_measurements(self) -> int:
