@@ -33,6 +33,8 @@ _potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
 _POSE = np.arange(3)  # state indices of the current pose
 _POSE.flags.writeable = False
 _POSE_ROWS = np.zeros((0, 3), dtype=np.int64)
+_NO_IDS = np.zeros(0, dtype=np.int64)
+_NO_IDS.flags.writeable = False
 
 
 def _pose_rows(n: int) -> np.ndarray:
@@ -251,9 +253,10 @@ class EkfSlamBackend:
         if d.shape != (self.n_pending,):
             raise ValueError(f"expected {self.n_pending} decisions, got shape {d.shape}")
         lm_ids = self.lm_ids
-        assoc = np.flatnonzero(d >= 0)
-        cols = np.searchsorted(lm_ids, d[assoc])  # ids are kept in increasing order
-        if cols.size and (cols.max() >= lm_ids.size or (lm_ids[cols] != d[assoc]).any()):
+        assoc = (d >= 0).nonzero()[0]
+        d_assoc = d[assoc]
+        cols = np.searchsorted(lm_ids, d_assoc)  # ids are kept in increasing order
+        if cols.size and (cols.max() >= lm_ids.size or (lm_ids[cols] != d_assoc).any()):
             raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
         any_defer = bool(defer.any())
@@ -262,7 +265,8 @@ class EkfSlamBackend:
         problem = self.problem()  # its pose indices and p_detect are those of the state before this update
         pose_idx = problem.z_pose_index
         tentative_before = ~self.lm_confirmed
-        newly_confirmed = np.zeros(lm_ids.shape[0], dtype=bool)
+        any_tentative = bool(tentative_before.any())
+        newly_confirmed = None
         if cols.size:
             # 1. confirmed associations update the whole state, in one batch
             # the first batch is linearised at the problem's mean: its innovations and Jacobians are the problem's
@@ -283,17 +287,23 @@ class EkfSlamBackend:
             hit = np.zeros(lm_ids.shape[0], dtype=bool)
             hit[cols] = True
             self.lm_hits = self.lm_hits + hit
-            newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
-            self.lm_confirmed = self.lm_confirmed | newly_confirmed
-        drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
-        confirmed_ids = lm_ids[newly_confirmed]
-        deleted_ids = lm_ids[drop]
+            if any_tentative:  # (without tentative landmarks none can be confirmed)
+                newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
+                self.lm_confirmed = self.lm_confirmed | newly_confirmed
+        if not any_defer and not self.clones and not self._frame_hits:
+            # every pending measurement is from the current frame and all are decided now: the frame is complete
+            drop = self._missed_current(cols, tentative_before, problem.p_detect) if any_tentative else None
+        else:
+            drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
+        confirmed_ids = _NO_IDS if newly_confirmed is None else lm_ids[newly_confirmed]
+        any_drop = drop is not None and bool(drop.any())
+        deleted_ids = lm_ids[drop] if any_drop else _NO_IDS
         # 4. new tentative landmarks, from the posterior pose of each measurement's frame
-        new_rows = np.flatnonzero(d == NEW)
+        new_rows = (d == NEW).nonzero()[0]
         created = (self._add_landmarks(self.pz[new_rows], pose_idx[new_rows], self.pframe[new_rows]) if new_rows.size
                    else np.zeros(0, np.int64))
-        if drop.any():
-            self._remove_landmarks(np.flatnonzero(drop))
+        if any_drop:
+            self._remove_landmarks(drop.nonzero()[0])
         # 5. pending measurements: keep the deferred ones; drop clones nobody needs
         if any_defer:
             self.pz, self.pframe = self.pz[defer], self.pframe[defer]
@@ -308,6 +318,13 @@ class EkfSlamBackend:
         return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
 
     # ---- filter mechanics --------------------------------------------------------------------------------------
+    def _missed_current(self, cols, tentative, p_detect):
+        """:meth:`_missed_tentative` when the current frame is the only one pending and it is complete now (no
+        deferral, no earlier frame waiting): the landmarks hit in it are this step's columns ``cols``."""
+        hit = np.zeros(self.lm_ids.shape[0], dtype=bool)
+        hit[cols] = True
+        return tentative & (self.lm_born < self.frame) & ~hit & (p_detect > 0)
+
     def _missed_tentative(self, assoc, cols, defer, tentative, p_detect):
         """(L,) bool: tentative landmarks missed in a frame whose decisions this step completes.
 

@@ -87,7 +87,8 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         m = meas[:n]
         m[:, :2] = problem.z[:n]
         m[:, 2] = problem.z_age[:n]
-        np.clip(m, _MEAS_LOW, _MEAS_HIGH, out=m)
+        np.maximum(m, _MEAS_LOW, out=m)  # np.clip without its Python-level wrappers (same values, NaN kept)
+        np.minimum(m, _MEAS_HIGH, out=m)
         meas_mask[:n] = 1
         amask[:n, K] = 1
         amask[:n, K + 2] = problem.can_defer[:n]
@@ -110,7 +111,8 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
                 vals[:, :2] = problem.innovation[rows, cols]
                 vals[:, 2:5] = problem.S[rows, cols].reshape(-1, 4)[:, _S_FLAT]
                 vals[:, 5] = dv
-                np.clip(vals, -_BIG, _BIG, out=vals)
+                np.maximum(vals, -_BIG, out=vals)
+                np.minimum(vals, _BIG, out=vals)
                 cand_cols[rows, rank] = cols
                 innov[rows, rank] = vals[:, :2]
                 Sflat[rows, rank] = vals[:, 2:5]
@@ -133,6 +135,27 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "map_size": np.array([n_conf, L - n_conf], np.float32),
     }
     return obs, cand_cols
+
+
+def _validated_columns(problem: AssociationProblem, decisions):
+    """``problem.validate(decisions)``, the rows that name landmarks and their columns, in one pass over the sorted
+    ids (the back-end's); anything unusual takes the general path, which raises the same errors."""
+    v = decisions.values if isinstance(decisions, Decisions) else np.asarray(decisions)
+    ids = problem.landmark_ids
+    if v.shape == (problem.n_measurements,) and v.dtype == np.int64:
+        d = v.copy()
+        lm = (d >= 0).nonzero()[0]
+        if not d.size or d.min() >= DEFER:
+            if not lm.size:
+                return d, lm, lm
+            if ids.size:
+                dl = d[lm]
+                cols = np.searchsorted(ids, dl)
+                if cols.max() < ids.size and (ids[cols] == dl).all():
+                    return d, lm, cols
+    d = problem.validate(decisions)  # a fresh int64 array
+    lm = (d >= 0).nonzero()[0]
+    return d, lm, (problem.columns(d[lm]) if lm.size else lm)
 
 
 class SlamGymEnv(gym.Env):
@@ -238,6 +261,7 @@ class SlamGymEnv(gym.Env):
             clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
         )
         self._episode_started = False
+        self._tables = None
 
     # ---- model facts ---------------------------------------------------------------------------------------
     def _p_detect(self, r: np.ndarray) -> np.ndarray:
@@ -275,6 +299,7 @@ class SlamGymEnv(gym.Env):
         self._terminated = False
         self._episode_started = True
         self._last_decided = None
+        self._tables = None
         return self._observe(), self._info()
 
     def step(self, action):
@@ -284,11 +309,11 @@ class SlamGymEnv(gym.Env):
             raise RuntimeError("the episode has terminated; call reset()")
         problem = self.problem
         decisions, counts = self._resolve(problem, action)  # raises before any change on malformed input
-        reward, correct = self._score(problem, decisions)
-        for k, v in counts.items():
-            self.counts[k] += v
         deferred = decisions == DEFER
         n_deferred = int(np.count_nonzero(deferred))
+        reward, correct = self._score(problem, decisions, n_deferred)
+        for k, v in counts.items():
+            self.counts[k] += v
         self.counts["deferred"] += n_deferred
         origin = self._origin
         result = self.backend.apply(decisions)
@@ -410,9 +435,7 @@ class SlamGymEnv(gym.Env):
         n = problem.n_measurements
         K = self.K
         if isinstance(action, Decisions):
-            d = problem.validate(action)  # a fresh int64 array
-            lm = (d >= 0).nonzero()[0]
-            cols = problem.columns(d[lm]) if lm.size else lm
+            d, lm, cols = _validated_columns(problem, action)  # d: a fresh int64 array
             if lm.size:
                 out = ~(problem.d2[lm, cols] <= problem.gate)
                 n_out = int(np.count_nonzero(out))
@@ -450,7 +473,11 @@ class SlamGymEnv(gym.Env):
             d[forced] = CLUTTER
         # one landmark per frame: of the measurements of one frame that name one landmark, the smallest d2 keeps it
         if lm.size > 1:
-            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
+            zf = problem.z_frame
+            if zf[0] == zf[-1] and not self.backend.clones:  # one frame pending: the id alone is the key (same order)
+                key = d[lm]
+            else:
+                key = zf[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
             sorted_key = np.sort(key)
             if (sorted_key[1:] == sorted_key[:-1]).any():
                 order = np.lexsort((problem.d2[lm, cols], key))
@@ -460,34 +487,57 @@ class SlamGymEnv(gym.Env):
                 d[lm[dup]] = CLUTTER
         return d, counts
 
-    def _score(self, problem: AssociationProblem, d: np.ndarray):
+    def _score(self, problem: AssociationProblem, d: np.ndarray, n_defer: int | None = None):
         """Reward and per-decision correctness against truth; metrics updated for the decided measurements."""
         origin = self._origin
-        decided = d != DEFER
-        n_defer = d.shape[0] - int(np.count_nonzero(decided))
-        t = origin[decided] if n_defer else origin
-        dd = d[decided] if n_defer else d
-        is_lm = t >= 0
-        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices)
-        alive = self._truth_of_id[self.backend.lm_ids]
-        if alive.size and t.size:
-            table = np.zeros(max(int(alive.max()), int(t.max()), 0) + 1, dtype=bool)
-            table[alive[alive >= 0]] = True
-            mapped = table[np.where(is_lm, t, 0)] & is_lm
+        if n_defer is None:
+            n_defer = int(np.count_nonzero(d == DEFER))
+        if n_defer:
+            decided = d != DEFER
+            t, dd = origin[decided], d[decided]
         else:
-            mapped = np.zeros(t.shape, dtype=bool)
+            t, dd = origin, d
+        is_lm = t >= 0
+        not_lm = ~is_lm
+        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices,
+        # rebuilt when the map changes); lm_of: the truth of each decision's landmark (ORIGIN_CLUTTER for NEW, CLUTTER)
+        table, truth_pad = self._truth_tables(int(t.max()) if t.size else -1)
+        mapped = table[np.where(is_lm, t, -1)]  # the table's last entry is False
         assoc = dd >= 0
         new = dd == NEW
-        lm_of = np.where(assoc, self._truth_of_id[np.maximum(dd, 0)] if self._truth_of_id.size else ORIGIN_CLUTTER,
-                         ORIGIN_CLUTTER)
-        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, ~is_lm))
-        self.metrics.add_decisions(is_lm, correct, mapped, assoc)
+        lm_of = truth_pad[dd]  # NEW (-1) and CLUTTER (-2) index the two ORIGIN_CLUTTER entries at the end
+        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, not_lm))
+        # counts: a false return is decided correctly only by CLUTTER, so the false returns not associated are the
+        # correct ones and the NEW ones (spurious)
+        count = np.count_nonzero
+        k = dd.shape[0]
+        n_landmark = int(count(is_lm))
+        n_correct = int(count(correct))
+        n_lm_correct = int(count(is_lm & correct))
+        n_spurious = int(count(new & not_lm))
+        n_mapped = int(count(mapped))
+        n_mapped_missed = int(count(mapped & ~correct))
+        self.metrics._add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
+                                 n_mapped, n_mapped_missed)
         # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
-        n_correct = int(np.count_nonzero(correct))
-        n_spurious = int(np.count_nonzero(new & ~is_lm))
-        r = float(n_correct - 0.5 * n_spurious - (dd.shape[0] - n_correct - n_spurious))
+        r = float(n_correct - 0.5 * n_spurious - (k - n_correct - n_spurious))
         reward = r - self.scenario.defer_cost * float(n_defer)
         return reward, correct
+
+    def _truth_tables(self, t_max: int):
+        """(bool table over truth indices: a live map landmark started from it, with a False entry at the end;
+        the truth of each landmark id followed by two ORIGIN_CLUTTER entries), cached while the map is unchanged
+        (the back-end replaces ``lm_ids`` whenever landmarks are created or deleted)."""
+        ids = self.backend.lm_ids
+        cache = self._tables
+        if cache is None or cache[0] is not ids or t_max + 1 >= cache[1].shape[0]:
+            alive = self._truth_of_id[ids]
+            size = max(int(alive.max()) if alive.size else -1, t_max) + 2
+            table = np.zeros(size, dtype=bool)
+            table[alive[alive >= 0]] = True
+            truth_pad = np.concatenate([self._truth_of_id, np.full(2, ORIGIN_CLUTTER, dtype=np.int64)])
+            cache = self._tables = (ids, table, truth_pad)
+        return cache[1], cache[2]
 
     # ---- rendering ---------------------------------------------------------------------------------------------
     def render(self):

@@ -154,6 +154,15 @@ class EpisodeMetrics:
         self.mapped_total += int(count(m))
         self.mapped_missed += int(count(m & ~correct))
 
+    def _add_counts(self, n_landmark, n_landmark_correct, n_false, n_false_ok, n_mapped, n_mapped_missed):
+        """:meth:`add_decisions` from counts the caller already has."""
+        self.landmark_total += n_landmark
+        self.landmark_correct += n_landmark_correct
+        self.false_total += n_false
+        self.false_negative_ok += n_false_ok
+        self.mapped_total += n_mapped
+        self.mapped_missed += n_mapped_missed
+
     def add_pose(self, true_pose, est_pose, est_cov):
         """One frame's pose error (skipped where the truth is NaN, e.g. no GPS fix)."""
         tx, ty, th = np.asarray(true_pose, dtype=float).tolist()
