@@ -116,7 +116,7 @@ class EkfSlamBackend:
 
     def next_frame(self, frame: int, time: float, controls, dts, z):
         """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
-        if self.pframe.size and (self.pframe == self.frame).any() and self.frame not in self.clones:
+        if self.pframe.size and np.count_nonzero(self.pframe == self.frame) and self.frame not in self.clones:
             self._add_clone(self.frame)
         controls = np.asarray(controls, dtype=float).reshape(-1, self.Q.shape[0])
         dts = np.asarray(dts, dtype=float).reshape(-1)
@@ -220,7 +220,7 @@ class EkfSlamBackend:
             a, b, c, e = S_pair[..., 0, 0], S_pair[..., 0, 1], S_pair[..., 1, 0], S_pair[..., 1, 1]
             det = a * e - b * c
             ok = det > 0
-            all_ok = bool(ok.all())
+            all_ok = np.count_nonzero(ok) == ok.size
             inv_det = 1.0 / (det if all_ok else np.where(ok, det, 1.0))
             A, B, C = e * inv_det, (b + c) * inv_det, a * inv_det
             v0, v1 = innov[..., 0], innov[..., 1]
@@ -256,26 +256,26 @@ class EkfSlamBackend:
         assoc = (d >= 0).nonzero()[0]
         d_assoc = d[assoc]
         cols = np.searchsorted(lm_ids, d_assoc)  # ids are kept in increasing order
-        if cols.size and (cols.max() >= lm_ids.size or (lm_ids[cols] != d_assoc).any()):
+        if cols.size and (cols.max() >= lm_ids.size or np.count_nonzero(lm_ids[cols] != d_assoc)):
             raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
-        any_defer = bool(defer.any())
-        if any_defer and (defer & ((self.frame - self.pframe) >= self.max_deferral)).any():
+        any_defer = np.count_nonzero(defer) > 0  # (count_nonzero: a fraction of .any()'s cost)
+        if any_defer and np.count_nonzero(defer & ((self.frame - self.pframe) >= self.max_deferral)):
             raise ValueError("DEFER given for a measurement at the deferral limit")
         problem = self.problem()  # its pose indices and p_detect are those of the state before this update
         pose_idx = problem.z_pose_index
         tentative_before = ~self.lm_confirmed
-        any_tentative = bool(tentative_before.any())
+        any_tentative = np.count_nonzero(tentative_before) > 0
         newly_confirmed = None
         if cols.size:
             # 1. confirmed associations update the whole state, in one batch
             # the first batch is linearised at the problem's mean: its innovations and Jacobians are the problem's
             conf = self.lm_confirmed[cols]
-            if conf.all():
+            if np.count_nonzero(conf) == conf.size:
                 self._update(self.pz[assoc], pose_idx[assoc], cols, linearised=_pairs_of(problem, assoc, cols))
             else:
                 tent = ~conf
-                if conf.any():
+                if np.count_nonzero(conf):
                     a, c = assoc[conf], cols[conf]
                     self._update(self.pz[a], pose_idx[a], c, linearised=_pairs_of(problem, a, c))
                     lin = None  # the mean has moved
@@ -296,7 +296,7 @@ class EkfSlamBackend:
         else:
             drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
         confirmed_ids = _NO_IDS if newly_confirmed is None else lm_ids[newly_confirmed]
-        any_drop = drop is not None and bool(drop.any())
+        any_drop = drop is not None and np.count_nonzero(drop) > 0
         deleted_ids = lm_ids[drop] if any_drop else _NO_IDS
         # 4. new tentative landmarks, from the posterior pose of each measurement's frame
         new_rows = (d == NEW).nonzero()[0]
@@ -342,7 +342,7 @@ class EkfSlamBackend:
         waiting = set(pframe[defer].tolist())
         frames = set(pframe[~defer].tolist())
         frames.add(int(self.frame))
-        any_tentative = bool(tentative.any())
+        any_tentative = np.count_nonzero(tentative) > 0
         for f in sorted(frames):
             if f in waiting:
                 continue  # not complete yet
@@ -399,7 +399,7 @@ class EkfSlamBackend:
         H = np.empty((k, 2, 5))
         starts = pose_idx[:, 0]
         for s in np.unique(starts):
-            rows = np.flatnonzero(starts == s)
+            rows = (starts == s).nonzero()[0]
             zp, Hx, Hm = self.sensor_model.measure(self.x[pose_idx[rows[0]]], self.x[self.lm_idx[cols[rows]]])
             z_pred[rows] = zp
             H[rows, :, :3] = Hx
@@ -502,7 +502,7 @@ class EkfSlamBackend:
         Gz = np.empty((k, 2, 2))
         starts = pose_idx[:, 0]
         for s in np.unique(starts):
-            rows = np.flatnonzero(starts == s)
+            rows = (starts == s).nonzero()[0]
             m[rows], Gx[rows], Gz[rows] = self.sensor_model.inverse(self.x[pose_idx[rows[0]]], z[rows])
         A = np.einsum("kij,kjd->kid", Gx, self.P[pose_idx])  # (k, 2, d) = G_x P_{pose, :}
         NN = np.einsum("aibj,bmj->aibm", A[:, :, pose_idx], Gx).reshape(2 * k, 2 * k)

@@ -39,7 +39,7 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     out = np.full(n, CLUTTER, dtype=np.int64)
     origin = np.asarray(origin)
     real = origin >= 0
-    if not real.any():
+    if not np.count_nonzero(real):
         return out
     if problem.n_landmarks == 0:
         out[real] = NEW
@@ -50,9 +50,11 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     best = np.argmin(np.where(ok, problem.d2, np.inf), axis=1)
     out[real & ~same.any(axis=1)] = NEW
     has = ok.any(axis=1)
-    for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
-        cols = np.flatnonzero(ok[i])
-        best[i] = cols[np.argmin(problem.d2[i, cols])]
+    # with a finite gate the smallest masked d2 of a row with a gated pair is finite, so argmin found a gated one
+    if not np.isfinite(problem.gate):
+        for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
+            cols = np.flatnonzero(ok[i])
+            best[i] = cols[np.argmin(problem.d2[i, cols])]
     out[has] = problem.landmark_ids[best[has]]
     return out
 
@@ -105,7 +107,7 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
                 rows, cols, dv = rows[order], cols[order], dv[order]
                 rank = np.arange(rows.size) - np.searchsorted(rows, rows)
                 keep = rank < K
-                if not keep.all():
+                if np.count_nonzero(keep) != keep.size:
                     rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
                 vals = np.empty((rows.size, 6))
                 vals[:, :2] = problem.innovation[rows, cols]
@@ -151,7 +153,7 @@ def _validated_columns(problem: AssociationProblem, decisions):
             if ids.size:
                 dl = d[lm]
                 cols = np.searchsorted(ids, dl)
-                if cols.max() < ids.size and (ids[cols] == dl).all():
+                if cols.max() < ids.size and np.count_nonzero(ids[cols] == dl) == dl.size:
                     return d, lm, cols
     d = problem.validate(decisions)  # a fresh int64 array
     lm = (d >= 0).nonzero()[0]
@@ -399,7 +401,7 @@ class SlamGymEnv(gym.Env):
             "frame": int(b.frame),
             "n_pending": int(b.n_pending),
             "n_landmarks": int(b.lm_ids.shape[0]),
-            "n_confirmed": int(b.lm_confirmed.sum()),
+            "n_confirmed": int(np.count_nonzero(b.lm_confirmed)),
         }
         info.update(step_counts or dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0))
         if self.expose_truth:
@@ -479,11 +481,11 @@ class SlamGymEnv(gym.Env):
             else:
                 key = zf[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
             sorted_key = np.sort(key)
-            if (sorted_key[1:] == sorted_key[:-1]).any():
+            if np.count_nonzero(sorted_key[1:] == sorted_key[:-1]):
                 order = np.lexsort((problem.d2[lm, cols], key))
                 dup = np.zeros(lm.size, dtype=bool)
                 dup[order[1:]] = key[order[1:]] == key[order[:-1]]
-                counts["conflicts"] = int(dup.sum())
+                counts["conflicts"] = int(np.count_nonzero(dup))
                 d[lm[dup]] = CLUTTER
         return d, counts
 

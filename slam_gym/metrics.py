@@ -175,7 +175,9 @@ class EpisodeMetrics:
             eh = (eh - th + math.pi) % (2.0 * math.pi) - math.pi  # wrap_angle, in scalar arithmetic
             self.heading_sq.append(eh**2)
             if est_cov is not None:
-                self.nees_values.append(nees(np.array([ex, ey, eh]), est_cov))
+                cov = np.asarray(est_cov, dtype=float)
+                self.nees_values.append(_nees_small([ex, ey, eh], cov.tolist()) if cov.shape == (3, 3)
+                                        else nees(np.array([ex, ey, eh]), cov))
         elif est_cov is not None:
             self.nees_values.append(nees(np.array([ex, ey]), np.asarray(est_cov)[:2, :2]))
 

@@ -208,13 +208,13 @@ class AssociationProblem:
         cols = np.searchsorted(self.landmark_ids, ids)
         ok = (cols < self.n_landmarks) & (self.landmark_ids[np.minimum(cols, max(self.n_landmarks - 1, 0))] == ids
                                           if self.n_landmarks else np.zeros(ids.shape, bool))
-        if not np.all(ok):
+        if np.count_nonzero(ok) != ok.size:
             raise KeyError(f"landmark ids {ids[~ok].tolist()} are not in the map")
         return cols
 
     def candidates(self, i: int) -> np.ndarray:
         """Columns of the landmarks gated with measurement i, nearest (smallest d2) first."""
-        cols = np.flatnonzero(self.d2[i] <= self.gate)
+        cols = (self.d2[i] <= self.gate).nonzero()[0]
         return cols[np.argsort(self.d2[i, cols], kind="stable")]
 
     # ---- joint quantities for JCBB-type tests ---------------------------------------------------------------
@@ -257,15 +257,15 @@ class AssociationProblem:
         d = d.astype(np.int64)
         unknown = d < DEFER
         lm = d >= 0
-        if lm.any():
+        if np.count_nonzero(lm):
             ids = self.landmark_ids
             # a sorted look-up first (the back-end keeps ids in increasing order), then the id map for the misses
             miss = lm & (ids[np.minimum(np.searchsorted(ids, d), ids.size - 1)] != d) if ids.size else lm
-            if miss.any():
+            if np.count_nonzero(miss):
                 known = self._column_map()
                 miss[miss] = [x not in known for x in d[miss].tolist()]
             unknown |= miss
-        if unknown.any():
+        if np.count_nonzero(unknown):
             bad = d[unknown].tolist()
             raise ValueError(
                 f"unknown decisions {bad}: use a landmark id from problem.landmark_ids "

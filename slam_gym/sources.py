@@ -122,6 +122,8 @@ class SimulatedSource:
         self._world_landmarks = None if world_landmarks is None else np.asarray(world_landmarks, dtype=float)
         self.true_poses, self.true_controls = true_trajectory(scenario, world_controls)
         self._chol_Q = np.sqrt(scenario.Q)  # diagonal
+        self._q_std = self._chol_Q.diagonal().copy()
+        self._clutter_mean = scenario.expected_clutter
         self._sigma = np.array([scenario.range_noise, scenario.bearing_noise])  # measurement noise std [m, rad]
         self._rng: np.random.Generator | None = None
         self.landmarks = np.zeros((0, 2))
@@ -174,7 +176,7 @@ class SimulatedSource:
             return None
         sc = self.scenario
         u_true = self.true_controls[self._k]
-        odo = u_true + self._chol_Q.diagonal() * self._rng.standard_normal(2)
+        odo = u_true + self._q_std * self._rng.standard_normal(2)
         self._k += 1
         self._move_objects()
         return self._frame(self._k, odo[None, :], np.array([sc.dt]))
@@ -221,8 +223,28 @@ class SimulatedSource:
         else:
             zo = _NO_Z
         n_view, n_obj = in_view.shape[0], zo.shape[0]
-        n_clutter = rng.poisson(sc.expected_clutter)
+        n_clutter = rng.poisson(self._clutter_mean)
         u = rng.random((n_clutter, 2))
+        if not n_obj and not sc.thin_after_noise:
+            # the common case, with fewer array operations: the kept landmark returns (with noise), then the
+            # clutter; the same draws in the same order and the same arithmetic as the general path below
+            r_view = z_view[:, 0]
+            p_d = sc.p_detect if sc.p_detect_model == "constant" else self._p_detect(r_view)
+            kept = rng.random(n_view) < p_d
+            zk = z_view[kept]
+            n_kept = zk.shape[0]
+            z = np.empty((n_kept + n_clutter, 2))
+            np.add(zk, self._sigma * rng.standard_normal((n_kept, 2)), out=z[:n_kept])
+            c = z[n_kept:]
+            if sc.clutter_model == "area":
+                c[:, 0] = sc.max_range * np.sqrt(u[:, 0])
+            else:
+                c[:, 0] = sc.max_range * u[:, 0]
+            c[:, 1] = sc.half_fov * (2.0 * u[:, 1] - 1.0)
+            org = np.empty(z.shape[0], dtype=np.int64)
+            org[:n_kept] = in_view[kept]
+            org[n_kept:] = ORIGIN_CLUTTER
+            return self._finish_frame(k, controls, dts, z, org, pose, in_view)
         # every return, true ones first: landmarks in view, moving objects, then clutter
         z = np.empty((n_view + n_obj + n_clutter, 2))
         z[:n_view] = z_view
@@ -250,22 +272,21 @@ class SimulatedSource:
             z, org = z[keep], org[keep]
             n_kept = z.shape[0] - n_clutter
             z[:n_kept] += sigma * rng.standard_normal((n_kept, 2))
+        return self._finish_frame(k, controls, dts, z, org, pose, in_view)
+
+    def _finish_frame(self, k, controls, dts, z, org, pose, in_view) -> Frame:
+        """Fold ranges positive, wrap bearings, shuffle the returns; the Frame."""
         np.abs(z[:, 0], out=z[:, 0])
         b = z[:, 1]  # wrap_angle in place: (b + pi) mod 2 pi - pi
         b += np.pi
         np.remainder(b, 2.0 * np.pi, out=b)
         b -= np.pi
-        perm = rng.permutation(z.shape[0])
-        return Frame(
-            index=k,
-            time=k * sc.dt,
-            controls=controls,
-            control_dts=dts,
-            z=z[perm],
-            true_pose=pose.copy(),
-            origin=org[perm],
-            detectable=in_view.astype(np.int64),
-        )
+        perm = self._rng.permutation(z.shape[0])
+        # Frame(...) without the frozen dataclass's per-field object.__setattr__ (the same object)
+        frame = object.__new__(Frame)
+        frame.__dict__.update(index=k, time=k * self.scenario.dt, controls=controls, control_dts=dts, z=z[perm],
+                              true_pose=pose.copy(), origin=org[perm], detectable=in_view.astype(np.int64))
+        return frame
 
 
 _NO_Z = np.zeros((0, 2))
