@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -64,6 +65,21 @@ _MEAS_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
 _S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
 
 
+_EMPTY_SLOTS: dict = {}
+
+
+def _empty_slots(M: int, K: int):
+    """Read-only templates of an empty observation's candidate columns (-1) and action mask (CLUTTER only)."""
+    t = _EMPTY_SLOTS.get((M, K))
+    if t is None:
+        cols = np.full((M, K), -1, dtype=np.int64)
+        amask = np.zeros((M, K + 3), dtype=np.int8)
+        amask[:, K + 1] = 1
+        cols.flags.writeable = amask.flags.writeable = False
+        t = _EMPTY_SLOTS[(M, K)] = (cols, amask)
+    return t
+
+
 def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int):
     """The fixed-shape observation of a problem, and the landmark column behind each candidate slot.
 
@@ -77,14 +93,14 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
     L = problem.n_landmarks
     meas = np.zeros((M, 3), dtype=np.float32)
     meas_mask = np.zeros(M, dtype=np.int8)
-    cand_cols = np.full((M, K), -1, dtype=np.int64)
+    cols_empty, amask_empty = _empty_slots(M, K)
+    cand_cols = cols_empty.copy()
     innov = np.zeros((M, K, 2), dtype=np.float32)
     Sflat = np.zeros((M, K, 3), dtype=np.float32)
     d2 = np.zeros((M, K), dtype=np.float32)
     conf = np.zeros((M, K), dtype=np.int8)
     cmask = np.zeros((M, K), dtype=np.int8)
-    amask = np.zeros((M, K + 3), dtype=np.int8)
-    amask[:, K + 1] = 1  # CLUTTER is always allowed (and the only choice of an empty slot)
+    amask = amask_empty.copy()  # CLUTTER is always allowed (and the only choice of an empty slot)
     if n:
         m = meas[:n]
         m[:, :2] = problem.z[:n]
@@ -103,12 +119,15 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
             rows, cols = np.nonzero(inside)
             if rows.size:
                 dv = dd[rows, cols]
-                order = np.lexsort((dv, rows))
-                rows, cols, dv = rows[order], cols[order], dv[order]
-                rank = np.arange(rows.size) - np.searchsorted(rows, rows)
-                keep = rank < K
-                if np.count_nonzero(keep) != keep.size:
-                    rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
+                if K < 1 or rows.size > 1 and np.count_nonzero(rows[1:] == rows[:-1]):  # a row with several gated pairs
+                    order = np.lexsort((dv, rows))
+                    rows, cols, dv = rows[order], cols[order], dv[order]
+                    rank = np.arange(rows.size) - np.searchsorted(rows, rows)
+                    keep = rank < K
+                    if np.count_nonzero(keep) != keep.size:
+                        rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
+                else:  # one gated pair per row at most (the common case): already in order, every rank 0
+                    rank = np.zeros(rows.size, dtype=np.int64)
                 vals = np.empty((rows.size, 6))
                 vals[:, :2] = problem.innovation[rows, cols]
                 vals[:, 2:5] = problem.S[rows, cols].reshape(-1, 4)[:, _S_FLAT]
@@ -122,7 +141,9 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
                 conf[rows, rank] = problem.landmark_confirmed[cols]
                 cmask[rows, rank] = 1
                 amask[rows, rank] = 1
-    var = problem.state_cov.diagonal()[problem.pose_index]
+    # pose_std in scalar arithmetic: min(sqrt(max(var, 0)), _BIG), NaN kept (as the numpy form)
+    var = problem.state_cov.diagonal()[problem.pose_index].tolist()
+    pose_std = np.array([min(math.sqrt(v), _BIG) if v > 0.0 else (0.0 if v <= 0.0 else v) for v in var], np.float32)
     n_conf = int(np.count_nonzero(problem.landmark_confirmed))
     obs = {
         "meas": meas,
@@ -133,7 +154,7 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "cand_confirmed": conf,
         "cand_mask": cmask,
         "action_mask": amask,
-        "pose_std": np.minimum(np.sqrt(np.maximum(var, 0.0)), _BIG).astype(np.float32),
+        "pose_std": pose_std,
         "map_size": np.array([n_conf, L - n_conf], np.float32),
     }
     return obs, cand_cols
