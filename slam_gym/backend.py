@@ -159,13 +159,26 @@ class EkfSlamBackend:
         H = [H_x, H_m] touches the pose's 3 and the landmark's 2 state entries, so S = H P_5 H^T with P_5 the (5, 5)
         block of the joint covariance over those entries, one small product per landmark.
         """
-        L = self.lm_idx.shape[0]
+        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
+        P5 = self.P.take(self._flat_index5(pidx))  # (L, 5, 5) blocks, gathered through flat indices
+        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
+
+    def _flat_index5(self, pidx) -> np.ndarray:
+        """(L, 5, 5) flat indices into P of each landmark's (pose, landmark) block; cached for the current pose while
+        the landmark index map and the state size are unchanged (``lm_idx`` is replaced, never written in place)."""
+        lm_idx, d = self.lm_idx, self.x.shape[0]
+        cache = self.__dict__.get("_idx5_cache")
+        current = pidx is _POSE
+        if current and cache is not None and cache[0] is lm_idx and cache[1] == d:
+            return cache[2]
+        L = lm_idx.shape[0]
         idx5 = np.empty((L, 5), dtype=np.int64)
         idx5[:, :3] = pidx
-        idx5[:, 3:] = self.lm_idx
-        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
-        P5 = self.P[idx5[:, :, None], idx5[:, None, :]]  # (L, 5, 5)
-        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
+        idx5[:, 3:] = lm_idx
+        flat = idx5[:, :, None] * d + idx5[:, None, :]
+        if current:
+            self._idx5_cache = (lm_idx, d, flat)
+        return flat
 
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:

@@ -162,7 +162,7 @@ class AssociationProblem:
         already (they are only marked read-only here), so the dataclass ``__init__`` and the per-field checks of
         ``__post_init__`` are skipped (they cost more than the step's arithmetic at small sizes)."""
         for name in _ARRAY_FIELDS:
-            fields[name].flags.writeable = False
+            fields[name].setflags(write=False)
         fields["_column"] = {}
         obj = object.__new__(cls)
         obj.__dict__.update(fields)
