@@ -377,8 +377,12 @@ class EkfSlamBackend:
 
     def _add_pending(self, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)
-        self.pz = np.concatenate([self.pz, z]) if self.pz.shape[0] else z  # never written in place
-        self.pframe = np.concatenate([self.pframe, np.full(z.shape[0], self.frame, dtype=np.int64)])
+        new_frames = np.full(z.shape[0], self.frame, dtype=np.int64)
+        if self.pz.shape[0]:
+            self.pz = np.concatenate([self.pz, z])  # never written in place
+            self.pframe = np.concatenate([self.pframe, new_frames])
+        else:  # nothing pending: the frame's own arrays (pframe is then empty too)
+            self.pz, self.pframe = z, new_frames
         self._problem = None
 
     def _own_P(self) -> np.ndarray:

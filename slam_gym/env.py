@@ -37,7 +37,8 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     landmark_truth : (L,) truth of each map landmark column (the origin of the measurement that started it)
     """
     n = problem.n_measurements
-    out = np.full(n, CLUTTER, dtype=np.int64)
+    out = np.empty(n, dtype=np.int64)
+    out.fill(CLUTTER)
     origin = np.asarray(origin)
     real = origin >= 0
     if not np.count_nonzero(real):
@@ -49,8 +50,9 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     ok = same & (problem.d2 <= problem.gate)
     # the first column of smallest d2 among the gated ones (as a loop over the columns in order would pick)
     best = np.argmin(np.where(ok, problem.d2, np.inf), axis=1)
-    out[real & ~same.any(axis=1)] = NEW
-    has = ok.any(axis=1)
+    any_ = np.logical_or.reduce  # ndarray.any(axis=1) without its Python-level wrappers
+    out[real & ~any_(same, axis=1)] = NEW
+    has = any_(ok, axis=1)
     # with a finite gate the smallest masked d2 of a row with a gated pair is finite, so argmin found a gated one
     if not np.isfinite(problem.gate):
         for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it

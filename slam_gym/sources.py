@@ -277,10 +277,10 @@ class SimulatedSource:
     def _finish_frame(self, k, controls, dts, z, org, pose, in_view) -> Frame:
         """Fold ranges positive, wrap bearings, shuffle the returns; the Frame."""
         np.abs(z[:, 0], out=z[:, 0])
-        b = z[:, 1]  # wrap_angle in place: (b + pi) mod 2 pi - pi
-        b += np.pi
+        b = z[:, 1] + np.pi  # wrap_angle: (b + pi) mod 2 pi - pi, on a contiguous copy of the column (faster)
         np.remainder(b, 2.0 * np.pi, out=b)
         b -= np.pi
+        z[:, 1] = b
         perm = self._rng.permutation(z.shape[0])
         # Frame(...) without the frozen dataclass's per-field object.__setattr__ (the same object)
         frame = object.__new__(Frame)
