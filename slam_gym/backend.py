@@ -160,12 +160,13 @@ class EkfSlamBackend:
         block of the joint covariance over those entries, one small product per landmark.
         """
         H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
-        P5 = self.P.take(self._flat_index5(pidx))  # (L, 5, 5) blocks, gathered through flat indices
+        P5 = self.P.take(self._index5(pidx)[1])  # (L, 5, 5) blocks, gathered through flat indices
         return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
 
-    def _flat_index5(self, pidx) -> np.ndarray:
-        """(L, 5, 5) flat indices into P of each landmark's (pose, landmark) block; cached for the current pose while
-        the landmark index map and the state size are unchanged (``lm_idx`` is replaced, never written in place)."""
+    def _index5(self, pidx):
+        """(L, 5) state indices [pose, landmark] of every landmark seen from the pose at ``pidx``, and the (L, 5, 5)
+        flat indices into P of those blocks; cached for the current pose while the landmark index map and the state
+        size are unchanged (``lm_idx`` is replaced, never written in place)."""
         lm_idx, d = self.lm_idx, self.x.shape[0]
         cache = self.__dict__.get("_idx5_cache")
         current = pidx is _POSE
@@ -175,10 +176,10 @@ class EkfSlamBackend:
         idx5 = np.empty((L, 5), dtype=np.int64)
         idx5[:, :3] = pidx
         idx5[:, 3:] = lm_idx
-        flat = idx5[:, :, None] * d + idx5[:, None, :]
+        out = (idx5, idx5[:, :, None] * d + idx5[:, None, :])
         if current:
-            self._idx5_cache = (lm_idx, d, flat)
-        return flat
+            self._idx5_cache = (lm_idx, d, out)
+        return out
 
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
@@ -442,7 +443,10 @@ class EkfSlamBackend:
         """
         k = cols.shape[0]
         d = self.x.shape[0]
-        idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
+        if self.clones:
+            idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
+        else:  # every measurement is from the current pose: rows of the cached [pose, landmark] index table
+            idx = self._index5(_POSE)[0][cols]
         if linearised is None:
             z_pred, H = self._measure_pairs(pose_idx, cols)
             nu = self.sensor_model.residual(z, z_pred).reshape(-1)
@@ -471,7 +475,7 @@ class EkfSlamBackend:
             BHt = np.matmul(B[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(d, 2 * k)
             BHt -= Kt.T @ self._R_block(k)
             B -= BHt @ Kt
-            B += B.T  # numpy buffers the overlapping transpose
+            B = B + B.T  # (the same sums as B += B.T, without numpy's buffering of the overlapping transpose)
             B *= 0.5
             self.P = B
             return
