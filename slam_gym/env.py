@@ -67,7 +67,33 @@ _MEAS_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
 _S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
 
 
+_ROW_INDEX = np.zeros((0, 1), dtype=np.int64)
+
+
+def _row_index(n: int) -> np.ndarray:
+    """(n, 1) read-only row numbers 0..n-1 (a view of one shared, growing column)."""
+    global _ROW_INDEX
+    if _ROW_INDEX.shape[0] < n:
+        rows = np.arange(max(n, 2 * _ROW_INDEX.shape[0], 64), dtype=np.int64)[:, None]
+        rows.flags.writeable = False
+        _ROW_INDEX = rows
+    return _ROW_INDEX[:n]
+
+
 _EMPTY_SLOTS: dict = {}
+_SPECIAL_CODES: dict = {}
+
+
+def _special_codes(K: int) -> np.ndarray:
+    """(K + 3,) the decision of each action code when it names no candidate: NEW, CLUTTER, DEFER for K, K + 1,
+    K + 2, and CLUTTER for the candidate codes (an empty candidate slot is CLUTTER)."""
+    t = _SPECIAL_CODES.get(K)
+    if t is None:
+        t = np.full(K + 3, CLUTTER, dtype=np.int64)
+        t[K], t[K + 2] = NEW, DEFER
+        t.flags.writeable = False
+        t = _SPECIAL_CODES[K] = t
+    return t
 
 
 def _empty_slots(M: int, K: int):
@@ -441,14 +467,15 @@ class SlamGymEnv(gym.Env):
         """Action codes of valid decisions; a landmark outside its slot's candidates raises (``strict``) or gets
         CLUTTER. Pending measurements beyond the M slots have no code."""
         K = self.K
-        act = np.full(self.M, K + 1, dtype=np.int64)
+        act = np.empty(self.M, dtype=np.int64)
+        act.fill(K + 1)
         d = decisions[: self.M]
         act[: d.shape[0]] = K - 1 - d  # NEW (-1) -> K, CLUTTER (-2) -> K + 1, DEFER (-3) -> K + 2
         rows = (d >= 0).nonzero()[0]
         if rows.size:
             hit = self._cand_cols[rows] == self.problem.columns(d[rows])[:, None]  # (r, K)
-            found = hit.any(axis=1)
-            if strict and not found.all():
+            found = np.logical_or.reduce(hit, axis=1)  # hit.any(axis=1) without the Python-level wrappers
+            if strict and np.count_nonzero(found) != found.size:
                 i = int(rows[~found][0])
                 raise ValueError(f"landmark {d[i]} is not among the {K} candidates of measurement {i}")
             act[rows] = np.where(found, hit.argmax(axis=1), K + 1)
@@ -475,17 +502,19 @@ class SlamGymEnv(gym.Env):
                 raise ValueError(f"action must have shape ({self.M},) (one code per measurement slot), got {a.shape}")
             if a.dtype.kind not in "iu":
                 raise ValueError(f"action must be integer codes, got dtype {a.dtype}")
-            if a.min() < 0 or a.max() >= K + 3:
-                bad = ((a < 0) | (a >= K + 3)).nonzero()[0]
+            bad = (a < 0) | (a >= K + 3)
+            if np.count_nonzero(bad):
+                bad = bad.nonzero()[0]
                 raise ValueError(f"action codes must be in [0, {K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
-            d = np.full(n, CLUTTER, dtype=np.int64)
+            d = np.empty(n, dtype=np.int64)
+            d.fill(CLUTTER)
             m = min(n, self.M)
             counts["overflow"] = n - m
             codes = a[:m].astype(np.int64)
             is_cand = codes < K
-            slot_cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, K - 1)], -1)
+            slot_cols = np.where(is_cand, self._cand_cols[_row_index(m)[:, 0], np.minimum(codes, K - 1)], -1)
             counts["invalid"] = int(np.count_nonzero(is_cand & (slot_cols < 0)))
-            special = np.where(codes == K, NEW, np.where(codes == K + 2, DEFER, CLUTTER))
+            special = _special_codes(K)[codes]  # K -> NEW, K + 2 -> DEFER, anything else -> CLUTTER
             lm = (slot_cols >= 0).nonzero()[0]
             cols = slot_cols[lm]
             d[:m] = special
