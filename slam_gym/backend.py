@@ -241,17 +241,19 @@ class EkfSlamBackend:
             d2 = v0 * (v0 * A - v1 * B) + v1 * v1 * C
             if not all_ok:
                 d2 = np.where(ok, d2, np.inf)
+        # pz, pframe, lm_ids, lm_confirmed, lm_idx, _controls and _dts are replaced, never written in place, so the
+        # problem holds them themselves (made read-only: an in-place write would raise) rather than copies
         self._problem = AssociationProblem._trusted(dict(
-            frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
+            frame=self.frame, time=self.time, z=self.pz, z_frame=self.pframe,
             can_defer=(self.frame - self.pframe) < self.max_deferral,
-            landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
+            landmark_ids=self.lm_ids, landmark_confirmed=self.lm_confirmed,
             landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
-            pose_index=_POSE, landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
+            pose_index=_POSE, landmark_index=lm_idx, z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
             clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,
             sensor_model=self.sensor_model, max_deferral=self.max_deferral, dt=self.dt,
-            controls=self._controls.copy(), control_dts=self._dts.copy(),
+            controls=self._controls, control_dts=self._dts,
         ))
         return self._problem
 
