@@ -272,7 +272,7 @@ class EkfSlamBackend:
         assoc = (d >= 0).nonzero()[0]
         d_assoc = d[assoc]
         cols = np.searchsorted(lm_ids, d_assoc)  # ids are kept in increasing order
-        if cols.size and (cols.max() >= lm_ids.size or np.count_nonzero(lm_ids[cols] != d_assoc)):
+        if cols.size and (np.count_nonzero(cols >= lm_ids.size) or np.count_nonzero(lm_ids[cols] != d_assoc)):
             raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
         any_defer = np.count_nonzero(defer) > 0  # (count_nonzero: a fraction of .any()'s cost)

@@ -196,13 +196,13 @@ def _validated_columns(problem: AssociationProblem, decisions):
     if v.shape == (problem.n_measurements,) and v.dtype == np.int64:
         d = v.copy()
         lm = (d >= 0).nonzero()[0]
-        if not d.size or d.min() >= DEFER:
+        if not np.count_nonzero(d < DEFER):
             if not lm.size:
                 return d, lm, lm
             if ids.size:
                 dl = d[lm]
                 cols = np.searchsorted(ids, dl)
-                if cols.max() < ids.size and np.count_nonzero(ids[cols] == dl) == dl.size:
+                if not np.count_nonzero(cols >= ids.size) and np.count_nonzero(ids[cols] == dl) == dl.size:
                     return d, lm, cols
     d = problem.validate(decisions)  # a fresh int64 array
     lm = (d >= 0).nonzero()[0]
