@@ -32,6 +32,19 @@ _potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
 
 _POSE = np.arange(3)  # state indices of the current pose
 _POSE.flags.writeable = False
+_POSE_ROWS = np.zeros((0, 3), dtype=np.int64)
+_NO_IDS = np.zeros(0, dtype=np.int64)
+_NO_IDS.flags.writeable = False
+
+
+def _pose_rows(n: int) -> np.ndarray:
+    """(n, 3) read-only rows of the current pose's state indices (a view of one shared, growing table)."""
+    global _POSE_ROWS
+    if _POSE_ROWS.shape[0] < n:
+        rows = np.tile(_POSE, (max(n, 2 * _POSE_ROWS.shape[0], 64), 1))
+        rows.flags.writeable = False
+        _POSE_ROWS = rows
+    return _POSE_ROWS[:n]
 
 
 class BackendError(RuntimeError):
@@ -103,7 +116,7 @@ class EkfSlamBackend:
 
     def next_frame(self, frame: int, time: float, controls, dts, z):
         """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
-        if self.pframe.size and (self.pframe == self.frame).any() and self.frame not in self.clones:
+        if self.pframe.size and np.count_nonzero(self.pframe == self.frame) and self.frame not in self.clones:
             self._add_clone(self.frame)
         controls = np.asarray(controls, dtype=float).reshape(-1, self.Q.shape[0])
         dts = np.asarray(dts, dtype=float).reshape(-1)
@@ -146,22 +159,37 @@ class EkfSlamBackend:
         H = [H_x, H_m] touches the pose's 3 and the landmark's 2 state entries, so S = H P_5 H^T with P_5 the (5, 5)
         block of the joint covariance over those entries, one small product per landmark.
         """
-        L = self.lm_idx.shape[0]
+        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
+        P5 = self.P.take(self._index5(pidx)[1])  # (L, 5, 5) blocks, gathered through flat indices
+        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
+
+    def _index5(self, pidx):
+        """(L, 5) state indices [pose, landmark] of every landmark seen from the pose at ``pidx``, and the (L, 5, 5)
+        flat indices into P of those blocks; cached for the current pose while the landmark index map and the state
+        size are unchanged (``lm_idx`` is replaced, never written in place)."""
+        lm_idx, d = self.lm_idx, self.x.shape[0]
+        cache = self.__dict__.get("_idx5_cache")
+        current = pidx is _POSE
+        if current and cache is not None and cache[0] is lm_idx and cache[1] == d:
+            return cache[2]
+        L = lm_idx.shape[0]
         idx5 = np.empty((L, 5), dtype=np.int64)
         idx5[:, :3] = pidx
-        idx5[:, 3:] = self.lm_idx
-        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
-        P5 = self.P[idx5[:, :, None], idx5[:, None, :]]  # (L, 5, 5)
-        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
+        idx5[:, 3:] = lm_idx
+        out = (idx5, idx5[:, :, None] * d + idx5[:, None, :])
+        if current:
+            self._idx5_cache = (lm_idx, d, out)
+        return out
 
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
         """The association problem of the current frame (read-only snapshots of the state; no ground truth)."""
         if self._problem is not None:
             return self._problem
-        n, L = self.n_pending, self.lm_ids.shape[0]
+        n, L = self.pz.shape[0], self.lm_ids.shape[0]
         x, P, lm_idx = self.x, self.P, self.lm_idx
-        z_pose_index = self._pose_index_of(self.pframe)
+        # without clones every pending measurement is from the current pose: rows of a shared read-only table
+        z_pose_index = self._pose_index_of(self.pframe) if self.clones else _pose_rows(n)
         lm_mean = x[lm_idx].reshape(L, 2)
         # the current pose always (p_detect), and each clone that pending measurements were taken from
         zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
@@ -172,19 +200,21 @@ class EkfSlamBackend:
             H_pose, H_lm = np.zeros((n, L, 2, 3)), np.zeros((n, L, 2, 2))
             innov, d2 = np.zeros((n, L, 2)), np.zeros((n, L))
         else:
-            groups = [(_POSE, None, zp, Hx, Hm)]
-            if self.clones:
-                current = self.pframe == self.frame
-                groups[0] = (_POSE, current.nonzero()[0], zp, Hx, Hm)
-                for f, pidx in self.clones.items():
-                    rows = (self.pframe == f).nonzero()[0]
-                    if rows.size:
-                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
             z_pred = np.empty((n, L, 2))
             H_pose = np.empty((n, L, 2, 3))
             H_lm = np.empty((n, L, 2, 2))
             S = np.empty((n, L, 2, 2))
-            if len(groups) == 1:  # every pending measurement is from the current frame: one S per landmark
+            groups = None
+            if self.clones:
+                current = self.pframe == self.frame
+                groups = [(_POSE, current.nonzero()[0], zp, Hx, Hm)]
+                for f, pidx in self.clones.items():
+                    rows = (self.pframe == f).nonzero()[0]
+                    if rows.size:
+                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
+                if len(groups) == 1:
+                    groups = None
+            if groups is None:  # every pending measurement is from the current frame: one S per landmark
                 z_pred[:] = zp
                 H_pose[:] = Hx
                 H_lm[:] = Hm
@@ -204,22 +234,27 @@ class EkfSlamBackend:
             a, b, c, e = S_pair[..., 0, 0], S_pair[..., 0, 1], S_pair[..., 1, 0], S_pair[..., 1, 1]
             det = a * e - b * c
             ok = det > 0
-            inv_det = 1.0 / np.where(ok, det, 1.0)
+            all_ok = np.count_nonzero(ok) == ok.size
+            inv_det = 1.0 / (det if all_ok else np.where(ok, det, 1.0))
             A, B, C = e * inv_det, (b + c) * inv_det, a * inv_det
             v0, v1 = innov[..., 0], innov[..., 1]
-            d2 = np.where(ok, v0 * (v0 * A - v1 * B) + v1 * v1 * C, np.inf)
-        self._problem = AssociationProblem(
-            frame=self.frame, time=self.time, z=self.pz.copy(), z_frame=self.pframe.copy(),
+            d2 = v0 * (v0 * A - v1 * B) + v1 * v1 * C
+            if not all_ok:
+                d2 = np.where(ok, d2, np.inf)
+        # pz, pframe, lm_ids, lm_confirmed, lm_idx, _controls and _dts are replaced, never written in place, so the
+        # problem holds them themselves (made read-only: an in-place write would raise) rather than copies
+        self._problem = AssociationProblem._trusted(dict(
+            frame=self.frame, time=self.time, z=self.pz, z_frame=self.pframe,
             can_defer=(self.frame - self.pframe) < self.max_deferral,
-            landmark_ids=self.lm_ids.copy(), landmark_confirmed=self.lm_confirmed.copy(),
+            landmark_ids=self.lm_ids, landmark_confirmed=self.lm_confirmed,
             landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
-            pose_index=np.arange(3), landmark_index=lm_idx.copy(), z_pose_index=z_pose_index,
+            pose_index=_POSE, landmark_index=lm_idx, z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
             clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,
             sensor_model=self.sensor_model, max_deferral=self.max_deferral, dt=self.dt,
-            controls=self._controls.copy(), control_dts=self._dts.copy(),
-        )
+            controls=self._controls, control_dts=self._dts,
+        ))
         return self._problem
 
     # ---- applying decisions ------------------------------------------------------------------------------------
@@ -234,27 +269,29 @@ class EkfSlamBackend:
         if d.shape != (self.n_pending,):
             raise ValueError(f"expected {self.n_pending} decisions, got shape {d.shape}")
         lm_ids = self.lm_ids
-        assoc = np.flatnonzero(d >= 0)
-        cols = np.searchsorted(lm_ids, d[assoc])  # ids are kept in increasing order
-        if cols.size and (cols.max() >= lm_ids.size or (lm_ids[cols] != d[assoc]).any()):
+        assoc = (d >= 0).nonzero()[0]
+        d_assoc = d[assoc]
+        cols = np.searchsorted(lm_ids, d_assoc)  # ids are kept in increasing order
+        if cols.size and (np.count_nonzero(cols >= lm_ids.size) or np.count_nonzero(lm_ids[cols] != d_assoc)):
             raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
-        any_defer = bool(defer.any())
-        if any_defer and (defer & ((self.frame - self.pframe) >= self.max_deferral)).any():
+        any_defer = np.count_nonzero(defer) > 0  # (count_nonzero: a fraction of .any()'s cost)
+        if any_defer and np.count_nonzero(defer & ((self.frame - self.pframe) >= self.max_deferral)):
             raise ValueError("DEFER given for a measurement at the deferral limit")
         problem = self.problem()  # its pose indices and p_detect are those of the state before this update
         pose_idx = problem.z_pose_index
         tentative_before = ~self.lm_confirmed
-        newly_confirmed = np.zeros(lm_ids.shape[0], dtype=bool)
+        any_tentative = np.count_nonzero(tentative_before) > 0
+        newly_confirmed = None
         if cols.size:
             # 1. confirmed associations update the whole state, in one batch
             # the first batch is linearised at the problem's mean: its innovations and Jacobians are the problem's
             conf = self.lm_confirmed[cols]
-            if conf.all():
+            if np.count_nonzero(conf) == conf.size:
                 self._update(self.pz[assoc], pose_idx[assoc], cols, linearised=_pairs_of(problem, assoc, cols))
             else:
                 tent = ~conf
-                if conf.any():
+                if np.count_nonzero(conf):
                     a, c = assoc[conf], cols[conf]
                     self._update(self.pz[a], pose_idx[a], c, linearised=_pairs_of(problem, a, c))
                     lin = None  # the mean has moved
@@ -266,17 +303,23 @@ class EkfSlamBackend:
             hit = np.zeros(lm_ids.shape[0], dtype=bool)
             hit[cols] = True
             self.lm_hits = self.lm_hits + hit
-            newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
-            self.lm_confirmed = self.lm_confirmed | newly_confirmed
-        drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
-        confirmed_ids = lm_ids[newly_confirmed]
-        deleted_ids = lm_ids[drop]
+            if any_tentative:  # (without tentative landmarks none can be confirmed)
+                newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
+                self.lm_confirmed = self.lm_confirmed | newly_confirmed
+        if not any_defer and not self.clones and not self._frame_hits:
+            # every pending measurement is from the current frame and all are decided now: the frame is complete
+            drop = self._missed_current(cols, tentative_before, problem.p_detect) if any_tentative else None
+        else:
+            drop = self._missed_tentative(assoc, cols, defer, tentative_before, problem.p_detect)
+        confirmed_ids = _NO_IDS if newly_confirmed is None else lm_ids[newly_confirmed]
+        any_drop = drop is not None and np.count_nonzero(drop) > 0
+        deleted_ids = lm_ids[drop] if any_drop else _NO_IDS
         # 4. new tentative landmarks, from the posterior pose of each measurement's frame
-        new_rows = np.flatnonzero(d == NEW)
+        new_rows = (d == NEW).nonzero()[0]
         created = (self._add_landmarks(self.pz[new_rows], pose_idx[new_rows], self.pframe[new_rows]) if new_rows.size
                    else np.zeros(0, np.int64))
-        if drop.any():
-            self._remove_landmarks(np.flatnonzero(drop))
+        if any_drop:
+            self._remove_landmarks(drop.nonzero()[0])
         # 5. pending measurements: keep the deferred ones; drop clones nobody needs
         if any_defer:
             self.pz, self.pframe = self.pz[defer], self.pframe[defer]
@@ -291,6 +334,13 @@ class EkfSlamBackend:
         return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
 
     # ---- filter mechanics --------------------------------------------------------------------------------------
+    def _missed_current(self, cols, tentative, p_detect):
+        """:meth:`_missed_tentative` when the current frame is the only one pending and it is complete now (no
+        deferral, no earlier frame waiting): the landmarks hit in it are this step's columns ``cols``."""
+        hit = np.zeros(self.lm_ids.shape[0], dtype=bool)
+        hit[cols] = True
+        return tentative & (self.lm_born < self.frame) & ~hit & (p_detect > 0)
+
     def _missed_tentative(self, assoc, cols, defer, tentative, p_detect):
         """(L,) bool: tentative landmarks missed in a frame whose decisions this step completes.
 
@@ -308,7 +358,7 @@ class EkfSlamBackend:
         waiting = set(pframe[defer].tolist())
         frames = set(pframe[~defer].tolist())
         frames.add(int(self.frame))
-        any_tentative = bool(tentative.any())
+        any_tentative = np.count_nonzero(tentative) > 0
         for f in sorted(frames):
             if f in waiting:
                 continue  # not complete yet
@@ -330,8 +380,12 @@ class EkfSlamBackend:
 
     def _add_pending(self, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)
-        self.pz = np.concatenate([self.pz, z]) if self.pz.shape[0] else z  # never written in place
-        self.pframe = np.concatenate([self.pframe, np.full(z.shape[0], self.frame, dtype=np.int64)])
+        new_frames = np.full(z.shape[0], self.frame, dtype=np.int64)
+        if self.pz.shape[0]:
+            self.pz = np.concatenate([self.pz, z])  # never written in place
+            self.pframe = np.concatenate([self.pframe, new_frames])
+        else:  # nothing pending: the frame's own arrays (pframe is then empty too)
+            self.pz, self.pframe = z, new_frames
         self._problem = None
 
     def _own_P(self) -> np.ndarray:
@@ -365,7 +419,7 @@ class EkfSlamBackend:
         H = np.empty((k, 2, 5))
         starts = pose_idx[:, 0]
         for s in np.unique(starts):
-            rows = np.flatnonzero(starts == s)
+            rows = (starts == s).nonzero()[0]
             zp, Hx, Hm = self.sensor_model.measure(self.x[pose_idx[rows[0]]], self.x[self.lm_idx[cols[rows]]])
             z_pred[rows] = zp
             H[rows, :, :3] = Hx
@@ -391,7 +445,10 @@ class EkfSlamBackend:
         """
         k = cols.shape[0]
         d = self.x.shape[0]
-        idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
+        if self.clones:
+            idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
+        else:  # every measurement is from the current pose: rows of the cached [pose, landmark] index table
+            idx = self._index5(_POSE)[0][cols]
         if linearised is None:
             z_pred, H = self._measure_pairs(pose_idx, cols)
             nu = self.sensor_model.residual(z, z_pred).reshape(-1)
@@ -420,7 +477,7 @@ class EkfSlamBackend:
             BHt = np.matmul(B[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(d, 2 * k)
             BHt -= Kt.T @ self._R_block(k)
             B -= BHt @ Kt
-            B += B.T  # numpy buffers the overlapping transpose
+            B = B + B.T  # (the same sums as B += B.T, without numpy's buffering of the overlapping transpose)
             B *= 0.5
             self.P = B
             return
@@ -468,7 +525,7 @@ class EkfSlamBackend:
         Gz = np.empty((k, 2, 2))
         starts = pose_idx[:, 0]
         for s in np.unique(starts):
-            rows = np.flatnonzero(starts == s)
+            rows = (starts == s).nonzero()[0]
             m[rows], Gx[rows], Gz[rows] = self.sensor_model.inverse(self.x[pose_idx[rows[0]]], z[rows])
         A = np.einsum("kij,kjd->kid", Gx, self.P[pose_idx])  # (k, 2, d) = G_x P_{pose, :}
         NN = np.einsum("aibj,bmj->aibm", A[:, :, pose_idx], Gx).reshape(2 * k, 2 * k)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -36,10 +37,11 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     landmark_truth : (L,) truth of each map landmark column (the origin of the measurement that started it)
     """
     n = problem.n_measurements
-    out = np.full(n, CLUTTER, dtype=np.int64)
+    out = np.empty(n, dtype=np.int64)
+    out.fill(CLUTTER)
     origin = np.asarray(origin)
     real = origin >= 0
-    if not real.any():
+    if not np.count_nonzero(real):
         return out
     if problem.n_landmarks == 0:
         out[real] = NEW
@@ -48,11 +50,14 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
     ok = same & (problem.d2 <= problem.gate)
     # the first column of smallest d2 among the gated ones (as a loop over the columns in order would pick)
     best = np.argmin(np.where(ok, problem.d2, np.inf), axis=1)
-    out[real & ~same.any(axis=1)] = NEW
-    has = ok.any(axis=1)
-    for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
-        cols = np.flatnonzero(ok[i])
-        best[i] = cols[np.argmin(problem.d2[i, cols])]
+    any_ = np.logical_or.reduce  # ndarray.any(axis=1) without its Python-level wrappers
+    out[real & ~any_(same, axis=1)] = NEW
+    has = any_(ok, axis=1)
+    # with a finite gate the smallest masked d2 of a row with a gated pair is finite, so argmin found a gated one
+    if not np.isfinite(problem.gate):
+        for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
+            cols = np.flatnonzero(ok[i])
+            best[i] = cols[np.argmin(problem.d2[i, cols])]
     out[has] = problem.landmark_ids[best[has]]
     return out
 
@@ -60,6 +65,47 @@ def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_t
 _MEAS_LOW = np.array([-_BIG, -np.pi, -_BIG], np.float32)  # meas clip bounds: range, bearing, age
 _MEAS_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
 _S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
+
+
+_ROW_INDEX = np.zeros((0, 1), dtype=np.int64)
+
+
+def _row_index(n: int) -> np.ndarray:
+    """(n, 1) read-only row numbers 0..n-1 (a view of one shared, growing column)."""
+    global _ROW_INDEX
+    if _ROW_INDEX.shape[0] < n:
+        rows = np.arange(max(n, 2 * _ROW_INDEX.shape[0], 64), dtype=np.int64)[:, None]
+        rows.flags.writeable = False
+        _ROW_INDEX = rows
+    return _ROW_INDEX[:n]
+
+
+_EMPTY_SLOTS: dict = {}
+_SPECIAL_CODES: dict = {}
+
+
+def _special_codes(K: int) -> np.ndarray:
+    """(K + 3,) the decision of each action code when it names no candidate: NEW, CLUTTER, DEFER for K, K + 1,
+    K + 2, and CLUTTER for the candidate codes (an empty candidate slot is CLUTTER)."""
+    t = _SPECIAL_CODES.get(K)
+    if t is None:
+        t = np.full(K + 3, CLUTTER, dtype=np.int64)
+        t[K], t[K + 2] = NEW, DEFER
+        t.flags.writeable = False
+        t = _SPECIAL_CODES[K] = t
+    return t
+
+
+def _empty_slots(M: int, K: int):
+    """Read-only templates of an empty observation's candidate columns (-1) and action mask (CLUTTER only)."""
+    t = _EMPTY_SLOTS.get((M, K))
+    if t is None:
+        cols = np.full((M, K), -1, dtype=np.int64)
+        amask = np.zeros((M, K + 3), dtype=np.int8)
+        amask[:, K + 1] = 1
+        cols.flags.writeable = amask.flags.writeable = False
+        t = _EMPTY_SLOTS[(M, K)] = (cols, amask)
+    return t
 
 
 def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int):
@@ -75,19 +121,20 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
     L = problem.n_landmarks
     meas = np.zeros((M, 3), dtype=np.float32)
     meas_mask = np.zeros(M, dtype=np.int8)
-    cand_cols = np.full((M, K), -1, dtype=np.int64)
+    cols_empty, amask_empty = _empty_slots(M, K)
+    cand_cols = cols_empty.copy()
     innov = np.zeros((M, K, 2), dtype=np.float32)
     Sflat = np.zeros((M, K, 3), dtype=np.float32)
     d2 = np.zeros((M, K), dtype=np.float32)
     conf = np.zeros((M, K), dtype=np.int8)
     cmask = np.zeros((M, K), dtype=np.int8)
-    amask = np.zeros((M, K + 3), dtype=np.int8)
-    amask[:, K + 1] = 1  # CLUTTER is always allowed (and the only choice of an empty slot)
+    amask = amask_empty.copy()  # CLUTTER is always allowed (and the only choice of an empty slot)
     if n:
         m = meas[:n]
         m[:, :2] = problem.z[:n]
         m[:, 2] = problem.z_age[:n]
-        np.clip(m, _MEAS_LOW, _MEAS_HIGH, out=m)
+        np.maximum(m, _MEAS_LOW, out=m)  # np.clip without its Python-level wrappers (same values, NaN kept)
+        np.minimum(m, _MEAS_HIGH, out=m)
         meas_mask[:n] = 1
         amask[:n, K] = 1
         amask[:n, K + 2] = problem.can_defer[:n]
@@ -100,17 +147,21 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
             rows, cols = np.nonzero(inside)
             if rows.size:
                 dv = dd[rows, cols]
-                order = np.lexsort((dv, rows))
-                rows, cols, dv = rows[order], cols[order], dv[order]
-                rank = np.arange(rows.size) - np.searchsorted(rows, rows)
-                keep = rank < K
-                if not keep.all():
-                    rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
+                if K < 1 or rows.size > 1 and np.count_nonzero(rows[1:] == rows[:-1]):  # a row with several gated pairs
+                    order = np.lexsort((dv, rows))
+                    rows, cols, dv = rows[order], cols[order], dv[order]
+                    rank = np.arange(rows.size) - np.searchsorted(rows, rows)
+                    keep = rank < K
+                    if np.count_nonzero(keep) != keep.size:
+                        rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
+                else:  # one gated pair per row at most (the common case): already in order, every rank 0
+                    rank = np.zeros(rows.size, dtype=np.int64)
                 vals = np.empty((rows.size, 6))
                 vals[:, :2] = problem.innovation[rows, cols]
                 vals[:, 2:5] = problem.S[rows, cols].reshape(-1, 4)[:, _S_FLAT]
                 vals[:, 5] = dv
-                np.clip(vals, -_BIG, _BIG, out=vals)
+                np.maximum(vals, -_BIG, out=vals)
+                np.minimum(vals, _BIG, out=vals)
                 cand_cols[rows, rank] = cols
                 innov[rows, rank] = vals[:, :2]
                 Sflat[rows, rank] = vals[:, 2:5]
@@ -118,7 +169,9 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
                 conf[rows, rank] = problem.landmark_confirmed[cols]
                 cmask[rows, rank] = 1
                 amask[rows, rank] = 1
-    var = problem.state_cov.diagonal()[problem.pose_index]
+    # pose_std in scalar arithmetic: min(sqrt(max(var, 0)), _BIG), NaN kept (as the numpy form)
+    var = problem.state_cov.diagonal()[problem.pose_index].tolist()
+    pose_std = np.array([min(math.sqrt(v), _BIG) if v > 0.0 else (0.0 if v <= 0.0 else v) for v in var], np.float32)
     n_conf = int(np.count_nonzero(problem.landmark_confirmed))
     obs = {
         "meas": meas,
@@ -129,10 +182,31 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "cand_confirmed": conf,
         "cand_mask": cmask,
         "action_mask": amask,
-        "pose_std": np.minimum(np.sqrt(np.maximum(var, 0.0)), _BIG).astype(np.float32),
+        "pose_std": pose_std,
         "map_size": np.array([n_conf, L - n_conf], np.float32),
     }
     return obs, cand_cols
+
+
+def _validated_columns(problem: AssociationProblem, decisions):
+    """``problem.validate(decisions)``, the rows that name landmarks and their columns, in one pass over the sorted
+    ids (the back-end's); anything unusual takes the general path, which raises the same errors."""
+    v = decisions.values if isinstance(decisions, Decisions) else np.asarray(decisions)
+    ids = problem.landmark_ids
+    if v.shape == (problem.n_measurements,) and v.dtype == np.int64:
+        d = v.copy()
+        lm = (d >= 0).nonzero()[0]
+        if not np.count_nonzero(d < DEFER):
+            if not lm.size:
+                return d, lm, lm
+            if ids.size:
+                dl = d[lm]
+                cols = np.searchsorted(ids, dl)
+                if not np.count_nonzero(cols >= ids.size) and np.count_nonzero(ids[cols] == dl) == dl.size:
+                    return d, lm, cols
+    d = problem.validate(decisions)  # a fresh int64 array
+    lm = (d >= 0).nonzero()[0]
+    return d, lm, (problem.columns(d[lm]) if lm.size else lm)
 
 
 class SlamGymEnv(gym.Env):
@@ -238,6 +312,7 @@ class SlamGymEnv(gym.Env):
             clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
         )
         self._episode_started = False
+        self._tables = None
 
     # ---- model facts ---------------------------------------------------------------------------------------
     def _p_detect(self, r: np.ndarray) -> np.ndarray:
@@ -275,6 +350,7 @@ class SlamGymEnv(gym.Env):
         self._terminated = False
         self._episode_started = True
         self._last_decided = None
+        self._tables = None
         return self._observe(), self._info()
 
     def step(self, action):
@@ -284,11 +360,11 @@ class SlamGymEnv(gym.Env):
             raise RuntimeError("the episode has terminated; call reset()")
         problem = self.problem
         decisions, counts = self._resolve(problem, action)  # raises before any change on malformed input
-        reward, correct = self._score(problem, decisions)
-        for k, v in counts.items():
-            self.counts[k] += v
         deferred = decisions == DEFER
         n_deferred = int(np.count_nonzero(deferred))
+        reward, correct = self._score(problem, decisions, n_deferred)
+        for k, v in counts.items():
+            self.counts[k] += v
         self.counts["deferred"] += n_deferred
         origin = self._origin
         result = self.backend.apply(decisions)
@@ -374,7 +450,7 @@ class SlamGymEnv(gym.Env):
             "frame": int(b.frame),
             "n_pending": int(b.n_pending),
             "n_landmarks": int(b.lm_ids.shape[0]),
-            "n_confirmed": int(b.lm_confirmed.sum()),
+            "n_confirmed": int(np.count_nonzero(b.lm_confirmed)),
         }
         info.update(step_counts or dict(conflicts=0, invalid=0, forced=0, gated_out=0, overflow=0))
         if self.expose_truth:
@@ -391,14 +467,15 @@ class SlamGymEnv(gym.Env):
         """Action codes of valid decisions; a landmark outside its slot's candidates raises (``strict``) or gets
         CLUTTER. Pending measurements beyond the M slots have no code."""
         K = self.K
-        act = np.full(self.M, K + 1, dtype=np.int64)
+        act = np.empty(self.M, dtype=np.int64)
+        act.fill(K + 1)
         d = decisions[: self.M]
         act[: d.shape[0]] = K - 1 - d  # NEW (-1) -> K, CLUTTER (-2) -> K + 1, DEFER (-3) -> K + 2
         rows = (d >= 0).nonzero()[0]
         if rows.size:
             hit = self._cand_cols[rows] == self.problem.columns(d[rows])[:, None]  # (r, K)
-            found = hit.any(axis=1)
-            if strict and not found.all():
+            found = np.logical_or.reduce(hit, axis=1)  # hit.any(axis=1) without the Python-level wrappers
+            if strict and np.count_nonzero(found) != found.size:
                 i = int(rows[~found][0])
                 raise ValueError(f"landmark {d[i]} is not among the {K} candidates of measurement {i}")
             act[rows] = np.where(found, hit.argmax(axis=1), K + 1)
@@ -410,9 +487,7 @@ class SlamGymEnv(gym.Env):
         n = problem.n_measurements
         K = self.K
         if isinstance(action, Decisions):
-            d = problem.validate(action)  # a fresh int64 array
-            lm = (d >= 0).nonzero()[0]
-            cols = problem.columns(d[lm]) if lm.size else lm
+            d, lm, cols = _validated_columns(problem, action)  # d: a fresh int64 array
             if lm.size:
                 out = ~(problem.d2[lm, cols] <= problem.gate)
                 n_out = int(np.count_nonzero(out))
@@ -427,17 +502,19 @@ class SlamGymEnv(gym.Env):
                 raise ValueError(f"action must have shape ({self.M},) (one code per measurement slot), got {a.shape}")
             if a.dtype.kind not in "iu":
                 raise ValueError(f"action must be integer codes, got dtype {a.dtype}")
-            if a.min() < 0 or a.max() >= K + 3:
-                bad = ((a < 0) | (a >= K + 3)).nonzero()[0]
+            bad = (a < 0) | (a >= K + 3)
+            if np.count_nonzero(bad):
+                bad = bad.nonzero()[0]
                 raise ValueError(f"action codes must be in [0, {K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
-            d = np.full(n, CLUTTER, dtype=np.int64)
+            d = np.empty(n, dtype=np.int64)
+            d.fill(CLUTTER)
             m = min(n, self.M)
             counts["overflow"] = n - m
             codes = a[:m].astype(np.int64)
             is_cand = codes < K
-            slot_cols = np.where(is_cand, self._cand_cols[np.arange(m), np.minimum(codes, K - 1)], -1)
+            slot_cols = np.where(is_cand, self._cand_cols[_row_index(m)[:, 0], np.minimum(codes, K - 1)], -1)
             counts["invalid"] = int(np.count_nonzero(is_cand & (slot_cols < 0)))
-            special = np.where(codes == K, NEW, np.where(codes == K + 2, DEFER, CLUTTER))
+            special = _special_codes(K)[codes]  # K -> NEW, K + 2 -> DEFER, anything else -> CLUTTER
             lm = (slot_cols >= 0).nonzero()[0]
             cols = slot_cols[lm]
             d[:m] = special
@@ -450,44 +527,71 @@ class SlamGymEnv(gym.Env):
             d[forced] = CLUTTER
         # one landmark per frame: of the measurements of one frame that name one landmark, the smallest d2 keeps it
         if lm.size > 1:
-            key = problem.z_frame[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
+            zf = problem.z_frame
+            if zf[0] == zf[-1] and not self.backend.clones:  # one frame pending: the id alone is the key (same order)
+                key = d[lm]
+            else:
+                key = zf[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
             sorted_key = np.sort(key)
-            if (sorted_key[1:] == sorted_key[:-1]).any():
+            if np.count_nonzero(sorted_key[1:] == sorted_key[:-1]):
                 order = np.lexsort((problem.d2[lm, cols], key))
                 dup = np.zeros(lm.size, dtype=bool)
                 dup[order[1:]] = key[order[1:]] == key[order[:-1]]
-                counts["conflicts"] = int(dup.sum())
+                counts["conflicts"] = int(np.count_nonzero(dup))
                 d[lm[dup]] = CLUTTER
         return d, counts
 
-    def _score(self, problem: AssociationProblem, d: np.ndarray):
+    def _score(self, problem: AssociationProblem, d: np.ndarray, n_defer: int | None = None):
         """Reward and per-decision correctness against truth; metrics updated for the decided measurements."""
         origin = self._origin
-        decided = d != DEFER
-        n_defer = d.shape[0] - int(np.count_nonzero(decided))
-        t = origin[decided] if n_defer else origin
-        dd = d[decided] if n_defer else d
-        is_lm = t >= 0
-        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices)
-        alive = self._truth_of_id[self.backend.lm_ids]
-        if alive.size and t.size:
-            table = np.zeros(max(int(alive.max()), int(t.max()), 0) + 1, dtype=bool)
-            table[alive[alive >= 0]] = True
-            mapped = table[np.where(is_lm, t, 0)] & is_lm
+        if n_defer is None:
+            n_defer = int(np.count_nonzero(d == DEFER))
+        if n_defer:
+            decided = d != DEFER
+            t, dd = origin[decided], d[decided]
         else:
-            mapped = np.zeros(t.shape, dtype=bool)
+            t, dd = origin, d
+        is_lm = t >= 0
+        not_lm = ~is_lm
+        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices,
+        # rebuilt when the map changes); lm_of: the truth of each decision's landmark (ORIGIN_CLUTTER for NEW, CLUTTER)
+        table, truth_pad = self._truth_tables(int(t.max()) if t.size else -1)
+        mapped = table[np.where(is_lm, t, -1)]  # the table's last entry is False
         assoc = dd >= 0
         new = dd == NEW
-        lm_of = np.where(assoc, self._truth_of_id[np.maximum(dd, 0)] if self._truth_of_id.size else ORIGIN_CLUTTER,
-                         ORIGIN_CLUTTER)
-        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, ~is_lm))
-        self.metrics.add_decisions(is_lm, correct, mapped, assoc)
+        lm_of = truth_pad[dd]  # NEW (-1) and CLUTTER (-2) index the two ORIGIN_CLUTTER entries at the end
+        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, not_lm))
+        # counts: a false return is decided correctly only by CLUTTER, so the false returns not associated are the
+        # correct ones and the NEW ones (spurious)
+        count = np.count_nonzero
+        k = dd.shape[0]
+        n_landmark = int(count(is_lm))
+        n_correct = int(count(correct))
+        n_lm_correct = int(count(is_lm & correct))
+        n_spurious = int(count(new & not_lm))
+        n_mapped = int(count(mapped))
+        n_mapped_missed = int(count(mapped & ~correct))
+        self.metrics._add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
+                                 n_mapped, n_mapped_missed)
         # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
-        n_correct = int(np.count_nonzero(correct))
-        n_spurious = int(np.count_nonzero(new & ~is_lm))
-        r = float(n_correct - 0.5 * n_spurious - (dd.shape[0] - n_correct - n_spurious))
+        r = float(n_correct - 0.5 * n_spurious - (k - n_correct - n_spurious))
         reward = r - self.scenario.defer_cost * float(n_defer)
         return reward, correct
+
+    def _truth_tables(self, t_max: int):
+        """(bool table over truth indices: a live map landmark started from it, with a False entry at the end;
+        the truth of each landmark id followed by two ORIGIN_CLUTTER entries), cached while the map is unchanged
+        (the back-end replaces ``lm_ids`` whenever landmarks are created or deleted)."""
+        ids = self.backend.lm_ids
+        cache = self._tables
+        if cache is None or cache[0] is not ids or t_max + 1 >= cache[1].shape[0]:
+            alive = self._truth_of_id[ids]
+            size = max(int(alive.max()) if alive.size else -1, t_max) + 2
+            table = np.zeros(size, dtype=bool)
+            table[alive[alive >= 0]] = True
+            truth_pad = np.concatenate([self._truth_of_id, np.full(2, ORIGIN_CLUTTER, dtype=np.int64)])
+            cache = self._tables = (ids, table, truth_pad)
+        return cache[1], cache[2]
 
     # ---- rendering ---------------------------------------------------------------------------------------------
     def render(self):
