@@ -72,7 +72,8 @@ class EkfSlamBackend:
     max_deferral : frames a measurement may wait
     confirm_after : consecutive associated frames that confirm a tentative landmark (0: new landmarks start confirmed)
     sensor : SensorGeometry (field of view used for "predicted in view")
-    p_detect : callable, (L,) predicted ranges [m] -> (L,) detection probabilities inside the field of view
+    p_detect : float, the detection probability everywhere inside the field of view, or a callable, (L,) predicted
+        ranges [m] -> (L,) detection probabilities inside the field of view
     clutter_density, clutter_rate, dt : model facts passed through to the association problem
     """
 
@@ -87,7 +88,13 @@ class EkfSlamBackend:
         self.max_deferral = int(max_deferral)
         self.confirm_after = int(confirm_after)
         self.sensor = sensor
-        self.p_detect_fn = p_detect
+        if callable(p_detect):
+            self.p_detect_fn, self._p_detect_const = p_detect, None
+        else:
+            const = float(p_detect)
+            if not 0.0 <= const <= 1.0:
+                raise ValueError(f"p_detect must be a probability in [0, 1] or a callable, got {p_detect!r}")
+            self.p_detect_fn, self._p_detect_const = (lambda r: np.full(np.shape(r), const)), const
         self.clutter_density = float(clutter_density)
         self.clutter_rate = float(clutter_rate)
         self.dt = float(dt)
@@ -181,6 +188,18 @@ class EkfSlamBackend:
             self._idx5_cache = (lm_idx, d, out)
         return out
 
+    def _p_detect_at(self, zp):
+        """(L,) detection probability of landmarks predicted at range-bearing zp (L, 2): 0 outside the field of view."""
+        sensor, r = self.sensor, zp[:, 0]
+        # SensorGeometry.contains, inline; the minimum range only where it can matter (r = sqrt(q) is >= 0 or NaN,
+        # and a NaN range already fails r <= max_range)
+        in_view = (r <= sensor.max_range) & (np.abs(zp[:, 1]) <= sensor.half_fov)
+        if sensor.min_range > 0.0:
+            in_view &= r >= sensor.min_range
+        if self._p_detect_const is not None:
+            return in_view * self._p_detect_const  # (p where in view, 0.0 elsewhere: np.where's values exactly)
+        return np.where(in_view, self.p_detect_fn(r), 0.0)
+
     # ---- the association problem -------------------------------------------------------------------------------
     def problem(self) -> AssociationProblem:
         """The association problem of the current frame (read-only snapshots of the state; no ground truth)."""
@@ -193,7 +212,7 @@ class EkfSlamBackend:
         lm_mean = x[lm_idx].reshape(L, 2)
         # the current pose always (p_detect), and each clone that pending measurements were taken from
         zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
-        p_detect = np.where(self.sensor.contains(zp), self.p_detect_fn(zp[:, 0]), 0.0) if L else np.zeros(0)
+        p_detect = self._p_detect_at(zp) if L else np.zeros(0)
         if n == 0 or L == 0:
             Pmm = P[lm_idx[:, :, None], lm_idx[:, None, :]]  # (L, 2, 2)
             z_pred, S = np.zeros((n, L, 2)), np.zeros((n, L, 2, 2))
@@ -369,7 +388,7 @@ class EkfSlamBackend:
                 in_view = p_detect > 0
             else:
                 zp = self.sensor_model.measure(self.x[self.clones[f]], self.landmark_means)[0]
-                in_view = self.sensor.contains(zp) & (self.p_detect_fn(zp[:, 0]) > 0)
+                in_view = self._p_detect_at(zp) > 0
             hit = np.zeros(L, dtype=bool)
             if hits:  # ids hit in frame f that are still in the map
                 h = np.fromiter(hits, dtype=np.int64, count=len(hits))
@@ -380,7 +399,8 @@ class EkfSlamBackend:
 
     def _add_pending(self, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)
-        new_frames = np.full(z.shape[0], self.frame, dtype=np.int64)
+        new_frames = np.empty(z.shape[0], dtype=np.int64)
+        new_frames.fill(self.frame)
         if self.pz.shape[0]:
             self.pz = np.concatenate([self.pz, z])  # never written in place
             self.pframe = np.concatenate([self.pframe, new_frames])

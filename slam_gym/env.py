@@ -308,7 +308,8 @@ class SlamGymEnv(gym.Env):
         self.backend = EkfSlamBackend(
             motion_model=self.source.motion_model, sensor_model=self.source.sensor_model, R=sc.R, Q=sc.Q,
             pose_noise=np.diag(np.square(sc.pose_noise)), gate=sc.gate, max_deferral=sc.max_deferral,
-            confirm_after=sc.confirm_after, sensor=self.sensor, p_detect=self._p_detect,
+            confirm_after=sc.confirm_after, sensor=self.sensor,
+            p_detect=sc.p_detect if sc.p_detect_model == "constant" else self._p_detect,
             clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
         )
         self._episode_started = False

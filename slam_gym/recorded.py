@@ -459,7 +459,8 @@ def _make_backend(scenario: Scenario, motion_model, sensor_model) -> EkfSlamBack
         motion_model=motion_model, sensor_model=sensor_model, R=sc.R, Q=sc.Q,
         pose_noise=np.diag(np.square(sc.pose_noise)), gate=sc.gate, max_deferral=sc.max_deferral,
         confirm_after=sc.confirm_after, sensor=SensorGeometry(max_range=sc.max_range, half_fov=sc.half_fov),
-        p_detect=p_detect, clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
+        p_detect=sc.p_detect if sc.p_detect_model == "constant" else p_detect,
+        clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
     )
 
 

@@ -242,3 +242,29 @@ def test_problem_snapshots_stay_unchanged_by_later_steps():
         np.testing.assert_array_equal(p.state_cov, P)
         np.testing.assert_array_equal(p.state_mean, x)
         np.testing.assert_array_equal(p.landmark_cov, lc)
+
+
+def test_constant_detection_probability_equals_the_same_callable():
+    """p_detect as a float (the env's constant model) gives the problem a callable of that constant gives, and a
+    probability outside [0, 1] is refused when the back-end is made."""
+    def make(p_detect):
+        return EkfSlamBackend(
+            motion_model=models.VelocityMotion(), sensor_model=models.RangeBearingSensor(),
+            R=np.diag([0.01, 1e-4]), Q=np.diag([0.01, 1e-3]), pose_noise=np.diag([1e-4, 1e-4, 1e-5]),
+            gate=9.21, max_deferral=1, confirm_after=0,
+            sensor=SensorGeometry(max_range=10.0, half_fov=np.pi / 2, min_range=1.0), p_detect=p_detect,
+            clutter_density=1e-3, clutter_rate=1.0, dt=1.0,
+        )
+    # landmarks in view, beyond the range, behind the sensor and inside the minimum range
+    z0 = np.array([[5.0, 0.3], [12.0, 0.0], [4.0, 2.5], [0.5, 0.0]])
+    problems = []
+    for p_detect in (0.8, lambda r: np.full(np.shape(r), 0.8)):
+        b = make(p_detect)
+        b.reset(np.zeros(3), cov=np.diag([0.01, 0.01, 1e-3]), z=z0)
+        b.apply(np.full(4, NEW))
+        b.next_frame(1, 1.0, [[0.0, 0.0]], [1.0], z0[:1])
+        problems.append(b.problem())
+    np.testing.assert_array_equal(problems[0].p_detect, [0.8, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(problems[0].p_detect, problems[1].p_detect)
+    with pytest.raises(ValueError, match="p_detect must be a probability"):
+        make(1.5)
