@@ -123,3 +123,36 @@ def test_tentative_after_keeps_a_broad_tentative_landmark_from_taking_a_confirme
     np.testing.assert_array_equal(a.act(p), [0, 1])
     with pytest.raises(ValueError, match="NNSettings.tentative"):
         NNSettings(tentative="later")
+
+
+def test_global_cheaper_label_in_every_frame_after_tentative_landmarks_and_with_birth_density():
+    """With unequal label costs an unassociated measurement takes the cheaper label whether or not its frame has a
+    gated pair or the map is empty; tentative landmarks are offered first (tentative="after"); NEW stays subject to
+    birth_density and new_landmarks."""
+    clutter_cheaper = dict(global_assignment=True, miss_cost=1.0, new_cost=5.0)
+    new_cheaper = dict(global_assignment=True, miss_cost=5.0, new_cost=1.0)
+    far = scene([[3.0, 5.0]])  # no gated pair in the frame
+    empty = scene([[3.0, 5.0]], lms=np.zeros((0, 2)))
+    for p in (far, empty):
+        assert nn(p)[0] == NEW  # the shared rule: outside every gate
+        assert nn(p, **clutter_cheaper)[0] == CLUTTER
+        assert nn(p, **new_cheaper)[0] == NEW
+        assert nn(p, **new_cheaper, new_landmarks=False)[0] == CLUTTER
+        assert nn(scene([[3.0, 5.0]], clutter_density=0.02), **new_cheaper, birth_density=0.01)[0] == CLUTTER
+    p = broad_tentative_scene()  # z1 lies in the tentative landmark's gate only
+    np.testing.assert_array_equal(nn(p, tentative="after", global_assignment=True), [0, 1])
+    for miss, new in ((7.0, 8.0), (8.0, 7.0)):  # above z0's d2 to A (6.2): the assignment pairs it with A
+        np.testing.assert_array_equal(nn(p, tentative="after", global_assignment=True, miss_cost=miss,
+                                         new_cost=new), [0, 1])
+
+
+def test_global_likelihood_metric_default_miss_keeps_a_sole_gated_pair():
+    """d2 + ln det S can exceed the gate; the default miss cost adds the row's largest ln det S, so a measurement
+    whose one gated pair costs more than the gate still takes it (as greedy nn does)."""
+    p = scene([[14.0, 0.0]], lms=[[10.0, 0.0]], pose_cov=(1.0, 1.0, 1e-6), R=1.0)  # S about 2 I: ln det S = 1.39
+    cost = p.d2[0, 0] + np.log(np.linalg.det(p.S[0, 0]))
+    assert p.gated[0, 0] and cost > p.gate
+    assert nn(p, metric="likelihood")[0] == 0
+    assert nn(p, metric="likelihood", global_assignment=True)[0] == 0
+    # an explicit miss cost is taken as given
+    assert nn(p, metric="likelihood", global_assignment=True, miss_cost=p.gate)[0] == CLUTTER
