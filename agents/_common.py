@@ -85,6 +85,12 @@ def check_problem(problem: Any, who: str) -> AssociationProblem:
         raise ValueError(f"{who}: problem.d2 must be an (n, L) array without NaN, got shape {problem.d2.shape}")
     if not (np.isfinite(problem.gate) and problem.gate > 0):
         raise ValueError(f"{who}: problem.gate must be a finite number > 0, got {problem.gate!r}")
+    if not is_number(problem.clutter_density, 0.0):
+        raise ValueError(f"{who}: problem.clutter_density must be a finite number >= 0, got {problem.clutter_density!r}")
+    pd = problem.p_detect
+    if pd.shape != (L,) or not np.all((pd >= 0.0) & (pd <= 1.0)):  # (NaN fails both comparisons)
+        raise ValueError(f"{who}: problem.p_detect must be an (L,) array of probabilities in [0, 1], "
+                         f"got shape {pd.shape}")
     return problem
 
 

@@ -209,9 +209,9 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
         return idx_q, H_q, L21, L22inv, np.array([w0, w1]), w0 * w0 + w1 * w1
 
     def rec(pos, k, nis):
+        if max_nodes is not None and count["nodes"] >= max_nodes:
+            raise _Stop  # the budget is spent: this node is not visited
         count["nodes"] += 1
-        if max_nodes is not None and count["nodes"] > max_nodes:
-            raise _Stop
         if limit_s is not None and (count["nodes"] & 63) == 0 and time.perf_counter() - t0 > limit_s:
             raise _Stop
         if pos == M:

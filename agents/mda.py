@@ -408,6 +408,7 @@ def _decide(problem: AssociationProblem, s: MDASettings, info: _StepInfo | None 
     if rows.size == 0:
         return out
     assoc = np.full(n, UNDECIDED, dtype=np.int64)
+    later_taken: set[int] = set()  # deferred measurements the program gives to a feature (marginal > 1/2)
     if problem.n_landmarks:
         try:
             prog = _build(problem, s)
@@ -432,10 +433,14 @@ def _decide(problem: AssociationProblem, s: MDASettings, info: _StepInfo | None 
                 for i, (t, wt) in _marginals(prog, eta, rows).items():
                     if wt > 0.5 and t >= 0:
                         assoc[i] = problem.landmark_ids[t]
+                if s.new_needs_second_frame:
+                    later_taken = {i for i, (t, wt) in _marginals(prog, eta, np.flatnonzero(~decide)).items()
+                                   if wt > 0.5 and t >= 0}
     out[rows] = assoc[rows]
     out = finish_decisions(problem, out, s.new_landmarks, s.birth_density)  # DEFER entries stay
     if s.new_needs_second_frame:
-        later_all = np.flatnonzero(~decide)
+        # support must come from a later measurement left unassociated (not one the program gives to a feature)
+        later_all = np.array([j for j in np.flatnonzero(~decide).tolist() if j not in later_taken], dtype=np.int64)
         for i in np.flatnonzero(out == NEW):
             later = later_all[problem.z_frame[later_all] > problem.z_frame[i]]
             if later.size and not _second_frame_support(problem, int(i), later):

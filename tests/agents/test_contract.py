@@ -133,3 +133,21 @@ def test_not_a_problem(name):
 def test_unknown_setting(name):
     with pytest.raises(ValueError, match="unknown setting"):
         agents.make(name, not_a_setting=1)
+
+
+@pytest.mark.parametrize("name", CLASSICAL)
+@pytest.mark.parametrize("field, value, match", [
+    ("clutter_density", float("nan"), "clutter_density"), ("clutter_density", -1.0, "clutter_density"),
+    ("p_detect", np.array([np.nan]), "p_detect"), ("p_detect", np.array([1.5]), "p_detect"),
+    ("p_detect", np.array([0.9, 0.9]), "p_detect"),
+])
+def test_bad_model_facts_are_refused(name, field, value, match):
+    """A problem whose clutter density or detection probabilities are not what they claim gets a clear error, not a
+    solver's (MDA's linprog) or a silent change of decisions (IP turned every pairing into CLUTTER with NaN)."""
+    import dataclasses
+
+    p = single_frame_problem(np.zeros(3), np.eye(3) * 0.01, np.array([[10.0, 0.0]]), np.eye(2) * 1e-3,
+                             np.array([[10.0, 0.05]]), np.eye(2) * 0.01, sensor_model=CartesianSensor())
+    bad = dataclasses.replace(p, **{field: value}, _column={})
+    with pytest.raises(ValueError, match=match):
+        agents.make(name).act(bad)

@@ -141,6 +141,18 @@ def test_budget_is_reported(tentative):
         cols = p.landmark_confirmed if tentative == "after" else None
         hits += jcbb_search(p, max_nodes=2, columns=cols).truncated
     assert a.stats()["truncated_steps"] == hits > 0
+    assert a.stats()["max_nodes_step"] == 2  # the budget is the number of nodes visited, not one more
+
+
+def test_node_budget_counts_visited_nodes():
+    p = max(_small(env_problems("SlamGym/MdaCircle-v0", 30, seed=5, clutter_density=0.05)),
+            key=lambda q: jcbb_search(q).nodes)
+    full = jcbb_search(p)
+    assert full.nodes > 5 and not full.truncated
+    cut = jcbb_search(p, max_nodes=5)
+    assert cut.truncated and cut.nodes == 5
+    exact = jcbb_search(p, max_nodes=full.nodes)  # a budget the search just fits in is not a cut
+    assert not exact.truncated and exact.nodes == full.nodes
 
 
 def test_settings_are_validated():

@@ -253,3 +253,27 @@ def test_settings_are_validated():
         MDASettings(fractional="round")
     with pytest.raises(ValueError, match="MDASettings.p_detect"):
         MDASettings(p_detect=1.0)
+
+
+def test_second_frame_support_comes_from_unassociated_later_measurements():
+    """With new_needs_second_frame, a NEW needs a later measurement compatible with the landmark it would start that
+    the program leaves unassociated; a later return the program gives to a mapped feature does not count."""
+    from agents.mda import _marginals, _second_frame_support
+
+    checked = 0
+    for p in env_problems("SlamGym/MdaDense-v0", 25, seed=0, agent_name="mda",
+                          agent_kwargs=dict(new_needs_second_frame=True), clutter_density=0.1):
+        if not p.n_landmarks or np.unique(p.z_frame).size != 2:
+            continue
+        d = mda(p, new_needs_second_frame=True)
+        prog = mda_program(p)
+        eta, _, ok = solve_program(prog)
+        assert ok
+        later_all = np.flatnonzero(d == DEFER)
+        taken = {j for j, (t, w) in _marginals(prog, eta, later_all).items() if w > 0.5 and t >= 0}
+        free = np.array([j for j in later_all if j not in taken], dtype=np.int64)
+        for i in np.flatnonzero(d == NEW):
+            later = free[p.z_frame[free] > p.z_frame[i]]
+            assert _second_frame_support(p, int(i), later)
+            checked += 1
+    assert checked > 50
