@@ -15,7 +15,10 @@ Landmark maintenance follows Wijesoma et al. 2006, section III-B: a NEW decision
 confirmed, and one that is predicted in view but not associated in a frame is deleted. Only measurements associated
 with confirmed landmarks update the pose and the rest of the map: an association with a tentative landmark updates
 that landmark alone (a Schmidt "consider" update: the gain is zero outside the landmark's rows, and the Joseph form
-keeps the covariance right for that sub-optimal gain).
+keeps the covariance right for that sub-optimal gain). Confirmation counts associated frames, so a landmark
+associated in two frames at one step (one of them deferred) gets both. A consider update is not invariant to how
+measurements are batched, so the exactness of deferral holds for confirmed landmarks; a tentative landmark updated
+late by several frames at once ends close to, not equal to, its on-time estimate.
 """
 
 from __future__ import annotations
@@ -81,9 +84,10 @@ class EkfSlamBackend:
                  sensor: SensorGeometry, p_detect, clutter_density, clutter_rate, dt):
         self.motion_model = motion_model
         self.sensor_model = sensor_model
-        self.R = np.asarray(R, dtype=float)
-        self.Q = np.asarray(Q, dtype=float)
-        self.pose_noise = np.asarray(pose_noise, dtype=float)
+        # copies: the problems hand R and Q to agents read-only, which must not freeze the caller's arrays
+        self.R = np.array(R, dtype=float)
+        self.Q = np.array(Q, dtype=float)
+        self.pose_noise = np.array(pose_noise, dtype=float)
         self.gate = float(gate)
         self.max_deferral = int(max_deferral)
         self.confirm_after = int(confirm_after)
@@ -100,8 +104,12 @@ class EkfSlamBackend:
         self.dt = float(dt)
 
     # ---- life cycle ------------------------------------------------------------------------------------------
-    def reset(self, pose, cov=None, *, frame: int = 0, time: float = 0.0, z=None):
-        """Start at a pose (known exactly unless ``cov`` is given) with the first frame's measurements."""
+    def reset(self, pose, cov=None, *, frame: int = 0, time: float = 0.0, z=None, last: bool = False):
+        """Start at a pose (known exactly unless ``cov`` is given) with the first frame's measurements.
+
+        ``last``: no frame follows this one, so nothing may be deferred (see :meth:`next_frame`).
+        """
+        self.last = bool(last)
         self.x = np.asarray(pose, dtype=float).copy()
         self.P = np.zeros((3, 3)) if cov is None else np.asarray(cov, dtype=float).copy()
         self.lm_ids = np.zeros(0, dtype=np.int64)
@@ -121,17 +129,22 @@ class EkfSlamBackend:
         self._problem = None
         self._add_pending(np.zeros((0, 2)) if z is None else z)
 
-    def next_frame(self, frame: int, time: float, controls, dts, z):
-        """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements."""
+    def next_frame(self, frame: int, time: float, controls, dts, z, last: bool = False):
+        """Clone the pose if measurements wait, predict through the inputs, and add the new frame's measurements.
+
+        ``last``: no frame follows this one. Nothing pending may then be deferred (``can_defer`` is False for every
+        measurement), so every measurement of an episode is decided, and scored, before it ends.
+        """
         if self.pframe.size and np.count_nonzero(self.pframe == self.frame) and self.frame not in self.clones:
             self._add_clone(self.frame)
-        controls = np.asarray(controls, dtype=float).reshape(-1, self.Q.shape[0])
-        dts = np.asarray(dts, dtype=float).reshape(-1)
+        controls = np.array(controls, dtype=float).reshape(-1, self.Q.shape[0])  # copies: the problem holds them
+        dts = np.array(dts, dtype=float).reshape(-1)
         for u, dt in zip(controls, dts):
             self._predict(u, dt)
         if controls.shape[0]:
             self._own_P()[:3, :3] += self.pose_noise
         self.frame, self.time = frame, time
+        self.last = bool(last)
         self._controls, self._dts = controls, dts
         self._add_pending(z)
 
@@ -264,7 +277,7 @@ class EkfSlamBackend:
         # problem holds them themselves (made read-only: an in-place write would raise) rather than copies
         self._problem = AssociationProblem._trusted(dict(
             frame=self.frame, time=self.time, z=self.pz, z_frame=self.pframe,
-            can_defer=(self.frame - self.pframe) < self.max_deferral,
+            can_defer=(self.frame - self.pframe) < self.max_deferral if not self.last else np.zeros(n, dtype=bool),
             landmark_ids=self.lm_ids, landmark_confirmed=self.lm_confirmed,
             landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
             pose_index=_POSE, landmark_index=lm_idx, z_pose_index=z_pose_index,
@@ -295,6 +308,8 @@ class EkfSlamBackend:
             raise ValueError(f"decisions name landmark ids not in the map: {sorted(set(d[assoc]) - set(lm_ids))}")
         defer = d == DEFER
         any_defer = np.count_nonzero(defer) > 0  # (count_nonzero: a fraction of .any()'s cost)
+        if any_defer and self.last:
+            raise ValueError("DEFER given on the last frame (no frame follows to decide it in)")
         if any_defer and np.count_nonzero(defer & ((self.frame - self.pframe) >= self.max_deferral)):
             raise ValueError("DEFER given for a measurement at the deferral limit")
         problem = self.problem()  # its pose indices and p_detect are those of the state before this update
@@ -319,11 +334,12 @@ class EkfSlamBackend:
                 # 2. tentative associations update their own landmark only (Schmidt gain)
                 self._update(self.pz[assoc[tent]], pose_idx[assoc[tent]], cols[tent], restrict=True, linearised=lin)
             # 3. landmark maintenance
-            hit = np.zeros(lm_ids.shape[0], dtype=bool)
-            hit[cols] = True
+            # hits count associated frames: with deferral one step can associate a landmark in several frames (at
+            # most once per frame), and each counts towards confirmation as it would have on time
+            hit = np.bincount(cols, minlength=lm_ids.shape[0])
             self.lm_hits = self.lm_hits + hit
             if any_tentative:  # (without tentative landmarks none can be confirmed)
-                newly_confirmed = tentative_before & hit & (self.lm_hits >= self.confirm_after)
+                newly_confirmed = tentative_before & (hit > 0) & (self.lm_hits >= self.confirm_after)
                 self.lm_confirmed = self.lm_confirmed | newly_confirmed
         if not any_defer and not self.clones and not self._frame_hits:
             # every pending measurement is from the current frame and all are decided now: the frame is complete
@@ -398,7 +414,7 @@ class EkfSlamBackend:
         return drop
 
     def _add_pending(self, z):
-        z = np.asarray(z, dtype=float).reshape(-1, 2)
+        z = np.array(z, dtype=float).reshape(-1, 2)  # a copy: pending rows must not change with the caller's buffer
         new_frames = np.empty(z.shape[0], dtype=np.int64)
         new_frames.fill(self.frame)
         if self.pz.shape[0]:

@@ -244,11 +244,14 @@ class SlamGymEnv(gym.Env):
     ``MultiDiscrete([K + 3] * M)``: per slot, code c < K picks candidate c, K is NEW, K + 1 CLUTTER, K + 2 DEFER.
     Codes of empty slots are ignored. ``action_masks()`` (flat, length M (K + 3), the sb3-contrib convention) marks the
     allowed codes. In-space but contradictory decisions are resolved by these rules, each counted in ``info``:
-    an empty candidate slot -> CLUTTER (``invalid``); DEFER at the deferral limit -> CLUTTER (``forced``); one
+    an empty candidate slot -> CLUTTER (``invalid``); DEFER at the deferral limit or on the episode's last frame
+    (no frame follows to decide it in, so every measurement is decided and scored) -> CLUTTER (``forced``); one
     landmark chosen by several measurements of one frame -> the one of smallest d2 keeps it, the others -> CLUTTER
     (``conflicts``); with ``Decisions``, a landmark outside the measurement's gate -> CLUTTER (``gated_out``);
     pending measurements beyond the M slots -> CLUTTER (``overflow``). An action outside the space (shape, dtype,
-    range) or a malformed ``Decisions`` raises ValueError and changes nothing.
+    range) or a malformed ``Decisions`` raises ValueError and changes nothing. Should a step fail after its input
+    was accepted (a numerical failure in the filter), the episode is not continued: later steps raise until
+    ``reset()``.
 
     Rewards
     -------
@@ -313,6 +316,7 @@ class SlamGymEnv(gym.Env):
             clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
         )
         self._episode_started = False
+        self._broken = None  # why an earlier step() failed part-way (the episode then needs a reset)
         self._tables = None
 
     # ---- model facts ---------------------------------------------------------------------------------------
@@ -334,12 +338,13 @@ class SlamGymEnv(gym.Env):
                 raise ValueError(f"unknown reset option(s) {unknown}; valid: {list(_RESET_OPTIONS)}")
         landmarks = None
         if options and options.get("landmarks") is not None:
-            landmarks = np.asarray(options["landmarks"], dtype=float)
+            landmarks = np.array(options["landmarks"], dtype=float)  # a copy: the caller's array stays the caller's
             if landmarks.ndim != 2 or landmarks.shape[1] != 2 or not np.all(np.isfinite(landmarks)):
                 raise ValueError(f"reset option 'landmarks' must be a finite (L, 2) array, got shape {landmarks.shape}")
         super().reset(seed=seed)
         frame = self.source.reset(self.np_random, landmarks=landmarks)
-        self.backend.reset(self.source.initial_pose, frame=frame.index, time=frame.time, z=frame.z)
+        self.backend.reset(self.source.initial_pose, frame=frame.index, time=frame.time, z=frame.z,
+                           last=frame.index >= self.source.n_frames - 1)
         self._frame = frame
         self._origin = frame.origin.copy()
         self._truth_of_id = np.zeros(0, dtype=np.int64)  # truth of each back-end landmark id (its first return)
@@ -349,6 +354,7 @@ class SlamGymEnv(gym.Env):
         self.true_path = [frame.true_pose.copy()]
         self.est_path = []
         self._terminated = False
+        self._broken = None
         self._episode_started = True
         self._last_decided = None
         self._tables = None
@@ -357,10 +363,23 @@ class SlamGymEnv(gym.Env):
     def step(self, action):
         if not self._episode_started:
             raise RuntimeError("call reset() before step()")
+        if self._broken is not None:
+            raise RuntimeError(f"an earlier step() failed part-way ({self._broken}), so the episode's state is not "
+                               "consistent any more; call reset()")
         if self._terminated:
             raise RuntimeError("the episode has terminated; call reset()")
         problem = self.problem
         decisions, counts = self._resolve(problem, action)  # raises before any change on malformed input
+        try:
+            return self._commit(problem, decisions, counts)
+        except BaseException as exc:
+            # past validation the step changes the metrics, the back-end and the source in turn: a failure there
+            # (a numerical one in the filter, a broken source) leaves a half-made step, which is never continued
+            self._broken = f"{type(exc).__name__}: {exc}"
+            raise
+
+    def _commit(self, problem: AssociationProblem, decisions: np.ndarray, counts: dict):
+        """The part of :meth:`step` after validation: score, apply, advance, observe."""
         deferred = decisions == DEFER
         n_deferred = int(np.count_nonzero(deferred))
         reward, correct = self._score(problem, decisions, n_deferred)
@@ -384,7 +403,8 @@ class SlamGymEnv(gym.Env):
         if frame is None:
             self._terminated = True
         else:
-            self.backend.next_frame(frame.index, frame.time, frame.controls, frame.control_dts, frame.z)
+            self.backend.next_frame(frame.index, frame.time, frame.controls, frame.control_dts, frame.z,
+                                    last=frame.index >= self.source.n_frames - 1)
             self._origin = np.concatenate([self._origin, frame.origin]) if self._origin.size else frame.origin
             self._observed.update(frame.origin[frame.origin >= 0].tolist())
             self._frame = frame
@@ -587,7 +607,9 @@ class SlamGymEnv(gym.Env):
         cache = self._tables
         if cache is None or cache[0] is not ids or t_max + 1 >= cache[1].shape[0]:
             alive = self._truth_of_id[ids]
-            size = max(int(alive.max()) if alive.size else -1, t_max) + 2
+            # at least one entry past the last truth index, and the False one at the end (-1): moving-object (-2) and
+            # clutter returns look up that one
+            size = max(int(alive.max()) if alive.size else -1, t_max, -1) + 2
             table = np.zeros(size, dtype=bool)
             table[alive[alive >= 0]] = True
             truth_pad = np.concatenate([self._truth_of_id, np.full(2, ORIGIN_CLUTTER, dtype=np.int64)])

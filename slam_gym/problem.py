@@ -57,6 +57,8 @@ class Decisions:
         v = np.asarray(self.values)
         if v.ndim != 1 or (v.size and v.dtype.kind not in "iu"):  # signed or unsigned integers
             raise ValueError(f"Decisions.values must be a 1-D integer array, got shape {v.shape} dtype {v.dtype}")
+        if v.size and v.dtype.kind == "u" and v.max() > np.iinfo(np.int64).max:  # would wrap to the negative codes
+            raise ValueError(f"Decisions.values: {int(v.max())} is not a landmark id or a decision code")
         object.__setattr__(self, "values", v.astype(np.int64))
 
 
@@ -254,6 +256,9 @@ class AssociationProblem:
                 f"expected {self.n_measurements} decisions (one per pending measurement), got shape {d.shape}")
         if d.size and d.dtype.kind not in "iu":  # signed or unsigned integers
             raise ValueError(f"decisions must be integers, got dtype {d.dtype}")
+        if d.size and d.dtype.kind == "u" and d.max() > np.iinfo(np.int64).max:  # would wrap to the negative codes
+            raise ValueError(f"unknown decision {int(d.max())}: use a landmark id from problem.landmark_ids "
+                             f"or NEW ({NEW}), CLUTTER ({CLUTTER}), DEFER ({DEFER})")
         d = d.astype(np.int64)
         unknown = d < DEFER
         lm = d >= 0

@@ -25,6 +25,11 @@ _PD_MODELS = ("constant", "linear")
 _GOSPA_TRUTH = ("observed", "all")
 
 
+def _is_real(v) -> bool:
+    """A real number (Python or numpy), not a bool or a string."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything that defines a simulated episode and the back-end that plays it.
@@ -91,19 +96,29 @@ class Scenario:
         for name in ("dt", "speed", "wheelbase", "max_range", "half_fov", "range_noise", "bearing_noise",
                      "circle_radius", "max_steering", "moving_object_radius"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if not (_is_real(v) and np.isfinite(v) and v > 0):
                 bad(name, "must be a finite number > 0")
         for name in ("clutter_density", "moving_object_density", "moving_object_speed", "moving_object_accel",
                      "defer_cost"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+            if not (_is_real(v) and np.isfinite(v) and v >= 0):
                 bad(name, "must be a finite number >= 0")
-        if self.clutter_rate is not None and not (np.isfinite(self.clutter_rate) and self.clutter_rate >= 0):
+        if self.clutter_rate is not None and not (_is_real(self.clutter_rate) and np.isfinite(self.clutter_rate)
+                                                  and self.clutter_rate >= 0):
             bad("clutter_rate", "must be None or a finite number >= 0")
-        if not 0.0 < self.p_detect <= 1.0:
-            bad("p_detect", "must be in (0, 1]")
-        if not 0.0 < self.gate_probability < 1.0:
-            bad("gate_probability", "must be in (0, 1)")
+        if not (_is_real(self.p_detect) and 0.0 < self.p_detect <= 1.0):
+            bad("p_detect", "must be a number in (0, 1]")
+        if not (_is_real(self.gate_probability) and 0.0 < self.gate_probability < 1.0):
+            bad("gate_probability", "must be a number in (0, 1)")
+        # the tuple fields: numbers, all finite (a NaN passes every comparison below and poisons the whole run)
+        for name in ("world_box", "control_noise", "pose_noise", "initial_pose"):
+            v = getattr(self, name)
+            if not (isinstance(v, (tuple, list)) and all(_is_real(e) and np.isfinite(e) for e in v)):
+                bad(name, "must be a tuple of finite numbers")
+        if not (isinstance(self.waypoints, (tuple, list)) and all(
+                isinstance(w, (tuple, list)) and len(w) == 2 and all(_is_real(e) and np.isfinite(e) for e in w)
+                for w in self.waypoints)):
+            bad("waypoints", "must be a tuple of (x, y) pairs of finite numbers")
         if self.half_fov > np.pi:
             bad("half_fov", "must be at most pi")
         for name, low in (("n_landmarks", 0), ("episode_steps", 1), ("max_deferral", 0), ("confirm_after", 0),
@@ -165,7 +180,9 @@ class Scenario:
         unknown = sorted(set(changes) - valid)
         if unknown:
             raise ValueError(f"unknown scenario parameter(s) {unknown}; valid: {sorted(valid - {'name'})}")
-        for k, v in list(changes.items()):  # accept lists where tuples are stored (JSON / CLI friendliness)
+        for k, v in list(changes.items()):  # accept lists and arrays where tuples are stored (JSON / CLI friendliness)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
             if isinstance(v, list):
                 changes[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v)
         return dataclasses.replace(self, **changes)

@@ -268,3 +268,39 @@ def test_constant_detection_probability_equals_the_same_callable():
     np.testing.assert_array_equal(problems[0].p_detect, problems[1].p_detect)
     with pytest.raises(ValueError, match="p_detect must be a probability"):
         make(1.5)
+
+
+def test_confirmation_counts_frames_also_under_deferral():
+    """A tentative landmark associated in frames 1 and 2 is confirmed (confirm_after=2) whether frame 1's return is
+    associated on time or deferred and associated together with frame 2's; the caller's arrays stay its own."""
+    R = np.diag([0.04, 0.09])
+
+    def make():
+        return EkfSlamBackend(
+            motion_model=models.LinearMotion(), sensor_model=models.CartesianSensor(), R=R,
+            Q=np.diag([0.01, 0.02, 0.001]), pose_noise=np.diag([1e-4, 1e-4, 1e-5]), gate=1e9, max_deferral=2,
+            confirm_after=2, sensor=SensorGeometry(max_range=1e6, half_fov=np.pi), p_detect=0.9,
+            clutter_density=1e-3, clutter_rate=1.0, dt=1.0)
+
+    lm, u = np.array([5.0, 3.0]), np.array([[1.0, 0.0, 0.0]])
+    on_time, late = make(), make()
+    for b in (on_time, late):
+        b.reset(np.zeros(3), cov=np.diag([0.1, 0.1, 0.01]), z=(lm - [0.0, 0.0])[None])
+        b.apply(np.array([NEW]))
+        b.next_frame(1, 1.0, u, [1.0], (lm - [1.0, 0.0])[None])
+    on_time.apply(np.array([0]))
+    late.apply(np.array([DEFER]))
+    for b in (on_time, late):
+        b.next_frame(2, 2.0, u, [1.0], (lm - [2.0, 0.0])[None])
+    on_time.apply(np.array([0]))
+    late.apply(np.array([0, 0]))
+    for b in (on_time, late):
+        assert b.lm_hits.tolist() == [2] and b.lm_confirmed.tolist() == [True]
+    # the back-end copies what it keeps
+    assert R.flags.writeable
+    buf = np.array([[4.0, 3.0]])
+    late.next_frame(3, 3.0, u, [1.0], buf)
+    held = late.problem()
+    buf[0] = [99.0, 99.0]
+    np.testing.assert_array_equal(held.z, [[4.0, 3.0]])
+    np.testing.assert_array_equal(late.pz, [[4.0, 3.0]])

@@ -284,3 +284,89 @@ def test_vectorised_observation_and_oracle_match_per_measurement_loops(n_candida
         np.testing.assert_array_equal(oracle_decisions(p, origin, lm_truth), _loop_oracle(p, origin, lm_truth))
         _, _, done, _, _ = env.step(Decisions(agent.act(p)))
     assert many > 50
+
+
+def test_scenario_values_that_would_poison_a_run_are_refused():
+    for kw, field in [(dict(initial_pose=(np.nan, -20.0, 0.0)), "initial_pose"),
+                      (dict(control_noise=(np.inf, 0.05)), "control_noise"),
+                      (dict(pose_noise=(np.nan, 1e-3, 1e-4)), "pose_noise"),
+                      (dict(world_box=(-np.inf, np.inf, -25.0, 25.0)), "world_box"),
+                      (dict(path="waypoints", waypoints=((0.0, 0.0), (np.nan, 1.0))), "waypoints"),
+                      (dict(p_detect="0.9"), "p_detect"), (dict(clutter_rate="5"), "clutter_rate"),
+                      (dict(dt=True), "dt")]:
+        with pytest.raises(ValueError, match=f"Scenario.{field}"):
+            gym.make("SlamGym/MdaCircle-v0", **kw)
+    env = gym.make("SlamGym/MdaCircle-v0", initial_pose=np.array([0.0, -20.0, 0.0]))  # arrays become tuples
+    assert env.unwrapped.scenario.initial_pose == (0.0, -20.0, 0.0)
+
+
+def test_a_world_of_moving_objects_only_is_scored():
+    """Every return from a moving object and no landmark or clutter in the map: the scoring tables still work."""
+    env = gym.make("SlamGym/MdaDynamic-v0", n_landmarks=0, clutter_density=0.0, episode_steps=20,
+                   expose_truth=True).unwrapped
+    env.reset(seed=3)
+    for _ in range(20):  # frames 0-19
+        n = env.problem.n_measurements
+        _, r, term, _, info = env.step(Decisions(np.full(n, NEW, dtype=np.int64)))
+        assert r == -0.5 * len(info["correct"])  # every decided return is a moving object's: NEW is spurious
+    assert term and env.metrics.false_total > 0 and env.metrics.landmark_total == 0
+
+
+def test_nothing_is_left_undecided_at_the_end_of_an_episode():
+    """On the last frame nothing may be deferred: an agent that defers whatever it can still has every measurement
+    of the episode decided and scored."""
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=4, expose_truth=True).unwrapped
+    obs, info = env.reset(seed=0)
+    generated = info["n_pending"]
+    done, last_mask = False, None
+    while not done:
+        p = env.problem
+        if p.frame == 3:
+            assert not p.can_defer.any()
+            last_mask = env.action_masks().reshape(env.M, env.K + 3)[:, env.K + 2]
+        d = np.where(p.can_defer, DEFER, CLUTTER).astype(np.int64)
+        _, _, done, _, info = env.step(Decisions(d))
+        generated += 0 if done else int(np.count_nonzero(env.problem.z_frame == env.problem.frame))
+    assert last_mask is not None and not last_mask.any()
+    m = env.metrics
+    assert m.landmark_total + m.false_total == generated > 0
+    assert env.backend.n_pending == 0 and info["forced"] == 0
+
+
+def test_a_step_that_fails_part_way_ends_the_episode(monkeypatch):
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=30).unwrapped
+    env.reset(seed=0)
+    from slam_gym.backend import BackendError
+
+    def fail(decisions):
+        raise BackendError("innovation covariance of 1 measurement(s) is not positive definite")
+
+    monkeypatch.setattr(env.backend, "apply", fail)
+    clutter = lambda: Decisions(np.full(env.problem.n_measurements, CLUTTER, dtype=np.int64))  # noqa: E731
+    with pytest.raises(BackendError):
+        env.step(clutter())
+    monkeypatch.undo()
+    with pytest.raises(RuntimeError, match="failed part-way.*BackendError.*call reset"):
+        env.step(clutter())
+    env.reset(seed=0)  # a reset starts over
+    env.step(clutter())
+
+
+def test_caller_arrays_are_not_aliased():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=30).unwrapped
+    lms = np.array([[5.0, -15.0], [0.0, 0.0]])
+    env.reset(seed=0, options={"landmarks": lms})
+    lms[:] = 1000.0
+    np.testing.assert_array_equal(env.map_truth() if env.map_truth().size else env.source.landmarks,
+                                  env.source.landmarks)
+    np.testing.assert_array_equal(env.source.landmarks, [[5.0, -15.0], [0.0, 0.0]])
+
+
+def test_unsigned_decisions_beyond_int64_are_refused():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=30).unwrapped
+    env.reset(seed=0)
+    n = env.problem.n_measurements
+    with pytest.raises(ValueError, match="not a landmark id or a decision code"):
+        Decisions(np.full(n, 2**64 - 2, dtype=np.uint64))
+    with pytest.raises(ValueError, match="unknown decision"):
+        env.problem.validate(np.full(n, 2**64 - 1, dtype=np.uint64))

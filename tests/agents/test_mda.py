@@ -149,7 +149,8 @@ def test_decides_the_previous_frame_and_defers_the_current_one():
     while not done:
         p = base.problem
         d = agent.act(p)
-        np.testing.assert_array_equal(d == DEFER, p.z_age == 0)
+        # the current frame waits for the next, except on the last frame, where nothing may wait
+        np.testing.assert_array_equal(d == DEFER, (p.z_age == 0) & (p.frame < 29))
         _, _, done, _, _ = env.step(Decisions(d))
     assert agent.stats()["lp_solves"] > 0
 
@@ -274,6 +275,7 @@ def test_second_frame_support_comes_from_unassociated_later_measurements():
         free = np.array([j for j in later_all if j not in taken], dtype=np.int64)
         for i in np.flatnonzero(d == NEW):
             later = free[p.z_frame[free] > p.z_frame[i]]
-            assert _second_frame_support(p, int(i), later)
-            checked += 1
+            if later_all[p.z_frame[later_all] > p.z_frame[i]].size:  # (no later frame, as on the last: kept)
+                assert _second_frame_support(p, int(i), later)
+                checked += 1
     assert checked > 50
