@@ -111,6 +111,10 @@ class SimulatedSource:
     bearings are wrapped, and the frame is shuffled so that the order of returns says nothing about their origin.
     With ``thin_after_noise`` (the PHD-SLAM 3.0 generator) noise is added to every return, clutter included, and then
     every return is kept with probability p_D.
+
+    Known tell, kept under the ``-v0`` ids so that episodes stay as recorded: without ``thin_after_noise`` the noise
+    is added after the field-of-view test and clutter gets none, so a return just outside the field of view (about
+    1 % of landmark returns on the MDA presets, never a clutter one) is certainly a landmark's.
     """
 
     def __init__(self, scenario: Scenario, world_landmarks: np.ndarray | None = None,
