@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 import os
 import platform
 import sys
@@ -168,6 +169,38 @@ def _available_agents() -> tuple[list[str], dict[str, str]]:
     return out, skipped
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _grid_seeds(seeds, b: int) -> list[int]:
+    """A block's seeds: a count (int >= 0, seeds 0..n-1) or a list of ints >= 0."""
+    if _is_int(seeds) and seeds >= 0:
+        return list(range(int(seeds)))
+    if isinstance(seeds, list) and all(_is_int(s) and s >= 0 for s in seeds):
+        return [int(s) for s in seeds]
+    raise ValueError(f"grid block {b}: seeds must be a count (an int >= 0) or a list of ints >= 0, got {seeds!r}")
+
+
+def _check_block(b: int, block) -> None:
+    """Refuse a grid block whose keys have the wrong types (one-line ValueError naming the block and key)."""
+    if not isinstance(block, dict):
+        raise ValueError(f"grid block {b}: must be a table ([[grid]] with env, agents, seeds, ...), got {block!r}")
+    extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
+    if extra:
+        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
+                         "env_kwargs, agent_kwargs, sweep")
+    agents = block.get("agents", "*")
+    if agents != "*" and not (isinstance(agents, list) and all(isinstance(a, str) for a in agents)):
+        raise ValueError(f"grid block {b}: agents must be \"*\" or a list of agent names, got {agents!r}")
+    for key in ("env_kwargs", "agent_kwargs", "sweep"):
+        if not isinstance(block.get(key, {}), dict):
+            raise ValueError(f"grid block {b}: {key} must be a table, got {block[key]!r}")
+    for name, values in block.get("sweep", {}).items():
+        if not isinstance(values, list):
+            raise ValueError(f"grid block {b}: sweep.{name} must be a list of values, got {values!r}")
+
+
 def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None) -> Grid:
     """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused."""
     import slam_gym
@@ -194,28 +227,39 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     tasks: list[Task] = []
     sweeps: dict[str, list] = {}
     skipped: dict[str, str] = {}
-    for b, block in enumerate(spec.get("grid", [])):
-        extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
-        if extra:
-            raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
-                             "env_kwargs, agent_kwargs, sweep")
+    first_block: dict[str, int] = {}  # task key -> the block it first appears in
+    blocks = spec.get("grid", [])
+    if isinstance(blocks, dict):
+        raise ValueError("grid must be a list of tables: write each block as [[grid]], not [grid]")
+    if not isinstance(blocks, list):
+        raise ValueError(f"grid must be a list of tables ([[grid]] blocks), got {blocks!r}")
+    for b, block in enumerate(blocks):
+        _check_block(b, block)
         env_id = block.get("env")
         if env_id not in known_envs:
             raise ValueError(f"grid block {b}: unknown env id {env_id!r}; registered: {known_envs}")
+        seeds = _grid_seeds(block.get("seeds", 1), b)
         if env_ids is not None and env_id not in env_ids:
             continue
         agents = block.get("agents", "*")
+        left_out: dict[str, str] = {}
         if agents == "*":
-            agents, why = _available_agents()
-            skipped.update(why)
+            agents, left_out = _available_agents()
+            skipped.update(left_out)
         else:
             agents = list(agents)
         known = agent_names()
         for a in agents:
             if a not in known and ":" not in a:
                 raise ValueError(f"grid block {b}: unknown agent {a!r}; known: {known} (or 'module:Class')")
-        seeds = block.get("seeds", 1)
-        seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+        agent_kwargs = block.get("agent_kwargs", {})
+        for a, settings in agent_kwargs.items():
+            # keyed by an agent of the block (or one "*" left out here for a missing extra), each a table
+            if a not in agents and a not in left_out:
+                raise ValueError(f"grid block {b}: agent_kwargs key {a!r} is not an agent of the block {agents}; "
+                                 "write the settings per agent, e.g. agent_kwargs = {jcbb = {max_nodes = 100}}")
+            if not isinstance(settings, dict):
+                raise ValueError(f"grid block {b}: agent_kwargs.{a} must be a table of settings, got {settings!r}")
         sweep = block.get("sweep", {})
         names = sorted(sweep)
         sweeps.setdefault(env_id, [])
@@ -223,12 +267,18 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
         combos = [{}]
         for n in names:
             combos = [{**c, n: v} for c in combos for v in sweep[n]]
-        agent_kwargs = block.get("agent_kwargs", {})
         for combo in combos:
             env_kwargs = {**block.get("env_kwargs", {}), **combo}
             for a in agents:
                 for s in seeds:
-                    tasks.append(Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {}))))
+                    task = Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {})))
+                    if task.key in first_block:  # a repeated agent or seed, or blocks that overlap
+                        where = "" if first_block[task.key] == b else f" (already in block {first_block[task.key]})"
+                        raise ValueError(f"grid block {b}: duplicate task: agent {a!r}, seed {s} on {env_id}"
+                                         + (f" with {_canon(env_kwargs)}" if env_kwargs else "") + f"{where}; "
+                                         "each episode may appear once in a grid")
+                    first_block[task.key] = b
+                    tasks.append(task)
     if not tasks:
         raise ValueError("the grid has no episodes")
     return Grid(tuple(tasks), sweeps, rank_by, skipped)

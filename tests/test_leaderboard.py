@@ -186,3 +186,60 @@ def test_named_learned_agent_without_torch_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
     with pytest.raises(ImportError, match=r"needs torch.*slam-gym\[learn\]"):
         agents.make("learned-imitation")
+
+
+BLOCK = '[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn"]\n'
+
+
+@pytest.mark.parametrize("grid, message", [
+    (BLOCK + "seeds = 2.5\n", r"grid block 0: seeds must be a count \(an int >= 0\) or a list of ints >= 0, got 2.5"),
+    (BLOCK + 'seeds = "abc"\n', "grid block 0: seeds must be .*got 'abc'"),
+    (BLOCK + "seeds = -2\n", "grid block 0: seeds must be .*got -2"),
+    (BLOCK + "seeds = [-1, 0]\n", r"grid block 0: seeds must be .*got \[-1, 0\]"),
+    (BLOCK + "seeds = [1.0]\n", "grid block 0: seeds must be"),
+    (BLOCK + "seeds = true\n", "grid block 0: seeds must be"),
+    (BLOCK + "sweep = {clutter_density = 0.01}\n", "grid block 0: sweep.clutter_density must be a list"),
+    (BLOCK + "sweep = 3\n", "grid block 0: sweep must be a table"),
+    (BLOCK + "agent_kwargs = {nn = 1}\n", "grid block 0: agent_kwargs.nn must be a table"),
+    (BLOCK + "agent_kwargs = 1\n", "grid block 0: agent_kwargs must be a table"),
+    (BLOCK + "env_kwargs = 5\n", "grid block 0: env_kwargs must be a table, got 5"),
+    ('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = "nn"\n', "grid block 0: agents must be \"\\*\" or a list"),
+    ('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn", 3]\n', "grid block 0: agents must be"),
+    ('[grid]\nenv = "SlamGym/MdaCircle-v0"\n', r"write each block as \[\[grid\]\], not \[grid\]"),
+    ("grid = 5\n", "grid must be a list of tables"),
+    ("grid = [5]\n", "grid block 0: must be a table"),
+    (BLOCK + "[[grid]]\nenv = \"SlamGym/MdaCircle-v0\"\nseeds = 1.5\n", "grid block 1: seeds must be"),
+])
+def test_malformed_grid_files_are_one_line_errors_naming_block_and_key(tmp_path, grid, message):
+    with pytest.raises(ValueError, match=message):
+        load_grid(config=grid_file(tmp_path, grid))
+
+
+@pytest.mark.parametrize("kwargs", ["{foo = 1}", "{max_nodes = 100}", "{jcbb = {max_nodes = 100}}"])
+def test_agent_kwargs_not_keyed_by_an_agent_of_the_block_are_refused(tmp_path, kwargs):
+    with pytest.raises(ValueError, match=r"grid block 0: agent_kwargs key '(foo|max_nodes|jcbb)' is not an agent "
+                                         r"of the block \['nn'\]"):
+        load_grid(config=grid_file(tmp_path, BLOCK + f"agent_kwargs = {kwargs}\n"))
+    g = load_grid(config=grid_file(tmp_path, BLOCK.replace('["nn"]', '["nn", "jcbb"]')
+                                   + "agent_kwargs = {jcbb = {max_nodes = 100}}\n"))
+    assert [(t.agent, t.agent_kwargs) for t in g.tasks] == [("nn", {}), ("jcbb", {"max_nodes": 100})]
+
+
+@pytest.mark.parametrize("grid, message", [
+    (BLOCK.replace('["nn"]', '["nn", "nn"]'), "grid block 0: duplicate task: agent 'nn', seed 0 on SlamGym/MdaCircle"),
+    (BLOCK + "seeds = [0, 0, 1]\n", "grid block 0: duplicate task: agent 'nn', seed 0"),
+    (BLOCK + "seeds = 2\n" + BLOCK + "seeds = [1, 2]\n",
+     r"grid block 1: duplicate task: agent 'nn', seed 1 on SlamGym/MdaCircle-v0 \(already in block 0\)"),
+    (BLOCK + "sweep = {clutter_density = [0.01, 0.02]}\n" + BLOCK + "env_kwargs = {clutter_density = 0.02}\n",
+     r"grid block 1: duplicate task: agent 'nn', seed 0 on SlamGym/MdaCircle-v0 with \{\"clutter_density\":0.02\} "
+     r"\(already in block 0\)"),
+])
+def test_duplicate_tasks_in_a_grid_are_refused(tmp_path, grid, message):
+    with pytest.raises(ValueError, match=message):
+        load_grid(config=grid_file(tmp_path, grid))
+
+
+def test_distinct_blocks_on_one_env_are_fine(tmp_path):
+    g = load_grid(config=grid_file(tmp_path, BLOCK + "seeds = 2\n" + BLOCK + "seeds = [2, 3]\n"
+                                   + BLOCK + "seeds = 1\nenv_kwargs = {clutter_density = 0.02}\n"))
+    assert [t.seed for t in g.tasks] == [0, 1, 2, 3, 0]
