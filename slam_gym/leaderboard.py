@@ -334,6 +334,21 @@ def run_task(task: Task) -> dict:
     return row
 
 
+def _evaluate_seeds(seeds) -> list[int]:
+    """``evaluate``'s seeds: a count (int >= 1, seeds 0..n-1) or a non-empty iterable of ints >= 0."""
+    if _is_int(seeds):
+        if seeds >= 1:
+            return list(range(int(seeds)))
+    elif not isinstance(seeds, (str, bytes, dict)):
+        try:
+            out = list(seeds)
+        except TypeError:
+            out = []
+        if out and all(_is_int(s) and s >= 0 for s in out):
+            return [int(s) for s in out]
+    raise ValueError(f"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got {seeds!r}")
+
+
 def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
@@ -341,7 +356,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     ----------
     agent_or_name : an agent object (the :class:`agents.Agent` protocol) or a registered name / ``module:Class``
     env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
-    seeds : an int (seeds 0..n-1) or an iterable of ints
+    seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
     agent_kwargs : settings when the agent is given by name
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
@@ -357,7 +372,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
 
     if env_id not in slam_gym.env_ids():
         raise ValueError(f"unknown env id {env_id!r}; registered: {slam_gym.env_ids()}")
-    seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+    seeds = _evaluate_seeds(seeds)
     agent_kwargs = dict(agent_kwargs or {})
     if isinstance(agent_or_name, str):
         name, agent = agent_or_name, resolve_agent(agent_or_name, **agent_kwargs)

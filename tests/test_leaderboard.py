@@ -243,3 +243,17 @@ def test_distinct_blocks_on_one_env_are_fine(tmp_path):
     g = load_grid(config=grid_file(tmp_path, BLOCK + "seeds = 2\n" + BLOCK + "seeds = [2, 3]\n"
                                    + BLOCK + "seeds = 1\nenv_kwargs = {clutter_density = 0.02}\n"))
     assert [t.seed for t in g.tasks] == [0, 1, 2, 3, 0]
+
+
+@pytest.mark.parametrize("seeds", [0, -1, 2.0, [], [-1], [0, 1.5], "abc", True, None])
+def test_evaluate_refuses_empty_or_invalid_seeds(seeds):
+    with pytest.raises(ValueError, match=r"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got"):
+        slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=seeds, episode_steps=5)
+
+
+def test_evaluate_takes_numpy_and_range_seeds():
+    import numpy as np
+
+    df = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=np.arange(2, 4), episode_steps=5)
+    assert list(df["seed"]) == [2, 3]
+    assert list(slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=range(1), episode_steps=5)["seed"]) == [0]
