@@ -1,7 +1,8 @@
 """The leaderboard: a grid of agents x env ids x parameter sweeps x seeds, run durably, summarised.
 
 - Each finished episode is appended to ``results.jsonl`` in the output folder as one line, flushed and fsynced, the
-  moment it completes; a restarted run with the same folder skips finished episodes. The file starts with a header
+  moment it completes; a restarted run with the same folder skips finished episodes and retries failed ones (an
+  episode's newest record is the one the tables use). The file starts with a header
   line; a file without it (foreign) or with a line that does not parse (corrupt) is refused and left untouched.
 - The tables are built from the records in grid order, so they are the same whichever backend ran the episodes and
   however often the run was interrupted (up to the measured time, ``ms_per_step``).
@@ -390,7 +391,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
 
 # ---- the durable results file -------------------------------------------------------------------------------------
 def _read_results(path: Path) -> dict[str, dict]:
-    """Finished rows by task key; raises ResultsFileError for a foreign or damaged file."""
+    """Rows by task key (a key's newest record wins); raises ResultsFileError for a foreign or damaged file."""
     if not path.exists():
         return {}
     rows: dict[str, dict] = {}
@@ -659,9 +660,10 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
                     address: str | None = None, progress: bool = True) -> dict:
     """Run (or resume) a grid into ``out``; write the tables; return them.
 
-    The returned dict holds ``markdown``, ``summary``, ``long``, ``plots`` and ``timing``: ``episodes_run`` (the
-    episodes this call played; a resumed run skips finished ones) and ``episodes_s`` (wall time of playing them,
-    without the tables and plots).
+    The returned dict holds ``markdown``, ``summary``, ``long``, ``plots``, ``timing``: ``episodes_run`` (the
+    episodes this call played; a resumed run skips finished ones and retries failed ones) and ``episodes_s`` (wall
+    time of playing them, without the tables and plots), and ``episodes_failed``: how many episodes of the grid
+    have failed (their latest record holds an ``error``; 0 when all succeeded).
     """
     from tqdm import tqdm
 
@@ -671,7 +673,8 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS_FILE
     done = _read_results(path)  # refuses foreign or damaged files before anything is written
-    todo = [t for t in grid.tasks if t.key not in done]
+    # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
+    todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
     workers = workers or max(1, os.cpu_count() or 1)
     bar = tqdm(total=len(grid.tasks), initial=len(grid.tasks) - len(todo), unit="episode", desc="leaderboard",
                file=sys.stderr, disable=not progress, smoothing=0.1)
@@ -695,6 +698,8 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
         appender.close()
         bar.close()
     episodes_s = time.perf_counter() - t0
-    result = write_tables(grid, _rows_in_grid_order(grid, done), out)
+    rows = _rows_in_grid_order(grid, done)
+    result = write_tables(grid, rows, out)
     result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s}
+    result["episodes_failed"] = sum(1 for r in rows if r.get("error"))
     return result

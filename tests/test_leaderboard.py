@@ -122,6 +122,7 @@ def test_an_episode_that_raises_is_recorded_and_the_grid_goes_on(tmp_path):
     assert len(rows) == 12 and len(errors) == 4
     assert all("boom on purpose" in r["error"] for r in errors)
     assert "(2 failed)" in res["markdown"]
+    assert res["episodes_failed"] == 4
 
 
 @pytest.mark.parametrize("grid, message", [
@@ -257,3 +258,51 @@ def test_evaluate_takes_numpy_and_range_seeds():
     df = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=np.arange(2, 4), episode_steps=5)
     assert list(df["seed"]) == [2, 3]
     assert list(slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=range(1), episode_steps=5)["seed"]) == [0]
+
+
+FLAKY = """
+import os
+
+import numpy as np
+
+from slam_gym import CLUTTER
+
+
+class Flaky:
+    \"\"\"Fails while LB_FLAKY_FAIL=1 (a cause the user fixes between runs, e.g. a missing extra).\"\"\"
+
+    name = "flaky"
+
+    def reset(self, seed=None):
+        if os.environ.get("LB_FLAKY_FAIL") == "1":
+            raise RuntimeError("flaky on purpose")
+
+    def act(self, problem):
+        return np.full(problem.n_measurements, CLUTTER)
+"""
+
+
+def test_resume_retries_failed_episodes_and_the_result_counts_failures(tmp_path, monkeypatch):
+    (tmp_path / "lb_flaky_agents.py").write_text(FLAKY)
+    monkeypatch.syspath_prepend(str(tmp_path))  # spawned workers get the parent's sys.path
+    cfg = grid_file(tmp_path, '[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn", "lb_flaky_agents:Flaky"]\n'
+                              'seeds = 2\nenv_kwargs = {episode_steps = 10}\n')
+    out = tmp_path / "o"
+    monkeypatch.setenv("LB_FLAKY_FAIL", "1")
+    first = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)
+    assert first["episodes_failed"] == 2 and first["timing"]["episodes_run"] == 4
+    assert "(2 failed)" in first["markdown"]
+    monkeypatch.setenv("LB_FLAKY_FAIL", "0")  # the cause is fixed: the rerun plays only the failed episodes
+    second = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)
+    assert second["timing"]["episodes_run"] == 2 and second["episodes_failed"] == 0
+    assert "failed" not in second["markdown"]
+    lines = (out / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 1 + 4 + 2  # the failed records stay in the file; the newer ones win
+    fresh = run_leaderboard(load_grid(config=cfg), tmp_path / "fresh", workers=2, progress=False)
+    assert fresh["episodes_failed"] == 0
+    la, ma = tables(out)
+    lb, mb = tables(tmp_path / "fresh")
+    pd.testing.assert_frame_equal(la, lb)
+    assert strip_time(ma) == strip_time(mb)
+    third = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)  # nothing left to play
+    assert third["timing"]["episodes_run"] == 0 and third["episodes_failed"] == 0
