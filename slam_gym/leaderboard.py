@@ -44,6 +44,9 @@ _HEADER_KEY = "slam_gym_results"
 _FORMAT = 1
 LOWER_IS_BETTER = {"assoc_tpr": False, "assoc_tnr": False, "missed_assoc_pct": True, "pos_rmse": True,
                    "heading_rmse": True, "gospa": True, "nees": None, "ms_per_step": True}
+#: degrees of freedom of the ``nees`` column (the mean pose NEES: x, y, heading); 2 where the truth has no heading
+#: (VictoriaPark's GPS), which shows as a NaN ``heading_rmse``. ``nees`` ranks by closeness, |ln(nees / dof)|.
+NEES_DOF = 3
 
 
 class ResultsFileError(RuntimeError):
@@ -564,11 +567,25 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}" if a < 1000 else f"{v:.0f}"
 
 
+def _nees_dof(means) -> int:
+    """Degrees of freedom of a table's ``nees``: 3 (x, y, heading), or 2 where no agent has a heading error (the
+    truth has no heading, so :meth:`EpisodeMetrics.add_pose` scored the position only)."""
+    heading = means["heading_rmse"] if "heading_rmse" in means else None
+    nees_known = np.isfinite(means["nees"].to_numpy(dtype=float)).any()
+    if nees_known and heading is not None and not np.isfinite(heading.to_numpy(dtype=float)).any():
+        return 2
+    return NEES_DOF
+
+
 def markdown(grid: Grid, summary, timing: bool = True) -> str:
     """One table per env and sweep value: mean [95 % CI] per metric, ranked by ``grid.rank_by``."""
     lines = ["# slam-gym leaderboard", ""]
-    lines.append(f"Mean over seeds with a 95 % bootstrap interval; ranked by `{grid.rank_by}` "
-                 f"({'lower' if LOWER_IS_BETTER[grid.rank_by] else 'higher'} is better). "
+    if grid.rank_by == "nees":
+        better = (f"closest to {NEES_DOF}, its degrees of freedom, is best: |ln(nees / {NEES_DOF})| ascending; "
+                  "2 degrees of freedom where the truth has no heading")
+    else:
+        better = f"{'lower' if LOWER_IS_BETTER[grid.rank_by] else 'higher'} is better"
+    lines.append(f"Mean over seeds with a 95 % bootstrap interval; ranked by `{grid.rank_by}` ({better}). "
                  "`oracle` is fed ground truth: a reference, not a competitor.")
     lines.append("")
     metrics = [m for m in METRIC_COLUMNS if timing or m != "ms_per_step"]
@@ -583,7 +600,17 @@ def markdown(grid: Grid, summary, timing: bool = True) -> str:
                               dropna=False)
         means = table["mean"]
         key = means[grid.rank_by] if grid.rank_by in means else means.iloc[:, 0]
-        order = key.sort_values(ascending=bool(LOWER_IS_BETTER[grid.rank_by]), na_position="last").index
+        if grid.rank_by == "nees" and "nees" in means:
+            dof = _nees_dof(means)
+            if dof != NEES_DOF:
+                lines.append(f"`nees` has {dof} degrees of freedom here (the truth has no heading): closest to "
+                             f"{dof} is best.")
+                lines.append("")
+            with np.errstate(divide="ignore", invalid="ignore"):
+                key = np.abs(np.log(key.astype(float) / dof))  # a NaN NEES stays NaN and ranks last
+            order = key.sort_values(ascending=True, na_position="last").index
+        else:
+            order = key.sort_values(ascending=bool(LOWER_IS_BETTER[grid.rank_by]), na_position="last").index
         eps = g.groupby("agent")["episodes"].max()
         errs = g.groupby("agent")["errors"].max()
         lines.append("| rank | agent | episodes | " + " | ".join(metrics) + " |")

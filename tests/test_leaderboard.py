@@ -306,3 +306,36 @@ def test_resume_retries_failed_episodes_and_the_result_counts_failures(tmp_path,
     assert strip_time(ma) == strip_time(mb)
     third = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)  # nothing left to play
     assert third["timing"]["episodes_run"] == 0 and third["episodes_failed"] == 0
+
+
+def _fake_rows(env_id, nees_by_agent, heading=0.1):
+    from slam_gym.metrics import METRIC_COLUMNS
+
+    return [{"env_id": env_id, "env_params": {}, "agent": a, "agent_params": {}, "seed": 0, "error": None,
+             **{m: 1.0 for m in METRIC_COLUMNS}, "heading_rmse": heading, "nees": v}
+            for a, v in nees_by_agent.items()]
+
+
+def _ranked_agents(md, env_id):
+    section = md.split(f"## {env_id}")[1].split("## ")[0]
+    return [line.split(" | ")[1] for line in section.splitlines() if line.startswith("| ") and "rank" not in line]
+
+
+def test_rank_by_nees_puts_the_closest_to_its_dof_first():
+    from slam_gym.leaderboard import Grid, markdown, summarise
+
+    grid = Grid((), {}, rank_by="nees")
+    # the reviewer's MdaDynamic figures, plus an underconfident agent and one without a covariance (NaN)
+    rows = _fake_rows("SlamGym/MdaDynamic-v0", {"nn": 4.66, "oracle": 3.86, "mda": 3.25, "under": 2.0,
+                                                 "phd3": float("nan")})
+    rows += _fake_rows("SlamGym/VictoriaPark-v0", {"a": 3.0, "b": 2.1}, heading=float("nan"))  # 2 dof: no heading
+    md = markdown(grid, summarise(grid, rows)[1])
+    assert "ranked by `nees` (closest to 3, its degrees of freedom, is best" in md
+    assert "higher is better" not in md
+    # |ln(nees / 3)|: mda 0.08, oracle 0.25, under 0.41, nn 0.44; NaN last
+    assert _ranked_agents(md, "SlamGym/MdaDynamic-v0") == ["mda", "oracle", "under", "nn", "phd3"]
+    assert _ranked_agents(md, "SlamGym/VictoriaPark-v0") == ["b", "a"]
+    assert "`nees` has 2 degrees of freedom here" in md.split("## SlamGym/VictoriaPark-v0")[1]
+    assert "degrees of freedom here" not in md.split("## SlamGym/VictoriaPark-v0")[0]
+    other = markdown(Grid((), {}, rank_by="pos_rmse"), summarise(grid, rows)[1])
+    assert "ranked by `pos_rmse` (lower is better)" in other and "degrees of freedom" not in other
