@@ -683,6 +683,15 @@ def write_tables(grid: Grid, rows: list[dict], out: Path) -> dict:
     return {"markdown": md, "summary": summary, "long": long, "plots": pngs}
 
 
+def _remove_empty(dirs: list[Path]) -> None:
+    """Remove the folders a failed start created (deepest first), while they are empty."""
+    for d in dirs:
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
 def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers: int | None = None,
                     address: str | None = None, progress: bool = True) -> dict:
     """Run (or resume) a grid into ``out``; write the tables; return them.
@@ -694,21 +703,50 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     """
     from tqdm import tqdm
 
+    # everything that can be checked is checked before the folder or the results file is made
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; valid: ['local', 'ray']")
+    if workers is not None and not (_is_int(workers) and workers >= 1):
+        raise ValueError(f"workers (--workers) must be an int >= 1, got {workers!r}")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as exc:
+            raise ValueError(f"the ray backend (--backend ray) needs Ray: pip install 'slam-gym[ray]' ({exc})") from exc
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
     path = out / RESULTS_FILE
+    if path.exists() and not path.is_file():
+        raise ResultsFileError(f"{path} is not a file; move it away or choose another --out")
     done = _read_results(path)  # refuses foreign or damaged files before anything is written
+    made_dirs = []  # the folders this call creates (removed again if the start fails), deepest first
+    for d in (out, *out.parents):
+        if d.exists():
+            break
+        made_dirs.append(d)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the --out folder {out}: {exc}") from exc
     # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
     todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
     workers = workers or max(1, os.cpu_count() or 1)
     bar = tqdm(total=len(grid.tasks), initial=len(grid.tasks) - len(todo), unit="episode", desc="leaderboard",
                file=sys.stderr, disable=not progress, smoothing=0.1)
-    appender = _Appender(path)
+    made_file = not path.exists()
+    try:
+        appender = _Appender(path)
+    except OSError as exc:
+        bar.close()
+        _remove_empty(made_dirs)
+        raise ValueError(f"cannot write the results file {path} (--out): {exc}") from exc
+    written = 0
 
     def on_result(row: dict) -> None:
+        nonlocal written
         appender.write(row)
+        written += 1
         done[row["key"]] = row
         bar.update(1)
         if row.get("error"):
@@ -721,8 +759,16 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
                 _run_local(todo, workers, on_result)
             else:
                 _run_ray(todo, workers, address, on_result)
+    except BaseException:
+        if made_file and not written:  # a start that failed before any episode leaves nothing behind
+            appender.close()
+            appender = None
+            path.unlink(missing_ok=True)
+            _remove_empty(made_dirs)
+        raise
     finally:
-        appender.close()
+        if appender is not None:
+            appender.close()
         bar.close()
     episodes_s = time.perf_counter() - t0
     rows = _rows_in_grid_order(grid, done)

@@ -339,3 +339,61 @@ def test_rank_by_nees_puts_the_closest_to_its_dof_first():
     assert "degrees of freedom here" not in md.split("## SlamGym/VictoriaPark-v0")[0]
     other = markdown(Grid((), {}, rank_by="pos_rmse"), summarise(grid, rows)[1])
     assert "ranked by `pos_rmse` (lower is better)" in other and "degrees of freedom" not in other
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, "2"])
+def test_bad_workers_are_refused_before_anything_is_written(tmp_path, workers):
+    out = tmp_path / "a" / "out"
+    with pytest.raises(ValueError, match=r"workers \(--workers\) must be an int >= 1, got"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), out, workers=workers, progress=False)
+    assert not (tmp_path / "a").exists()
+
+
+def test_ray_backend_without_ray_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError, as on a core install
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=r"the ray backend \(--backend ray\) needs Ray: pip install 'slam-gym\[ray\]'"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), out, backend="ray", workers=1, progress=False)
+    assert not out.exists()
+
+
+def test_out_that_is_a_file_is_refused_and_untouched(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x\n")
+    with pytest.raises(ValueError, match=r"--out .*afile is a file, not a folder"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), f, workers=1, progress=False)
+    assert f.read_text() == "x\n"
+    with pytest.raises(ValueError, match=r"cannot create the --out folder .*afile/sub"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), f / "sub", workers=1, progress=False)
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit, match="slam-gym: --out .*afile is a file, not a folder"):
+        main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(f), "--quiet"])
+    with pytest.raises(SystemExit, match=r"slam-gym: workers \(--workers\) must be an int >= 1"):
+        main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(tmp_path / "w"), "--workers", "-1",
+              "--quiet"])
+    assert not (tmp_path / "w").exists()
+
+
+def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, monkeypatch):
+    import slam_gym.leaderboard as lb
+
+    def broken(tasks, workers, on_result):
+        raise RuntimeError("the pool could not start")
+
+    monkeypatch.setattr(lb, "_run_local", broken)
+    keep = tmp_path / "existing"  # a folder that was there before is kept, the ones this run made are not
+    keep.mkdir()
+    with pytest.raises(RuntimeError, match="could not start"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), keep / "a" / "b", workers=1, progress=False)
+    assert keep.is_dir() and not any(keep.iterdir())
+    # a resumed folder keeps its records when the restart fails
+    monkeypatch.undo()
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 1\nenv_kwargs = {episode_steps = 5}\n")
+    run_leaderboard(load_grid(config=cfg), tmp_path / "o", workers=1, progress=False)
+    before = (tmp_path / "o" / "results.jsonl").read_bytes()
+    monkeypatch.setattr(lb, "_run_local", broken)
+    cfg2 = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5}\n")
+    with pytest.raises(RuntimeError, match="could not start"):
+        run_leaderboard(load_grid(config=cfg2), tmp_path / "o", workers=1, progress=False)
+    assert (tmp_path / "o" / "results.jsonl").read_bytes() == before
