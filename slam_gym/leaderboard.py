@@ -1,7 +1,8 @@
 """The leaderboard: a grid of agents x env ids x parameter sweeps x seeds, run durably, summarised.
 
 - Each finished episode is appended to ``results.jsonl`` in the output folder as one line, flushed and fsynced, the
-  moment it completes; a restarted run with the same folder skips finished episodes. The file starts with a header
+  moment it completes; a restarted run with the same folder skips finished episodes and retries failed ones (an
+  episode's newest record is the one the tables use). The file starts with a header
   line; a file without it (foreign) or with a line that does not parse (corrupt) is refused and left untouched.
 - The tables are built from the records in grid order, so they are the same whichever backend ran the episodes and
   however often the run was interrupted (up to the measured time, ``ms_per_step``).
@@ -18,6 +19,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 import os
 import platform
 import sys
@@ -42,6 +44,9 @@ _HEADER_KEY = "slam_gym_results"
 _FORMAT = 1
 LOWER_IS_BETTER = {"assoc_tpr": False, "assoc_tnr": False, "missed_assoc_pct": True, "pos_rmse": True,
                    "heading_rmse": True, "gospa": True, "nees": None, "ms_per_step": True}
+#: degrees of freedom of the ``nees`` column (the mean pose NEES: x, y, heading); 2 where the truth has no heading
+#: (VictoriaPark's GPS), which shows as a NaN ``heading_rmse``. ``nees`` ranks by closeness, |ln(nees / dof)|.
+NEES_DOF = 3
 
 
 class ResultsFileError(RuntimeError):
@@ -168,6 +173,38 @@ def _available_agents() -> tuple[list[str], dict[str, str]]:
     return out, skipped
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _grid_seeds(seeds, b: int) -> list[int]:
+    """A block's seeds: a count (int >= 0, seeds 0..n-1) or a list of ints >= 0."""
+    if _is_int(seeds) and seeds >= 0:
+        return list(range(int(seeds)))
+    if isinstance(seeds, list) and all(_is_int(s) and s >= 0 for s in seeds):
+        return [int(s) for s in seeds]
+    raise ValueError(f"grid block {b}: seeds must be a count (an int >= 0) or a list of ints >= 0, got {seeds!r}")
+
+
+def _check_block(b: int, block) -> None:
+    """Refuse a grid block whose keys have the wrong types (one-line ValueError naming the block and key)."""
+    if not isinstance(block, dict):
+        raise ValueError(f"grid block {b}: must be a table ([[grid]] with env, agents, seeds, ...), got {block!r}")
+    extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
+    if extra:
+        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
+                         "env_kwargs, agent_kwargs, sweep")
+    agents = block.get("agents", "*")
+    if agents != "*" and not (isinstance(agents, list) and all(isinstance(a, str) for a in agents)):
+        raise ValueError(f"grid block {b}: agents must be \"*\" or a list of agent names, got {agents!r}")
+    for key in ("env_kwargs", "agent_kwargs", "sweep"):
+        if not isinstance(block.get(key, {}), dict):
+            raise ValueError(f"grid block {b}: {key} must be a table, got {block[key]!r}")
+    for name, values in block.get("sweep", {}).items():
+        if not isinstance(values, list):
+            raise ValueError(f"grid block {b}: sweep.{name} must be a list of values, got {values!r}")
+
+
 def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None) -> Grid:
     """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused."""
     import slam_gym
@@ -194,28 +231,39 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     tasks: list[Task] = []
     sweeps: dict[str, list] = {}
     skipped: dict[str, str] = {}
-    for b, block in enumerate(spec.get("grid", [])):
-        extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
-        if extra:
-            raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
-                             "env_kwargs, agent_kwargs, sweep")
+    first_block: dict[str, int] = {}  # task key -> the block it first appears in
+    blocks = spec.get("grid", [])
+    if isinstance(blocks, dict):
+        raise ValueError("grid must be a list of tables: write each block as [[grid]], not [grid]")
+    if not isinstance(blocks, list):
+        raise ValueError(f"grid must be a list of tables ([[grid]] blocks), got {blocks!r}")
+    for b, block in enumerate(blocks):
+        _check_block(b, block)
         env_id = block.get("env")
         if env_id not in known_envs:
             raise ValueError(f"grid block {b}: unknown env id {env_id!r}; registered: {known_envs}")
+        seeds = _grid_seeds(block.get("seeds", 1), b)
         if env_ids is not None and env_id not in env_ids:
             continue
         agents = block.get("agents", "*")
+        left_out: dict[str, str] = {}
         if agents == "*":
-            agents, why = _available_agents()
-            skipped.update(why)
+            agents, left_out = _available_agents()
+            skipped.update(left_out)
         else:
             agents = list(agents)
         known = agent_names()
         for a in agents:
             if a not in known and ":" not in a:
                 raise ValueError(f"grid block {b}: unknown agent {a!r}; known: {known} (or 'module:Class')")
-        seeds = block.get("seeds", 1)
-        seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+        agent_kwargs = block.get("agent_kwargs", {})
+        for a, settings in agent_kwargs.items():
+            # keyed by an agent of the block (or one "*" left out here for a missing extra), each a table
+            if a not in agents and a not in left_out:
+                raise ValueError(f"grid block {b}: agent_kwargs key {a!r} is not an agent of the block {agents}; "
+                                 "write the settings per agent, e.g. agent_kwargs = {jcbb = {max_nodes = 100}}")
+            if not isinstance(settings, dict):
+                raise ValueError(f"grid block {b}: agent_kwargs.{a} must be a table of settings, got {settings!r}")
         sweep = block.get("sweep", {})
         names = sorted(sweep)
         sweeps.setdefault(env_id, [])
@@ -223,12 +271,18 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
         combos = [{}]
         for n in names:
             combos = [{**c, n: v} for c in combos for v in sweep[n]]
-        agent_kwargs = block.get("agent_kwargs", {})
         for combo in combos:
             env_kwargs = {**block.get("env_kwargs", {}), **combo}
             for a in agents:
                 for s in seeds:
-                    tasks.append(Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {}))))
+                    task = Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {})))
+                    if task.key in first_block:  # a repeated agent or seed, or blocks that overlap
+                        where = "" if first_block[task.key] == b else f" (already in block {first_block[task.key]})"
+                        raise ValueError(f"grid block {b}: duplicate task: agent {a!r}, seed {s} on {env_id}"
+                                         + (f" with {_canon(env_kwargs)}" if env_kwargs else "") + f"{where}; "
+                                         "each episode may appear once in a grid")
+                    first_block[task.key] = b
+                    tasks.append(task)
     if not tasks:
         raise ValueError("the grid has no episodes")
     return Grid(tuple(tasks), sweeps, rank_by, skipped)
@@ -284,6 +338,21 @@ def run_task(task: Task) -> dict:
     return row
 
 
+def _evaluate_seeds(seeds) -> list[int]:
+    """``evaluate``'s seeds: a count (int >= 1, seeds 0..n-1) or a non-empty iterable of ints >= 0."""
+    if _is_int(seeds):
+        if seeds >= 1:
+            return list(range(int(seeds)))
+    elif not isinstance(seeds, (str, bytes, dict)):
+        try:
+            out = list(seeds)
+        except TypeError:
+            out = []
+        if out and all(_is_int(s) and s >= 0 for s in out):
+            return [int(s) for s in out]
+    raise ValueError(f"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got {seeds!r}")
+
+
 def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
@@ -291,7 +360,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     ----------
     agent_or_name : an agent object (the :class:`agents.Agent` protocol) or a registered name / ``module:Class``
     env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
-    seeds : an int (seeds 0..n-1) or an iterable of ints
+    seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
     agent_kwargs : settings when the agent is given by name
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
@@ -307,7 +376,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
 
     if env_id not in slam_gym.env_ids():
         raise ValueError(f"unknown env id {env_id!r}; registered: {slam_gym.env_ids()}")
-    seeds = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
+    seeds = _evaluate_seeds(seeds)
     agent_kwargs = dict(agent_kwargs or {})
     if isinstance(agent_or_name, str):
         name, agent = agent_or_name, resolve_agent(agent_or_name, **agent_kwargs)
@@ -325,7 +394,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
 
 # ---- the durable results file -------------------------------------------------------------------------------------
 def _read_results(path: Path) -> dict[str, dict]:
-    """Finished rows by task key; raises ResultsFileError for a foreign or damaged file."""
+    """Rows by task key (a key's newest record wins); raises ResultsFileError for a foreign or damaged file."""
     if not path.exists():
         return {}
     rows: dict[str, dict] = {}
@@ -498,11 +567,25 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}" if a < 1000 else f"{v:.0f}"
 
 
+def _nees_dof(means) -> int:
+    """Degrees of freedom of a table's ``nees``: 3 (x, y, heading), or 2 where no agent has a heading error (the
+    truth has no heading, so :meth:`EpisodeMetrics.add_pose` scored the position only)."""
+    heading = means["heading_rmse"] if "heading_rmse" in means else None
+    nees_known = np.isfinite(means["nees"].to_numpy(dtype=float)).any()
+    if nees_known and heading is not None and not np.isfinite(heading.to_numpy(dtype=float)).any():
+        return 2
+    return NEES_DOF
+
+
 def markdown(grid: Grid, summary, timing: bool = True) -> str:
     """One table per env and sweep value: mean [95 % CI] per metric, ranked by ``grid.rank_by``."""
     lines = ["# slam-gym leaderboard", ""]
-    lines.append(f"Mean over seeds with a 95 % bootstrap interval; ranked by `{grid.rank_by}` "
-                 f"({'lower' if LOWER_IS_BETTER[grid.rank_by] else 'higher'} is better). "
+    if grid.rank_by == "nees":
+        better = (f"closest to {NEES_DOF}, its degrees of freedom, is best: |ln(nees / {NEES_DOF})| ascending; "
+                  "2 degrees of freedom where the truth has no heading")
+    else:
+        better = f"{'lower' if LOWER_IS_BETTER[grid.rank_by] else 'higher'} is better"
+    lines.append(f"Mean over seeds with a 95 % bootstrap interval; ranked by `{grid.rank_by}` ({better}). "
                  "`oracle` is fed ground truth: a reference, not a competitor.")
     lines.append("")
     metrics = [m for m in METRIC_COLUMNS if timing or m != "ms_per_step"]
@@ -517,7 +600,17 @@ def markdown(grid: Grid, summary, timing: bool = True) -> str:
                               dropna=False)
         means = table["mean"]
         key = means[grid.rank_by] if grid.rank_by in means else means.iloc[:, 0]
-        order = key.sort_values(ascending=bool(LOWER_IS_BETTER[grid.rank_by]), na_position="last").index
+        if grid.rank_by == "nees" and "nees" in means:
+            dof = _nees_dof(means)
+            if dof != NEES_DOF:
+                lines.append(f"`nees` has {dof} degrees of freedom here (the truth has no heading): closest to "
+                             f"{dof} is best.")
+                lines.append("")
+            with np.errstate(divide="ignore", invalid="ignore"):
+                key = np.abs(np.log(key.astype(float) / dof))  # a NaN NEES stays NaN and ranks last
+            order = key.sort_values(ascending=True, na_position="last").index
+        else:
+            order = key.sort_values(ascending=bool(LOWER_IS_BETTER[grid.rank_by]), na_position="last").index
         eps = g.groupby("agent")["episodes"].max()
         errs = g.groupby("agent")["errors"].max()
         lines.append("| rank | agent | episodes | " + " | ".join(metrics) + " |")
@@ -590,30 +683,70 @@ def write_tables(grid: Grid, rows: list[dict], out: Path) -> dict:
     return {"markdown": md, "summary": summary, "long": long, "plots": pngs}
 
 
+def _remove_empty(dirs: list[Path]) -> None:
+    """Remove the folders a failed start created (deepest first), while they are empty."""
+    for d in dirs:
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
 def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers: int | None = None,
                     address: str | None = None, progress: bool = True) -> dict:
     """Run (or resume) a grid into ``out``; write the tables; return them.
 
-    The returned dict holds ``markdown``, ``summary``, ``long``, ``plots`` and ``timing``: ``episodes_run`` (the
-    episodes this call played; a resumed run skips finished ones) and ``episodes_s`` (wall time of playing them,
-    without the tables and plots).
+    The returned dict holds ``markdown``, ``summary``, ``long``, ``plots``, ``timing``: ``episodes_run`` (the
+    episodes this call played; a resumed run skips finished ones and retries failed ones) and ``episodes_s`` (wall
+    time of playing them, without the tables and plots), and ``episodes_failed``: how many episodes of the grid
+    have failed (their latest record holds an ``error``; 0 when all succeeded).
     """
     from tqdm import tqdm
 
+    # everything that can be checked is checked before the folder or the results file is made
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; valid: ['local', 'ray']")
+    if workers is not None and not (_is_int(workers) and workers >= 1):
+        raise ValueError(f"workers (--workers) must be an int >= 1, got {workers!r}")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as exc:
+            raise ValueError(f"the ray backend (--backend ray) needs Ray: pip install 'slam-gym[ray]' ({exc})") from exc
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
     path = out / RESULTS_FILE
+    if path.exists() and not path.is_file():
+        raise ResultsFileError(f"{path} is not a file; move it away or choose another --out")
     done = _read_results(path)  # refuses foreign or damaged files before anything is written
-    todo = [t for t in grid.tasks if t.key not in done]
+    made_dirs = []  # the folders this call creates (removed again if the start fails), deepest first
+    for d in (out, *out.parents):
+        if d.exists():
+            break
+        made_dirs.append(d)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the --out folder {out}: {exc}") from exc
+    # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
+    todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
     workers = workers or max(1, os.cpu_count() or 1)
     bar = tqdm(total=len(grid.tasks), initial=len(grid.tasks) - len(todo), unit="episode", desc="leaderboard",
                file=sys.stderr, disable=not progress, smoothing=0.1)
-    appender = _Appender(path)
+    made_file = not path.exists()
+    try:
+        appender = _Appender(path)
+    except OSError as exc:
+        bar.close()
+        _remove_empty(made_dirs)
+        raise ValueError(f"cannot write the results file {path} (--out): {exc}") from exc
+    written = 0
 
     def on_result(row: dict) -> None:
+        nonlocal written
         appender.write(row)
+        written += 1
         done[row["key"]] = row
         bar.update(1)
         if row.get("error"):
@@ -626,10 +759,20 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
                 _run_local(todo, workers, on_result)
             else:
                 _run_ray(todo, workers, address, on_result)
+    except BaseException:
+        if made_file and not written:  # a start that failed before any episode leaves nothing behind
+            appender.close()
+            appender = None
+            path.unlink(missing_ok=True)
+            _remove_empty(made_dirs)
+        raise
     finally:
-        appender.close()
+        if appender is not None:
+            appender.close()
         bar.close()
     episodes_s = time.perf_counter() - t0
-    result = write_tables(grid, _rows_in_grid_order(grid, done), out)
+    rows = _rows_in_grid_order(grid, done)
+    result = write_tables(grid, rows, out)
     result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s}
+    result["episodes_failed"] = sum(1 for r in rows if r.get("error"))
     return result

@@ -122,6 +122,7 @@ def test_an_episode_that_raises_is_recorded_and_the_grid_goes_on(tmp_path):
     assert len(rows) == 12 and len(errors) == 4
     assert all("boom on purpose" in r["error"] for r in errors)
     assert "(2 failed)" in res["markdown"]
+    assert res["episodes_failed"] == 4
 
 
 @pytest.mark.parametrize("grid, message", [
@@ -186,3 +187,213 @@ def test_named_learned_agent_without_torch_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
     with pytest.raises(ImportError, match=r"needs torch.*slam-gym\[learn\]"):
         agents.make("learned-imitation")
+
+
+BLOCK = '[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn"]\n'
+
+
+@pytest.mark.parametrize("grid, message", [
+    (BLOCK + "seeds = 2.5\n", r"grid block 0: seeds must be a count \(an int >= 0\) or a list of ints >= 0, got 2.5"),
+    (BLOCK + 'seeds = "abc"\n', "grid block 0: seeds must be .*got 'abc'"),
+    (BLOCK + "seeds = -2\n", "grid block 0: seeds must be .*got -2"),
+    (BLOCK + "seeds = [-1, 0]\n", r"grid block 0: seeds must be .*got \[-1, 0\]"),
+    (BLOCK + "seeds = [1.0]\n", "grid block 0: seeds must be"),
+    (BLOCK + "seeds = true\n", "grid block 0: seeds must be"),
+    (BLOCK + "sweep = {clutter_density = 0.01}\n", "grid block 0: sweep.clutter_density must be a list"),
+    (BLOCK + "sweep = 3\n", "grid block 0: sweep must be a table"),
+    (BLOCK + "agent_kwargs = {nn = 1}\n", "grid block 0: agent_kwargs.nn must be a table"),
+    (BLOCK + "agent_kwargs = 1\n", "grid block 0: agent_kwargs must be a table"),
+    (BLOCK + "env_kwargs = 5\n", "grid block 0: env_kwargs must be a table, got 5"),
+    ('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = "nn"\n', "grid block 0: agents must be \"\\*\" or a list"),
+    ('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn", 3]\n', "grid block 0: agents must be"),
+    ('[grid]\nenv = "SlamGym/MdaCircle-v0"\n', r"write each block as \[\[grid\]\], not \[grid\]"),
+    ("grid = 5\n", "grid must be a list of tables"),
+    ("grid = [5]\n", "grid block 0: must be a table"),
+    (BLOCK + "[[grid]]\nenv = \"SlamGym/MdaCircle-v0\"\nseeds = 1.5\n", "grid block 1: seeds must be"),
+])
+def test_malformed_grid_files_are_one_line_errors_naming_block_and_key(tmp_path, grid, message):
+    with pytest.raises(ValueError, match=message):
+        load_grid(config=grid_file(tmp_path, grid))
+
+
+@pytest.mark.parametrize("kwargs", ["{foo = 1}", "{max_nodes = 100}", "{jcbb = {max_nodes = 100}}"])
+def test_agent_kwargs_not_keyed_by_an_agent_of_the_block_are_refused(tmp_path, kwargs):
+    with pytest.raises(ValueError, match=r"grid block 0: agent_kwargs key '(foo|max_nodes|jcbb)' is not an agent "
+                                         r"of the block \['nn'\]"):
+        load_grid(config=grid_file(tmp_path, BLOCK + f"agent_kwargs = {kwargs}\n"))
+    g = load_grid(config=grid_file(tmp_path, BLOCK.replace('["nn"]', '["nn", "jcbb"]')
+                                   + "agent_kwargs = {jcbb = {max_nodes = 100}}\n"))
+    assert [(t.agent, t.agent_kwargs) for t in g.tasks] == [("nn", {}), ("jcbb", {"max_nodes": 100})]
+
+
+@pytest.mark.parametrize("grid, message", [
+    (BLOCK.replace('["nn"]', '["nn", "nn"]'), "grid block 0: duplicate task: agent 'nn', seed 0 on SlamGym/MdaCircle"),
+    (BLOCK + "seeds = [0, 0, 1]\n", "grid block 0: duplicate task: agent 'nn', seed 0"),
+    (BLOCK + "seeds = 2\n" + BLOCK + "seeds = [1, 2]\n",
+     r"grid block 1: duplicate task: agent 'nn', seed 1 on SlamGym/MdaCircle-v0 \(already in block 0\)"),
+    (BLOCK + "sweep = {clutter_density = [0.01, 0.02]}\n" + BLOCK + "env_kwargs = {clutter_density = 0.02}\n",
+     r"grid block 1: duplicate task: agent 'nn', seed 0 on SlamGym/MdaCircle-v0 with \{\"clutter_density\":0.02\} "
+     r"\(already in block 0\)"),
+])
+def test_duplicate_tasks_in_a_grid_are_refused(tmp_path, grid, message):
+    with pytest.raises(ValueError, match=message):
+        load_grid(config=grid_file(tmp_path, grid))
+
+
+def test_distinct_blocks_on_one_env_are_fine(tmp_path):
+    g = load_grid(config=grid_file(tmp_path, BLOCK + "seeds = 2\n" + BLOCK + "seeds = [2, 3]\n"
+                                   + BLOCK + "seeds = 1\nenv_kwargs = {clutter_density = 0.02}\n"))
+    assert [t.seed for t in g.tasks] == [0, 1, 2, 3, 0]
+
+
+@pytest.mark.parametrize("seeds", [0, -1, 2.0, [], [-1], [0, 1.5], "abc", True, None])
+def test_evaluate_refuses_empty_or_invalid_seeds(seeds):
+    with pytest.raises(ValueError, match=r"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got"):
+        slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=seeds, episode_steps=5)
+
+
+def test_evaluate_takes_numpy_and_range_seeds():
+    import numpy as np
+
+    df = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=np.arange(2, 4), episode_steps=5)
+    assert list(df["seed"]) == [2, 3]
+    assert list(slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=range(1), episode_steps=5)["seed"]) == [0]
+
+
+FLAKY = """
+import os
+
+import numpy as np
+
+from slam_gym import CLUTTER
+
+
+class Flaky:
+    \"\"\"Fails while LB_FLAKY_FAIL=1 (a cause the user fixes between runs, e.g. a missing extra).\"\"\"
+
+    name = "flaky"
+
+    def reset(self, seed=None):
+        if os.environ.get("LB_FLAKY_FAIL") == "1":
+            raise RuntimeError("flaky on purpose")
+
+    def act(self, problem):
+        return np.full(problem.n_measurements, CLUTTER)
+"""
+
+
+def test_resume_retries_failed_episodes_and_the_result_counts_failures(tmp_path, monkeypatch):
+    (tmp_path / "lb_flaky_agents.py").write_text(FLAKY)
+    monkeypatch.syspath_prepend(str(tmp_path))  # spawned workers get the parent's sys.path
+    cfg = grid_file(tmp_path, '[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn", "lb_flaky_agents:Flaky"]\n'
+                              'seeds = 2\nenv_kwargs = {episode_steps = 10}\n')
+    out = tmp_path / "o"
+    monkeypatch.setenv("LB_FLAKY_FAIL", "1")
+    first = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)
+    assert first["episodes_failed"] == 2 and first["timing"]["episodes_run"] == 4
+    assert "(2 failed)" in first["markdown"]
+    monkeypatch.setenv("LB_FLAKY_FAIL", "0")  # the cause is fixed: the rerun plays only the failed episodes
+    second = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)
+    assert second["timing"]["episodes_run"] == 2 and second["episodes_failed"] == 0
+    assert "failed" not in second["markdown"]
+    lines = (out / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 1 + 4 + 2  # the failed records stay in the file; the newer ones win
+    fresh = run_leaderboard(load_grid(config=cfg), tmp_path / "fresh", workers=2, progress=False)
+    assert fresh["episodes_failed"] == 0
+    la, ma = tables(out)
+    lb, mb = tables(tmp_path / "fresh")
+    pd.testing.assert_frame_equal(la, lb)
+    assert strip_time(ma) == strip_time(mb)
+    third = run_leaderboard(load_grid(config=cfg), out, workers=2, progress=False)  # nothing left to play
+    assert third["timing"]["episodes_run"] == 0 and third["episodes_failed"] == 0
+
+
+def _fake_rows(env_id, nees_by_agent, heading=0.1):
+    from slam_gym.metrics import METRIC_COLUMNS
+
+    return [{"env_id": env_id, "env_params": {}, "agent": a, "agent_params": {}, "seed": 0, "error": None,
+             **{m: 1.0 for m in METRIC_COLUMNS}, "heading_rmse": heading, "nees": v}
+            for a, v in nees_by_agent.items()]
+
+
+def _ranked_agents(md, env_id):
+    section = md.split(f"## {env_id}")[1].split("## ")[0]
+    return [line.split(" | ")[1] for line in section.splitlines() if line.startswith("| ") and "rank" not in line]
+
+
+def test_rank_by_nees_puts_the_closest_to_its_dof_first():
+    from slam_gym.leaderboard import Grid, markdown, summarise
+
+    grid = Grid((), {}, rank_by="nees")
+    # the reviewer's MdaDynamic figures, plus an underconfident agent and one without a covariance (NaN)
+    rows = _fake_rows("SlamGym/MdaDynamic-v0", {"nn": 4.66, "oracle": 3.86, "mda": 3.25, "under": 2.0,
+                                                 "phd3": float("nan")})
+    rows += _fake_rows("SlamGym/VictoriaPark-v0", {"a": 3.0, "b": 2.1}, heading=float("nan"))  # 2 dof: no heading
+    md = markdown(grid, summarise(grid, rows)[1])
+    assert "ranked by `nees` (closest to 3, its degrees of freedom, is best" in md
+    assert "higher is better" not in md
+    # |ln(nees / 3)|: mda 0.08, oracle 0.25, under 0.41, nn 0.44; NaN last
+    assert _ranked_agents(md, "SlamGym/MdaDynamic-v0") == ["mda", "oracle", "under", "nn", "phd3"]
+    assert _ranked_agents(md, "SlamGym/VictoriaPark-v0") == ["b", "a"]
+    assert "`nees` has 2 degrees of freedom here" in md.split("## SlamGym/VictoriaPark-v0")[1]
+    assert "degrees of freedom here" not in md.split("## SlamGym/VictoriaPark-v0")[0]
+    other = markdown(Grid((), {}, rank_by="pos_rmse"), summarise(grid, rows)[1])
+    assert "ranked by `pos_rmse` (lower is better)" in other and "degrees of freedom" not in other
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, "2"])
+def test_bad_workers_are_refused_before_anything_is_written(tmp_path, workers):
+    out = tmp_path / "a" / "out"
+    with pytest.raises(ValueError, match=r"workers \(--workers\) must be an int >= 1, got"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), out, workers=workers, progress=False)
+    assert not (tmp_path / "a").exists()
+
+
+def test_ray_backend_without_ray_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError, as on a core install
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=r"the ray backend \(--backend ray\) needs Ray: pip install 'slam-gym\[ray\]'"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), out, backend="ray", workers=1, progress=False)
+    assert not out.exists()
+
+
+def test_out_that_is_a_file_is_refused_and_untouched(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x\n")
+    with pytest.raises(ValueError, match=r"--out .*afile is a file, not a folder"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), f, workers=1, progress=False)
+    assert f.read_text() == "x\n"
+    with pytest.raises(ValueError, match=r"cannot create the --out folder .*afile/sub"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), f / "sub", workers=1, progress=False)
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit, match="slam-gym: --out .*afile is a file, not a folder"):
+        main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(f), "--quiet"])
+    with pytest.raises(SystemExit, match=r"slam-gym: workers \(--workers\) must be an int >= 1"):
+        main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(tmp_path / "w"), "--workers", "-1",
+              "--quiet"])
+    assert not (tmp_path / "w").exists()
+
+
+def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, monkeypatch):
+    import slam_gym.leaderboard as lb
+
+    def broken(tasks, workers, on_result):
+        raise RuntimeError("the pool could not start")
+
+    monkeypatch.setattr(lb, "_run_local", broken)
+    keep = tmp_path / "existing"  # a folder that was there before is kept, the ones this run made are not
+    keep.mkdir()
+    with pytest.raises(RuntimeError, match="could not start"):
+        run_leaderboard(load_grid(config=grid_file(tmp_path)), keep / "a" / "b", workers=1, progress=False)
+    assert keep.is_dir() and not any(keep.iterdir())
+    # a resumed folder keeps its records when the restart fails
+    monkeypatch.undo()
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 1\nenv_kwargs = {episode_steps = 5}\n")
+    run_leaderboard(load_grid(config=cfg), tmp_path / "o", workers=1, progress=False)
+    before = (tmp_path / "o" / "results.jsonl").read_bytes()
+    monkeypatch.setattr(lb, "_run_local", broken)
+    cfg2 = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5}\n")
+    with pytest.raises(RuntimeError, match="could not start"):
+        run_leaderboard(load_grid(config=cfg2), tmp_path / "o", workers=1, progress=False)
+    assert (tmp_path / "o" / "results.jsonl").read_bytes() == before
