@@ -19,6 +19,7 @@ Checkpoints are plain ``torch.save`` dicts ``{"config": {...}, "state_dict": ...
 from __future__ import annotations
 
 import math
+import pickle
 from dataclasses import asdict, dataclass
 
 import torch
@@ -257,9 +258,53 @@ def save_checkpoint(path, net: AssociationNet, **meta) -> None:
 
 
 def load_checkpoint(path, map_location="cpu") -> tuple[AssociationNet, dict]:
-    """The network of a checkpoint (eval mode) and its metadata; needs torch only (no SB3)."""
-    ck = torch.load(path, map_location=map_location, weights_only=True)
-    net = AssociationNet(NetConfig(**ck["config"]))
-    net.load_state_dict(ck["state_dict"])
+    """The network of a checkpoint (eval mode) and its metadata; needs torch only (no SB3).
+
+    Raises
+    ------
+    ValueError
+        ``"<path>: not a slam-gym checkpoint (<reason>)"`` for a file that is damaged, not a torch file, or a torch
+        file not written by :func:`save_checkpoint` (missing entries, a config or weights that do not fit the net).
+        A missing or unreadable file raises the usual ``OSError``.
+    """
+
+    def refuse(reason: str) -> ValueError:
+        return ValueError(f"{path}: not a slam-gym checkpoint ({reason})")
+
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except (FileNotFoundError, IsADirectoryError, PermissionError):
+        raise
+    except EOFError as exc:
+        raise refuse("the file is empty or cut short") from exc
+    except (pickle.UnpicklingError, RuntimeError, OSError, ValueError) as exc:
+        text = str(exc)
+        # torch's weights-only message is a paragraph; its reason (e.g. "Unsupported operand 103") follows this
+        head, sep, tail = text.partition("WeightsUnpickler error:")
+        if sep:
+            text = tail.split("Check the documentation")[0]
+        raise refuse(f"torch.load failed: {type(exc).__name__}: {_short(text)}") from exc
+    if not isinstance(ck, dict):
+        raise refuse(f"it holds a {type(ck).__name__}, not a dict")
+    missing = [k for k in ("config", "state_dict") if k not in ck]
+    if missing:
+        raise refuse(f"no {' or '.join(repr(k) for k in missing)} entry; it has {sorted(map(str, ck))}")
+    if not isinstance(ck["config"], dict):
+        raise refuse(f"its 'config' is a {type(ck['config']).__name__}, not a dict")
+    try:
+        net = AssociationNet(NetConfig(**ck["config"]))
+    except (TypeError, ValueError) as exc:
+        raise refuse(f"bad config: {_short(str(exc))}") from exc
+    try:
+        net.load_state_dict(ck["state_dict"])
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        raise refuse(f"its weights do not fit its config: {_short(str(exc))}") from exc
     net.eval()
-    return net, ck.get("meta", {})
+    meta = ck.get("meta", {})
+    return net, meta if isinstance(meta, dict) else {}
+
+
+def _short(text: str, limit: int = 200) -> str:
+    """``text`` on one line, at most ``limit`` characters."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from .metrics import METRIC_COLUMNS
@@ -55,19 +56,27 @@ def cmd_run(args) -> int:
         raise SystemExit(f"slam-gym: unknown env id {args.env!r}; registered: {slam_gym.env_ids()}")
     if args.episodes < 1:
         raise SystemExit("slam-gym: --episodes must be at least 1")
+    if args.seed < 0:  # gymnasium refuses it in reset, with a traceback
+        raise SystemExit("slam-gym: --seed must be >= 0")
     env_kwargs = parse_kv(args.env_kwarg, "--env-kwarg")
     agent_kwargs = parse_kv(args.agent_kwarg, "--agent-kwarg")
+    # ImportError: a learned agent without torch (the message names the extra); gymnasium's own errors, e.g.
+    # render_mode="human" without pygame, which gymnasium checks before the env sees the argument
     try:
         env = gym.make(args.env, **env_kwargs)
         agent = _agents().make(args.agent, **agent_kwargs)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, ImportError, gym.error.Error) as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
     rows = []
     bar = tqdm(range(args.episodes), desc=f"{args.agent} on {args.env}", unit="episode", file=sys.stderr,
                disable=args.quiet)
     for k in bar:
         seed = args.seed + k
-        row = run_episode(env, agent, seed)
+        try:
+            row = run_episode(env, agent, seed)
+        except gym.error.Error as exc:  # raised by the wrappers' reset/step/render, before or after the env's own
+            bar.close()
+            raise SystemExit(f"slam-gym: {exc}") from exc
         rows.append({"env_id": args.env, "agent": args.agent, "seed": seed, **row})
         bar.set_postfix(pos_rmse=f"{row['pos_rmse']:.3g}", tpr=f"{row['assoc_tpr']:.3g}")
     bar.close()
@@ -99,14 +108,36 @@ def cmd_leaderboard(args) -> int:
             grid = replace(grid, rank_by=args.rank_by)
         for name, why in sorted(grid.skipped.items()):
             print(f"slam-gym: agent {name} left out of the grid ({why})", file=sys.stderr)
+        if os.path.exists(args.out) and not os.path.isdir(args.out):
+            raise ValueError(f"--out {args.out} is a file, not a folder")
         result = run_leaderboard(grid, args.out, backend=args.backend, workers=args.workers, address=args.address,
                                  progress=not args.quiet)
-    except (ValueError, ResultsFileError) as exc:
+    except KeyboardInterrupt:
+        # finished episodes are in the results file already (one whole line each): a rerun plays only the rest
+        print("slam-gym: interrupted; rerun with the same --out to resume", file=sys.stderr)
+        return 130
+    # ValueError: a bad grid or option; ResultsFileError (a RuntimeError): a foreign or damaged results file;
+    # RuntimeError: a backend that is not installed (ray); OSError: an --out that cannot be created or written
+    except (ValueError, ResultsFileError, RuntimeError, OSError) as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
     print(result["markdown"])
     print(f"\nwritten to {args.out}: results.jsonl, results.csv, leaderboard.md"
           + (f", {len(result['plots'])} plots" if result["plots"] else ""), file=sys.stderr)
+    n_failed = _n_failed(result)
+    if n_failed:
+        print(f"slam-gym: {n_failed} episode(s) failed (see the errors above); fix the cause and rerun with the same "
+              "--out to retry them", file=sys.stderr)
+        return 1
     return 0
+
+
+def _n_failed(result) -> int:
+    """The number of failed episodes the leaderboard reports: an ``n_failed`` attribute of the result, or (the
+    result is a dict) its ``"episodes_failed"`` or ``"n_failed"`` entry; 0 where it reports none."""
+    n = getattr(result, "n_failed", None)
+    if n is None and isinstance(result, dict):
+        n = result.get("episodes_failed", result.get("n_failed"))
+    return int(n or 0)
 
 
 def _fmt(v) -> str:
@@ -133,8 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("leaderboard", help="run a grid of agents x envs x seeds and write the leaderboard")
-    sp.add_argument("--preset", default="quick", help="quick (default) or paper")
-    sp.add_argument("--config", help="a TOML grid file instead of a preset")
+    which = sp.add_mutually_exclusive_group()
+    which.add_argument("--preset", default="quick", help="quick (default) or paper")
+    which.add_argument("--config", help="a TOML grid file instead of a preset")
     sp.add_argument("--out", default="results", help="output folder (resumed if it holds a results file)")
     sp.add_argument("--backend", default="local", choices=["local", "ray"])
     sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
@@ -157,11 +189,15 @@ def _register_train(sub) -> None:
 
 
 def _cmd_train(args) -> int:
+    hint = "slam-gym train needs the learn extra (pip install 'slam-gym[learn]')"
     try:
         from baselines.train import main as train_main
     except ImportError as exc:
-        raise SystemExit(f"slam-gym train needs the learn extra (pip install 'slam-gym[learn]'): {exc}") from exc
-    return train_main(args.args, prog="slam-gym train")
+        raise SystemExit(f"{hint}: {exc}") from exc
+    try:
+        return train_main(args.args, prog="slam-gym train")
+    except ImportError as exc:  # torch and SB3 are imported once the arguments are parsed (so --help works without)
+        raise SystemExit(f"{hint}: {exc}") from exc
 
 
 #: callables ``f(subparsers)`` adding more subcommands (leaderboard, train)
