@@ -271,11 +271,13 @@ def data_dir(path: str | os.PathLike | None = None) -> Path:
         When neither is given (an empty variable counts as unset), or the folder does not exist.
     """
     if path is not None:
-        root, origin = Path(path).expanduser(), "the path argument"
+        root, origin = Path(path).expanduser(), "the data_dir / path argument"
     else:
         env = os.environ.get(DATA_ENV, "")
         if not env:
-            raise DataNotFoundError(f"no data directory: pass path=... or {_LAYOUT_HINT}")
+            # gym.make and `slam-gym run --env-kwarg` take the folder as data_dir; only the loaders call it path
+            raise DataNotFoundError(f"no data directory: pass data_dir=... (gym.make / --env-kwarg) or path=... "
+                                    f"(the loaders), or {_LAYOUT_HINT}")
         root, origin = Path(env).expanduser(), f"{DATA_ENV}={env!r}"
     if not root.is_dir():
         what = "is not a folder" if root.exists() else "does not exist"
@@ -307,6 +309,10 @@ def _sha256(path: Path) -> str:
         digest = h.hexdigest()
         _DIGEST_CACHE[key] = digest
     return digest
+
+
+#: the loader of each data set, named in the checksum error (``verify=False`` is an argument of the loaders only)
+_LOADERS = {"phd_synthetic": "load_phd_synthetic", "victoria_park": "load_victoria_park", "mrclam7": "load_mrclam"}
 
 
 def require(
@@ -364,7 +370,8 @@ def require(
             raise DataCorruptError(
                 f"data set {name!r}: {len(bad)} file(s) are corrupt or not the registered version: "
                 + "; ".join(bad)
-                + f". Re-download them from {info.where()} (or pass verify=False to read them anyway)"
+                + f". Re-download them from {info.where()} (to read them anyway, call the loader with verify=False: "
+                f"slam_gym.datasets.{_LOADERS.get(name, 'load_...')}(..., verify=False); the envs always verify)"
             )
     return folder
 

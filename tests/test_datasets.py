@@ -146,6 +146,18 @@ def test_data_dir_without_env_or_path(monkeypatch):
         load_victoria_park()
 
 
+def test_data_dir_message_names_the_arguments_each_caller_has(monkeypatch):
+    # gym.make / --env-kwarg take data_dir= (path= is the scenario's trajectory there); only the loaders take path=
+    monkeypatch.delenv(ds.DATA_ENV, raising=False)
+    with pytest.raises(DataNotFoundError) as err:
+        data_dir()
+    msg = str(err.value)
+    assert "data_dir=... (gym.make / --env-kwarg)" in msg and "path=... (the loaders)" in msg
+    assert "pass path=... or" not in msg
+    with pytest.raises(DataNotFoundError, match=r"from the data_dir / path argument"):
+        data_dir("/nonexistent/slam-gym-data")
+
+
 def test_data_dir_missing_folder(tmp_path, monkeypatch):
     gone = tmp_path / "nowhere"
     with pytest.raises(DataNotFoundError, match="does not exist") as err:
@@ -352,6 +364,9 @@ def test_wrong_checksum(copy_dataset):
     assert "measurements.dat" in msg and "inputs.dat" not in msg
     assert DATASETS["victoria_park"].sha256["measurements.dat"] in msg and actual in msg
     assert "Re-download" in msg and VP_URL in msg
+    # verify=False exists only on the loaders (gym.make and the CLI cannot pass it): the message says so
+    assert "slam_gym.datasets.load_victoria_park(..., verify=False)" in msg and "the envs always verify" in msg
+    assert "(or pass verify=False" not in msg
     assert load_victoria_park(root, verify=False).detections.shape == (52_975, 3)  # readable without the check
 
 
