@@ -19,11 +19,54 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the leaderboard's worke
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``A:B`` (A..B-1) or a comma-separated list."""
+    """``A:B`` (A..B-1, 0 <= A < B) or a comma-separated list of distinct seeds >= 0; ValueError otherwise."""
+    text = text.strip()
     if ":" in text:
-        a, b = text.split(":")
-        return list(range(int(a), int(b)))
-    return [int(s) for s in text.split(",")]
+        parts = text.split(":")
+        if len(parts) != 2:
+            raise ValueError(f"must be A:B or a,b,c, got {text!r}")
+        try:
+            a, b = (int(x) for x in parts)
+        except ValueError:
+            raise ValueError(f"A:B must be two integers, got {text!r}") from None
+        if a < 0 or a >= b:
+            raise ValueError(f"A:B must have 0 <= A < B (the seeds A..B-1), got {text!r}")
+        return list(range(a, b))
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ValueError(f"must be A:B or a comma-separated list of integers, got {text!r}") from None
+    if any(s < 0 for s in seeds):
+        raise ValueError(f"seeds must be >= 0, got {text!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed is listed twice (it would be counted twice), got {text!r}")
+    return seeds
+
+
+def _mismatch(old, env_id: str, env_kwargs: dict, seeds: list[int]) -> str | None:
+    """Why the rows ``old`` (of a --out file) are not of this comparison (env id, env parameters, seeds); None if
+    they are."""
+    import json
+
+    missing = [c for c in ("agent", "env_id", "env_params", "seed") if c not in old.columns]
+    if missing:
+        return f"it has no {missing} column(s)"
+    if old.empty:  # every agent of the file is rerun: nothing old is kept, so nothing can mix
+        return None
+    if set(old.env_id) != {env_id}:
+        return f"its rows are of env {sorted(map(str, set(old.env_id)))}, this run is of {env_id!r}"
+    want = json.loads(json.dumps(env_kwargs))
+    for params in set(old.env_params):
+        try:
+            got = json.loads(params)
+        except (TypeError, ValueError):
+            return f"its env_params {params!r} are not JSON"
+        if got != want:
+            return f"its rows have env parameters {params}, this run has {json.dumps(want, sort_keys=True)}"
+    for name, g in old.groupby("agent"):
+        if sorted(g.seed.tolist()) != sorted(seeds):
+            return f"its {name} rows have other seeds than this run's"
+    return None
 
 
 def main(argv=None) -> int:
@@ -43,8 +86,22 @@ def main(argv=None) -> int:
     from slam_gym.cli import parse_kv
 
     env_kwargs = parse_kv(args.env_kwarg, "--env-kwarg")
-    seeds = parse_seeds(args.seeds)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        p.error(f"--seeds: {exc}")
     out = Path(args.out)
+    old = None
+    if out.exists():  # other agents' rows of the same comparison are kept; checked before anything runs
+        try:
+            old = pd.read_csv(out)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, IsADirectoryError) as exc:
+            p.error(f"--out {out} exists and is not a comparison CSV ({type(exc).__name__}); use another --out")
+        why = _mismatch(old[~old.agent.isin(args.agents)] if "agent" in old.columns else old, args.env, env_kwargs,
+                        seeds)
+        if why:
+            p.error(f"--out {out} holds another comparison ({why}); use another --out, so that its rows are not "
+                    "mixed with this run's")
     out.parent.mkdir(parents=True, exist_ok=True)
     import agents
     from tqdm import tqdm
@@ -68,8 +125,7 @@ def main(argv=None) -> int:
         df = rows[rows.agent == name]
         print(f"{name}: missed_assoc_pct {df.missed_assoc_pct.mean():.3f}  ms_per_step {df.ms_per_step.mean():.3f}",
               file=sys.stderr, flush=True)
-    if out.exists():  # append other agents' rows of the same comparison
-        old = pd.read_csv(out)
+    if old is not None:  # append other agents' rows of the same comparison (checked above)
         old = old[~old.agent.isin(args.agents)]
         rows = pd.concat([old, rows], ignore_index=True)
     rows.to_csv(out, index=False)

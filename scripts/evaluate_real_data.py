@@ -189,7 +189,9 @@ def _plot(paths, out: Path):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", nargs="*", default=None, help="agent names (default: all registered but random)")
-    parser.add_argument("--robots", nargs="*", type=int, default=list(datasets.MRCLAM_ROBOTS))
+    parser.add_argument("--robots", nargs="*", type=int, default=list(datasets.MRCLAM_ROBOTS),
+                        choices=list(datasets.MRCLAM_ROBOTS), metavar="ROBOT",
+                        help=f"MRCLAM robots, {datasets.MRCLAM_ROBOTS.start}..{datasets.MRCLAM_ROBOTS.stop - 1}")
     parser.add_argument("--datasets", nargs="*", default=["mrclam", "victoria_park"],
                         choices=["mrclam", "victoria_park"])
     parser.add_argument("--episode-steps", type=int, default=None, help="limit each episode (default: whole logs)")

@@ -54,8 +54,22 @@ def main(argv=None) -> int:
     ap.add_argument("--tentative", choices=("together", "after"), default="together",
                     help="nn / jcbb: tentative landmarks as candidates with confirmed ones, or after them")
     a = ap.parse_args(argv)
-    dens = [float(x) for x in a.densities.split(",")] + (list(EXTENDED) if a.extended else [])
+    # checked before anything is written (--runs 0 left an empty fig7_runs.csv and a KeyError)
+    if a.runs < 1 or a.steps < 1:
+        ap.error("--runs and --steps must be at least 1")
+    try:
+        dens = [float(x) for x in a.densities.split(",")]
+    except ValueError:
+        ap.error(f"--densities must be comma-separated numbers, got {a.densities!r}")
+    if not all(np.isfinite(d) and d >= 0 for d in dens):
+        ap.error(f"--densities must be finite and >= 0 [m^-2], got {a.densities!r}")
+    dens += list(EXTENDED) if a.extended else []
     names = a.agents.split(",")
+    import agents
+
+    unknown = [n for n in names if n not in agents.names() and ":" not in n]
+    if unknown:
+        ap.error(f"--agents: unknown agent(s) {unknown}; registered: {agents.names()} (or module:Class)")
     tasks = []
     for d in dens:
         for name in names:

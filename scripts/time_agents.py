@@ -24,6 +24,13 @@ def main(argv=None) -> int:
     p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=None, help="CSV of the summary")
     args = p.parse_args(argv)
+    sys.path.insert(0, os.path.dirname(__file__))
+    from compare_agents import parse_seeds
+
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        p.error(f"--seeds: {exc}")
 
     import gymnasium as gym
     import numpy as np
@@ -33,14 +40,11 @@ def main(argv=None) -> int:
     import slam_gym
     from slam_gym.cli import parse_kv
 
-    sys.path.insert(0, os.path.dirname(__file__))
-    from compare_agents import parse_seeds
-
     env = gym.make(args.env, **parse_kv(args.env_kwarg, "--env-kwarg"))
     built = {n: agents.make(n) for n in args.agents}
     times = {n: [] for n in args.agents}
     first = built[args.agents[0]]
-    for seed in parse_seeds(args.seeds):
+    for seed in seeds:
         for a in built.values():
             a.reset(seed=seed)
         env.reset(seed=seed)

@@ -1,0 +1,113 @@
+"""Argument handling of the scripts in scripts/: bad arguments give an argparse error (exit 2, one line naming the
+option) before anything runs or is written (review findings 3 and 15)."""
+
+import importlib
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture
+def script(monkeypatch):
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    return importlib.import_module
+
+
+def _argparse_error(capsys, call, *fragments):
+    with pytest.raises(SystemExit) as exc:
+        call()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert ": error: " in err and "Traceback" not in err
+    for f in fragments:
+        assert f in err, err
+    return err
+
+
+@pytest.mark.parametrize("text", ["5:2", "3:3", "abc", "1:2:3", "1,x", "-2,1", "1,1", "a:b"])
+def test_parse_seeds_refuses_bad_text(script, text):
+    with pytest.raises(ValueError):
+        script("compare_agents").parse_seeds(text)
+
+
+@pytest.mark.parametrize("text, seeds", [("0:3", [0, 1, 2]), ("10000:10002", [10000, 10001]), ("4", [4]),
+                                         ("7,2,5", [7, 2, 5]), (" 1:3 ", [1, 2])])
+def test_parse_seeds_valid(script, text, seeds):
+    assert script("compare_agents").parse_seeds(text) == seeds
+
+
+@pytest.mark.parametrize("seeds", ["5:2", "abc", "1:2:3"])
+def test_compare_agents_bad_seeds(script, capsys, tmp_path, seeds):
+    out = tmp_path / "cmp.csv"
+    main = script("compare_agents").main
+    _argparse_error(capsys, lambda: main(["--env", "SlamGym/MdaCircle-v0", "--agents", "nn", "--seeds", seeds,
+                                          "--env-kwarg", "episode_steps=3", "--out", str(out)]), "--seeds")
+    assert not out.exists()
+
+
+def test_time_agents_bad_seeds(script, capsys):
+    main = script("time_agents").main
+    _argparse_error(capsys, lambda: main(["--env", "SlamGym/MdaCircle-v0", "--agents", "nn", "--seeds", "3:3",
+                                          "--env-kwarg", "episode_steps=3"]), "--seeds", "0 <= A < B")
+
+
+def test_compare_agents_keeps_rows_of_the_same_comparison_only(script, capsys, tmp_path):
+    main = script("compare_agents").main
+    out = tmp_path / "cmp.csv"
+
+    def run(*agents_and_extra, env="SlamGym/MdaCircle-v0", seeds="0:2"):
+        return main(["--env", env, "--seeds", seeds, "--env-kwarg", "episode_steps=3", *agents_and_extra[1:],
+                     "--out", str(out), "--agents", *agents_and_extra[0].split()])
+
+    assert run("nn") == 0
+    first = out.read_bytes()
+    # another env, other seeds, other env parameters: refused before anything runs, the file untouched
+    _argparse_error(capsys, lambda: run("jcbb", env="SlamGym/MdaDense-v0"), "--out", "another comparison",
+                    "SlamGym/MdaDense-v0", "use another --out")
+    _argparse_error(capsys, lambda: run("jcbb", seeds="5:8"), "another comparison", "seeds")
+    _argparse_error(capsys, lambda: run("jcbb", "--env-kwarg", "clutter_density=0.02"), "another comparison",
+                    "env parameters")
+    assert out.read_bytes() == first
+    # the same comparison: the other agent's rows are kept, as before
+    assert run("jcbb") == 0
+    rows = pd.read_csv(out)
+    assert sorted(set(zip(rows.agent, rows.seed))) == [("jcbb", 0), ("jcbb", 1), ("nn", 0), ("nn", 1)]
+    assert set(rows.env_id) == {"SlamGym/MdaCircle-v0"}
+    # rerunning every agent of the file on another env keeps nothing old, so nothing mixes: allowed, as before
+    assert run("nn jcbb", env="SlamGym/MdaDense-v0") == 0
+    assert set(pd.read_csv(out).env_id) == {"SlamGym/MdaDense-v0"}
+
+
+def test_compare_agents_out_that_is_not_a_csv(script, capsys, tmp_path):
+    out = tmp_path / "cmp.csv"
+    out.write_text("")
+    main = script("compare_agents").main
+    _argparse_error(capsys, lambda: main(["--env", "SlamGym/MdaCircle-v0", "--agents", "nn", "--seeds", "0:1",
+                                          "--out", str(out)]), "--out", "not a comparison CSV")
+    assert out.read_text() == ""
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--runs", "0"], "--runs"),
+    (["--steps", "0"], "--steps"),
+    (["--densities", "abc"], "--densities"),
+    (["--densities", "0.01,-1"], "--densities"),
+    (["--agents", "nn,foo"], "unknown agent(s) ['foo']"),
+])
+def test_reproduce_mda_fig7_bad_arguments_write_nothing(script, capsys, tmp_path, argv, fragment):
+    out = tmp_path / "f7"
+    main = script("reproduce_mda_fig7").main
+    _argparse_error(capsys, lambda: main(["--out", str(out), "--runs", "1", "--steps", "5", "--densities", "0.01",
+                                          *argv]), fragment)
+    assert not out.exists()
+
+
+def test_evaluate_real_data_robot_out_of_range(script, capsys, tmp_path):
+    out = tmp_path / "rd"
+    main = script("evaluate_real_data").main
+    _argparse_error(capsys, lambda: main(["--robots", "9", "--datasets", "mrclam", "--agents", "nn", "--out",
+                                          str(out)]), "--robots", "9")
+    assert not out.exists()
