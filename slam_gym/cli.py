@@ -123,21 +123,12 @@ def cmd_leaderboard(args) -> int:
     print(result["markdown"])
     print(f"\nwritten to {args.out}: results.jsonl, results.csv, leaderboard.md"
           + (f", {len(result['plots'])} plots" if result["plots"] else ""), file=sys.stderr)
-    n_failed = _n_failed(result)
+    n_failed = int(result["episodes_failed"])  # episodes whose latest record holds an error
     if n_failed:
         print(f"slam-gym: {n_failed} episode(s) failed (see the errors above); fix the cause and rerun with the same "
               "--out to retry them", file=sys.stderr)
         return 1
     return 0
-
-
-def _n_failed(result) -> int:
-    """The number of failed episodes the leaderboard reports: an ``n_failed`` attribute of the result, or (the
-    result is a dict) its ``"episodes_failed"`` or ``"n_failed"`` entry; 0 where it reports none."""
-    n = getattr(result, "n_failed", None)
-    if n is None and isinstance(result, dict):
-        n = result.get("episodes_failed", result.get("n_failed"))
-    return int(n or 0)
 
 
 def _fmt(v) -> str:

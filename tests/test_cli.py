@@ -214,20 +214,10 @@ def test_leaderboard_ctrl_c_is_one_line_and_exit_130(tmp_path, monkeypatch, caps
         "slam-gym: interrupted; rerun with the same --out to resume"
 
 
-class _Result(dict):
-    """A leaderboard result that reports its failed episodes as an attribute."""
-
-    n_failed = 2
-
-
-@pytest.mark.parametrize("result", [
-    {"markdown": "# table", "plots": [], "episodes_failed": 2},  # what run_leaderboard returns
-    {"markdown": "# table", "plots": [], "n_failed": 2},
-    _Result(markdown="# table", plots=[]),
-])
-def test_leaderboard_with_failed_episodes_exits_1(tmp_path, monkeypatch, capsys, result):
+def test_leaderboard_with_failed_episodes_exits_1(tmp_path, monkeypatch, capsys):
     import slam_gym.leaderboard
 
+    result = {"markdown": "# table", "plots": [], "episodes_failed": 2}  # the shape run_leaderboard returns
     monkeypatch.setattr(slam_gym.leaderboard, "run_leaderboard", lambda *a, **k: result)
     assert main(["leaderboard", "--config", _grid(tmp_path), "--out", str(tmp_path / "out"), "--quiet"]) == 1
     out, err = capsys.readouterr()
