@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 
 from .metrics import METRIC_COLUMNS
@@ -108,8 +107,6 @@ def cmd_leaderboard(args) -> int:
             grid = replace(grid, rank_by=args.rank_by)
         for name, why in sorted(grid.skipped.items()):
             print(f"slam-gym: agent {name} left out of the grid ({why})", file=sys.stderr)
-        if os.path.exists(args.out) and not os.path.isdir(args.out):
-            raise ValueError(f"--out {args.out} is a file, not a folder")
         result = run_leaderboard(grid, args.out, backend=args.backend, workers=args.workers, address=args.address,
                                  progress=not args.quiet)
     except KeyboardInterrupt:
