@@ -86,7 +86,8 @@ class AssociationProblem:
     time : float, time of the current frame [s]
     z : (n, 2) pending measurements [range m, bearing rad]
     z_frame : (n,) frame each measurement was taken in
-    can_defer : (n,) bool, False for measurements already deferred ``max_deferral`` times
+    can_defer : (n,) bool, False for measurements already deferred ``max_deferral`` times, and for all of them on an
+        episode's last frame (no frame follows to decide them in)
     landmark_ids : (L,) int, stable ids of the map landmarks (decisions name landmarks by these ids)
     landmark_confirmed : (L,) bool, confirmed (True) or tentative (False)
     landmark_mean : (L, 2) [m]; landmark_cov : (L, 2, 2) [m^2]
