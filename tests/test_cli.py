@@ -99,6 +99,7 @@ def test_run_refuses_a_negative_seed():
 
 
 @pytest.mark.skipif(importlib.util.find_spec("pygame") is not None, reason="pygame is installed: human mode works")
+@pytest.mark.filterwarnings("ignore:.*HumanRendering wrapper:UserWarning")  # gymnasium's notice, expected here
 def test_run_human_render_mode_without_pygame_is_one_line(capsys):
     with pytest.raises(SystemExit) as exc:
         main([*_RUN, "--agent", "nn", "--env-kwarg", "render_mode=human"])
