@@ -40,7 +40,6 @@ import agents
 import slam_gym  # noqa: F401  (registers the env ids)
 from slam_gym import datasets
 from slam_gym.evaluation import run_episode
-from slam_gym.metrics import gospa
 from slam_gym.models import wrap_angle
 from slam_gym.recorded import known_map_localisation
 
@@ -54,7 +53,6 @@ class _Recorder:
     def __init__(self, agent):
         self._agent = agent
         self.poses: list[np.ndarray] = []
-        self.landmarks = np.zeros((0, 2))
 
     def __getattr__(self, name):
         return getattr(self._agent, name)
@@ -62,7 +60,6 @@ class _Recorder:
     def estimate(self):
         pose, landmarks = self._agent.estimate()
         self.poses.append(np.asarray(pose, dtype=float).copy())
-        self.landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
         return pose, landmarks
 
 
@@ -126,9 +123,6 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
             row["wall_ms_per_step"] = 1000 * wall / max(result["steps"], 1)
             own = isinstance(agent, _Recorder) and agent.poses
             path = np.array(agent.poses) if own else np.array(base.est_path)
-            if own and hasattr(base, "gospa_c") and base.map_truth() is not None:
-                # run_episode scores an agent's own map with the default cut-off; use the env's (MRCLAM: 1 m)
-                row["gospa"] = gospa(base.map_truth(), agent.landmarks, c=base.gospa_c)["gospa"]
             paths[(dataset, robot)][name] = path
         except Exception as exc:  # an agent in progress elsewhere must not stop the evaluation
             row["error"] = f"{type(exc).__name__}: {exc}"

@@ -839,7 +839,7 @@ def load_mrclam(
     """
     if isinstance(robot, bool) or not isinstance(robot, (int, np.integer)) or robot not in MRCLAM_ROBOTS:
         raise ValueError(f"robot must be an integer in {MRCLAM_ROBOTS.start}..{MRCLAM_ROBOTS.stop - 1}, got {robot!r}")
-    if isinstance(dataset, bool) or dataset not in MRCLAM_DATASETS:
+    if isinstance(dataset, bool) or not isinstance(dataset, (int, np.integer)) or dataset not in MRCLAM_DATASETS:
         raise ValueError(f"MRCLAM data set {dataset!r} is not registered; registered: {sorted(MRCLAM_DATASETS)}")
     robot, dataset = int(robot), int(dataset)
     info = DATASETS[MRCLAM_DATASETS[dataset]]

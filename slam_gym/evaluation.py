@@ -54,7 +54,9 @@ def run_episode(env: gym.Env, agent, seed: int) -> dict:
     row["estimator"] = "backend"
     if own is not None:
         truth = base.map_truth()
-        mine = own.result(truth, None if truth is None else np.asarray(landmarks).reshape(-1, 2))
+        # the env's GOSPA cut-off where it has its own (MRCLAM: 1 m), as its episode_metrics uses for the back-end's map
+        mine = own.result(truth, None if truth is None else np.asarray(landmarks).reshape(-1, 2),
+                          gospa_c=getattr(base, "gospa_c", 20.0))
         for c in OWN_ESTIMATE_COLUMNS:
             row[f"backend_{c}"] = row[c]
             row[c] = mine[c]

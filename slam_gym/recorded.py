@@ -130,7 +130,7 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, at: np.ndarray, max_
     Parameters
     ----------
     times : (G,) increasing sample times [s]; poses : (G, 3); at : (K,) query times [s]
-    max_gap : [s] a query between two samples further apart than this gets NaN
+    max_gap : [s] a query between two samples further apart than this gets NaN (one at a sample never does)
 
     Returns
     -------
@@ -143,7 +143,8 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, at: np.ndarray, max_
     out = np.column_stack([np.interp(at, times, poses[:, 0]), np.interp(at, times, poses[:, 1]),
                            models.wrap_angle(np.interp(at, times, heading))])
     i = np.clip(np.searchsorted(times, at, side="right"), 1, max(len(times) - 1, 1))
-    bad = (at < times[0]) | (at > times[-1]) | ((times[i] - times[i - 1]) > max_gap)
+    on_sample = (times[i - 1] == at) | (times[i] == at)  # a query at a sample needs no interpolation
+    bad = (at < times[0]) | (at > times[-1]) | (((times[i] - times[i - 1]) > max_gap) & ~on_sample)
     out[bad] = np.nan
     return out
 
@@ -359,8 +360,11 @@ class MrclamSource(RecordedSource):
         vis = (np.hypot(dx, dy) <= sc.max_range) & (np.abs(zb) <= sc.half_fov)
         detectable = [np.flatnonzero(v) for v in vis]
         self.robot, self.dataset = data.robot, data.dataset
-        #: false returns in the data itself (other robots, misread barcodes) per frame: a model fact for the filter
-        self.recorded_false_rate = float(np.count_nonzero(origins < 0) / times.size)
+        #: false returns in the data itself (other robots, misread barcodes) per frame: a model fact for the filter,
+        #: calibrated once over the robot's whole log, so it says nothing about the frames an episode replays
+        all_rows, all_times, _ = _frames_from_detections(data.meas_times, keep, None)
+        n_false = sum(1 for s in data.meas_subjects[all_rows].tolist() if int(s) not in lm_index)
+        self.recorded_false_rate = float(n_false / all_times.size)
         super().__init__(sc, models.VelocityMotion(), models.RangeBearingSensor(), true_poses[0], times, seg_start,
                          controls, dts, det_start, data.meas[rows], origins, true_poses, data.landmarks, detectable)
 
@@ -633,7 +637,7 @@ class MrclamEnv(SlamGymEnv):
     ``expose_truth``, and any :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example
     ``clutter_rate``: added clutter per image, default 0). The model facts handed to agents (``problem.clutter_rate``
     and ``clutter_density``) are ``clutter_rate`` plus the data's own false-return rate per image (other robots and
-    misreads, ~0.3-0.5). Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
+    misreads: 0.27-0.48 by robot, counted once over the robot's whole log, whatever ``episode_steps``). Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
     GOSPA against the observed true landmarks with c = 1 m: the arena is 4 x 9 m and its 15 landmarks sit in groups a
     few metres apart (0.18-0.25 m within a group), so a map landmark more than 1 m from every true one is a wrong one.
     The first pose is Vicon at the first image. Robot 1's log is the hard one for SLAM: after two landmarks in the
@@ -649,7 +653,8 @@ class MrclamEnv(SlamGymEnv):
     def __init__(self, dataset: int = 7, robot: int = 1, render_mode: str | None = None, expose_truth: bool = False,
                  data_dir=None, gospa_c: float = 1.0, **overrides):
         max_frames, overrides = _split_overrides(overrides)
-        if not (isinstance(gospa_c, (int, float)) and np.isfinite(gospa_c) and gospa_c > 0):
+        if isinstance(gospa_c, bool) or not (isinstance(gospa_c, (int, float, np.integer, np.floating))
+                                             and np.isfinite(gospa_c) and gospa_c > 0):
             raise ValueError(f"gospa_c must be a finite number > 0 [m], got {gospa_c!r}")
         sc = MRCLAM_SCENARIO.replace(**overrides) if overrides else MRCLAM_SCENARIO
         data = datasets.load_mrclam(robot, dataset, data_dir)

@@ -137,6 +137,8 @@ def test_interpolate_poses_wraps_heading_and_leaves_gaps_empty():
     assert abs(wrap_angle(q[0, 2] - np.pi)) < 1e-12  # across +-pi, not through 0
     np.testing.assert_allclose(q[1], [1.5, 2.0, -3.0])
     assert np.isnan(q[2:]).all()
+    # a query at a sample is that sample, even beside a long gap
+    np.testing.assert_allclose(interpolate_poses(t, p, np.array([2.0, 10.0]), max_gap=1.0)[:, :2], [[2, 2], [3, 2]])
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -169,6 +171,30 @@ def test_mrclam_truth_comes_from_the_barcodes_and_never_reaches_the_agent(data_d
     assert "origin" not in info
     assert p.clutter_rate == pytest.approx(env.source.recorded_false_rate)  # the data's own false returns
     assert p.clutter_rate > 0
+    # a model fact of the whole log: the frames an episode replays do not change it (it must not tell their truth)
+    whole = gym.make("SlamGym/Mrclam-v0", robot=3).unwrapped
+    one = gym.make("SlamGym/Mrclam-v0", robot=3, episode_steps=1).unwrapped
+    assert one.backend.clutter_rate == whole.backend.clutter_rate == p.clutter_rate
+    with pytest.raises(ValueError, match="not registered"):
+        gym.make("SlamGym/Mrclam-v0", dataset=[7])
+    assert gym.make("SlamGym/Mrclam-v0", robot=3, gospa_c=np.float32(1.0), **SHORT).unwrapped.gospa_c == 1.0
+
+
+def test_an_agents_own_map_is_scored_with_the_envs_gospa_cut_off(data_dir):
+    """run_episode scores a PHD agent's own map with the env's c (MRCLAM: 1 m), as the env scores the back-end's."""
+    from slam_gym.evaluation import run_episode
+    from slam_gym.metrics import gospa
+
+    import agents
+
+    env = gym.make("SlamGym/Mrclam-v0", robot=2, episode_steps=150)
+    agent = agents.make("phd3")
+    row = run_episode(env, agent, seed=0)
+    assert row["estimator"] == "agent"
+    base = env.unwrapped
+    own_map = np.asarray(agent.estimate()[1]).reshape(-1, 2)
+    assert row["gospa"] == pytest.approx(gospa(base.map_truth(), own_map, c=1.0)["gospa"])
+    assert row["gospa"] < gospa(base.map_truth(), own_map, c=20.0)["gospa"]
 
 
 @pytest.mark.parametrize("robot", [1, 4])
