@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
+from .models import RangeBearingSensor
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
 __all__ = ["EkfSlamBackend", "BackendError"]
@@ -81,7 +82,8 @@ class EkfSlamBackend:
     """
 
     def __init__(self, motion_model, sensor_model, R, Q, pose_noise, gate, max_deferral, confirm_after,
-                 sensor: SensorGeometry, p_detect, clutter_density, clutter_rate, dt):
+                 sensor: SensorGeometry, p_detect, clutter_density, clutter_rate, dt, kernels=None):
+        self.kernels = kernels  # None (numpy) or slam_gym.kernels.load("numba")
         self.motion_model = motion_model
         self.sensor_model = sensor_model
         # copies: the problems hand R and Q to agents read-only, which must not freeze the caller's arrays
@@ -219,6 +221,9 @@ class EkfSlamBackend:
         if self._problem is not None:
             return self._problem
         n, L = self.pz.shape[0], self.lm_ids.shape[0]
+        if (self.kernels is not None and n and L and not self.clones
+                and type(self.sensor_model) is RangeBearingSensor):
+            return self._problem_compiled(n, L)
         x, P, lm_idx = self.x, self.P, self.lm_idx
         # without clones every pending measurement is from the current pose: rows of a shared read-only table
         z_pose_index = self._pose_index_of(self.pframe) if self.clones else _pose_rows(n)
@@ -273,14 +278,27 @@ class EkfSlamBackend:
             d2 = v0 * (v0 * A - v1 * B) + v1 * v1 * C
             if not all_ok:
                 d2 = np.where(ok, d2, np.inf)
+        return self._make_problem(n, lm_mean, Pmm, z_pose_index, z_pred, innov, S, H_pose, H_lm, d2, p_detect)
+
+    def _problem_compiled(self, n, L):
+        """:meth:`problem` through the compiled kernel (``kernels="numba"``): every pending measurement from the current
+        pose, the range-bearing sensor, at least one measurement and one landmark."""
+        x, lm_idx = self.x, self.lm_idx
+        zp, _, _, _, Pmm, z_pred, H_pose, H_lm, S, innov, d2 = self.kernels.pairs.pairs_current(
+            x, self.P, lm_idx, self.pz, self.R)
+        return self._make_problem(n, x[lm_idx].reshape(L, 2), Pmm, _pose_rows(n), z_pred, innov, S, H_pose, H_lm,
+                                  d2, self._p_detect_at(zp))
+
+    def _make_problem(self, n, lm_mean, Pmm, z_pose_index, z_pred, innov, S, H_pose, H_lm, d2, p_detect):
         # pz, pframe, lm_ids, lm_confirmed, lm_idx, _controls and _dts are replaced, never written in place, so the
         # problem holds them themselves (made read-only: an in-place write would raise) rather than copies
         self._problem = AssociationProblem._trusted(dict(
             frame=self.frame, time=self.time, z=self.pz, z_frame=self.pframe,
             can_defer=(self.frame - self.pframe) < self.max_deferral if not self.last else np.zeros(n, dtype=bool),
             landmark_ids=self.lm_ids, landmark_confirmed=self.lm_confirmed,
-            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=x.copy(), state_cov=P,  # P: read-only, see _own_P
-            pose_index=_POSE, landmark_index=lm_idx, z_pose_index=z_pose_index,
+            landmark_mean=lm_mean, landmark_cov=Pmm, state_mean=self.x.copy(),
+            state_cov=self.P,  # read-only, see _own_P
+            pose_index=_POSE, landmark_index=self.lm_idx, z_pose_index=z_pose_index,
             z_pred=z_pred, innovation=innov, S=S, H_pose=H_pose, H_landmark=H_lm, d2=d2, gate=self.gate,
             R=self.R, Q=self.Q, p_detect=p_detect, clutter_density=self.clutter_density,
             clutter_rate=self.clutter_rate, sensor=self.sensor, motion_model=self.motion_model,

@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .backend import EkfSlamBackend
+from .kernels import load as load_kernels
 from .metrics import EpisodeMetrics
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions, SensorGeometry
 from .scenarios import Scenario, get_preset
@@ -108,8 +109,10 @@ def _empty_slots(M: int, K: int):
     return t
 
 
-def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int):
+def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int, kernels=None):
     """The fixed-shape observation of a problem, and the landmark column behind each candidate slot.
+
+    ``kernels``: None (numpy) or :func:`slam_gym.kernels.load` ``("numba")``; the same values either way.
 
     Returns
     -------
@@ -117,6 +120,8 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
     cand_cols : (M, K) int, the landmark column of each candidate (-1 where empty)
     """
     M, K = max_measurements, n_candidates
+    if kernels is not None:
+        return _encode_compiled(problem, M, K, kernels)
     n = min(problem.n_measurements, M)
     L = problem.n_landmarks
     meas = np.zeros((M, 3), dtype=np.float32)
@@ -169,11 +174,25 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
                 conf[rows, rank] = problem.landmark_confirmed[cols]
                 cmask[rows, rank] = 1
                 amask[rows, rank] = 1
+    return _observation(problem, meas, meas_mask, innov, Sflat, d2, conf, cmask, amask), cand_cols
+
+
+def _encode_compiled(problem: AssociationProblem, M: int, K: int, kernels):
+    """:func:`encode_observation` through the compiled kernel."""
+    meas, meas_mask, cand_cols, innov, Sflat, d2, conf, cmask, amask = kernels.pairs.encode(
+        problem.z, problem.z_age, problem.can_defer, problem.d2, float(problem.gate), problem.innovation, problem.S,
+        problem.landmark_confirmed, M, K, _BIG)
+    return _observation(problem, meas, meas_mask, innov, Sflat, d2, conf, cmask, amask), cand_cols
+
+
+def _observation(problem, meas, meas_mask, innov, Sflat, d2, conf, cmask, amask) -> dict:
+    """The observation dict from its per-slot arrays, with the pose's standard deviations and the map's size."""
     # pose_std in scalar arithmetic: min(sqrt(max(var, 0)), _BIG), NaN kept (as the numpy form)
     var = problem.state_cov.diagonal()[problem.pose_index].tolist()
     pose_std = np.array([min(math.sqrt(v), _BIG) if v > 0.0 else (0.0 if v <= 0.0 else v) for v in var], np.float32)
     n_conf = int(np.count_nonzero(problem.landmark_confirmed))
-    obs = {
+    L = problem.n_landmarks
+    return {
         "meas": meas,
         "meas_mask": meas_mask,
         "cand_innov": innov,
@@ -185,7 +204,6 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
         "pose_std": pose_std,
         "map_size": np.array([n_conf, L - n_conf], np.float32),
     }
-    return obs, cand_cols
 
 
 def _validated_columns(problem: AssociationProblem, decisions):
@@ -268,7 +286,9 @@ class SlamGymEnv(gym.Env):
     ``scenario``: a preset name or a Scenario; ``render_mode``: None or "rgb_array"; ``expose_truth``: add truth to
     ``info`` (``origin`` of the pending measurements, ``truth_action``: the oracle's codes for the new observation,
     ``correct`` of the decisions made) for training and evaluation only; ``data_dir``: data directory (default
-    ``SLAM_GYM_DATA``); any Scenario field as a keyword (unknown names raise ValueError).
+    ``SLAM_GYM_DATA``); ``kernels``: ``"numpy"`` (the default) or ``"numba"``, the same arithmetic compiled
+    (:mod:`slam_gym.kernels`: faster, equal to rounding, needs ``slam-gym[numba]``); any Scenario field as a keyword
+    (unknown names raise ValueError).
     ``reset(options={"landmarks": (L, 2) array})`` places the landmarks of a hand-built world.
 
     Version History
@@ -279,7 +299,9 @@ class SlamGymEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | Scenario = "MdaCircle", render_mode: str | None = None,
-                 expose_truth: bool = False, data_dir=None, source=None, **overrides):
+                 expose_truth: bool = False, data_dir=None, source=None, kernels: str = "numpy", **overrides):
+        self.kernels = kernels
+        self._kern = load_kernels(kernels)  # first: a bad value or a missing numba fails before any work
         sc = scenario if isinstance(scenario, Scenario) else get_preset(scenario)
         self.scenario = sc.replace(**overrides) if overrides else sc
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -314,6 +336,7 @@ class SlamGymEnv(gym.Env):
             confirm_after=sc.confirm_after, sensor=self.sensor,
             p_detect=sc.p_detect if sc.p_detect_model == "constant" else self._p_detect,
             clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
+            kernels=self._kern,
         )
         self._episode_started = False
         self._broken = None  # why an earlier step() failed part-way (the episode then needs a reset)
@@ -462,7 +485,7 @@ class SlamGymEnv(gym.Env):
 
     # ---- internals -------------------------------------------------------------------------------------------
     def _observe(self):
-        self._obs, self._cand_cols = encode_observation(self.problem, self.M, self.K)
+        self._obs, self._cand_cols = encode_observation(self.problem, self.M, self.K, self._kern)
         return self._obs
 
     def _info(self, step_counts=None, correct=None) -> dict:

@@ -35,6 +35,7 @@ from scipy.stats import chi2
 
 from . import datasets, models
 from .backend import EkfSlamBackend
+from .kernels import load as load_kernels
 from .env import SlamGymEnv
 from .metrics import gospa
 from .problem import CLUTTER, NEW, SensorGeometry
@@ -634,7 +635,7 @@ class MrclamEnv(SlamGymEnv):
     ---------
     ``dataset`` (7, the only one registered), ``robot`` (1..5, default 1), ``data_dir`` (default ``SLAM_GYM_DATA``),
     ``episode_steps`` (default: the whole log), ``gospa_c`` (final-map GOSPA cut-off, default 1 m), ``render_mode``,
-    ``expose_truth``, and any :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example
+    ``expose_truth``, ``kernels`` (as :class:`~slam_gym.env.SlamGymEnv`), and any :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example
     ``clutter_rate``: added clutter per image, default 0). The model facts handed to agents (``problem.clutter_rate``
     and ``clutter_density``) are ``clutter_rate`` plus the data's own false-return rate per image (other robots and
     misreads: 0.27-0.48 by robot, counted once over the robot's whole log, whatever ``episode_steps``). Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
@@ -651,7 +652,8 @@ class MrclamEnv(SlamGymEnv):
     """
 
     def __init__(self, dataset: int = 7, robot: int = 1, render_mode: str | None = None, expose_truth: bool = False,
-                 data_dir=None, gospa_c: float = 1.0, **overrides):
+                 data_dir=None, gospa_c: float = 1.0, kernels: str = "numpy", **overrides):
+        load_kernels(kernels)  # a bad value fails before the log is read
         max_frames, overrides = _split_overrides(overrides)
         if isinstance(gospa_c, bool) or not (isinstance(gospa_c, (int, float, np.integer, np.floating))
                                              and np.isfinite(gospa_c) and gospa_c > 0):
@@ -660,7 +662,7 @@ class MrclamEnv(SlamGymEnv):
         data = datasets.load_mrclam(robot, dataset, data_dir)
         source = MrclamSource(data, sc, max_frames)
         source.scenario = sc = sc.replace(episode_steps=source.n_frames)
-        super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source)
+        super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source, kernels=kernels)
         self.gospa_c = float(gospa_c)
         rate = sc.expected_clutter + source.recorded_false_rate
         self.backend.clutter_rate = rate
@@ -713,19 +715,22 @@ class VictoriaParkEnv(SlamGymEnv):
     Arguments
     ---------
     ``data_dir`` (default ``SLAM_GYM_DATA``), ``episode_steps`` (default: the whole log), ``clutter_rate`` (added
-    clutter per scan, default 5), ``render_mode``, ``expose_truth``, and any :class:`~slam_gym.scenarios.Scenario` field
-    of :data:`VICTORIA_PARK_SCENARIO`. Initial pose: the first GPS fix, heading ``VICTORIA_PARK_INITIAL_HEADING``.
+    clutter per scan, default 5), ``render_mode``, ``expose_truth``, ``kernels`` (as
+    :class:`~slam_gym.env.SlamGymEnv`), and any :class:`~slam_gym.scenarios.Scenario` field of
+    :data:`VICTORIA_PARK_SCENARIO`. Initial pose: the first GPS fix, heading ``VICTORIA_PARK_INITIAL_HEADING``.
 
     Version History
     ---------------
     v0: first release.
     """
 
-    def __init__(self, render_mode: str | None = None, expose_truth: bool = False, data_dir=None, **overrides):
+    def __init__(self, render_mode: str | None = None, expose_truth: bool = False, data_dir=None,
+                 kernels: str = "numpy", **overrides):
+        load_kernels(kernels)  # a bad value fails before the log is read
         max_frames, overrides = _split_overrides(overrides)
         sc = VICTORIA_PARK_SCENARIO.replace(**overrides) if overrides else VICTORIA_PARK_SCENARIO
         data = datasets.load_victoria_park(data_dir)
         folder = datasets.require("victoria_park", data_dir, verify=False)
         source = VictoriaParkSource(data, sc, max_frames, cache_key=str(Path(folder).resolve()))
         source.scenario = sc = sc.replace(episode_steps=source.n_frames)
-        super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source)
+        super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source, kernels=kernels)
