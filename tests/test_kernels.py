@@ -1,0 +1,191 @@
+"""The compiled kernels (``kernels="numba"``) against the numpy code they replace: the association problem's pairs,
+the observation, whole episodes, and the argument's bad values."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import agents
+import slam_gym  # noqa: F401
+import slam_gym.kernels
+from slam_gym import Decisions
+from slam_gym.env import encode_observation
+
+numba = pytest.importorskip("numba")
+KERN = slam_gym.kernels.load("numba")
+
+FLOAT_FIELDS = ("z_pred", "innovation", "S", "H_pose", "H_landmark", "d2", "landmark_mean", "landmark_cov",
+                "p_detect", "state_mean")
+EXACT_FIELDS = ("z", "z_frame", "can_defer", "landmark_ids", "landmark_confirmed", "landmark_index",
+                "z_pose_index", "pose_index", "controls", "control_dts")
+
+
+def both_problems(backend):
+    """The back-end's current problem by the numpy code and by the kernel (the back-end is left as it was)."""
+    saved = backend.kernels, backend._problem
+    try:
+        backend.kernels, backend._problem = None, None
+        ref = backend.problem()
+        backend.kernels, backend._problem = KERN, None
+        fast = backend.problem()
+    finally:
+        backend.kernels, backend._problem = saved
+    return ref, fast
+
+
+def assert_same_problem(ref, fast):
+    for name in EXACT_FIELDS:
+        a, b = getattr(ref, name), getattr(fast, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    for name in FLOAT_FIELDS:
+        a, b = getattr(ref, name), getattr(fast, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12, err_msg=name)
+    assert fast.state_cov is ref.state_cov or np.array_equal(fast.state_cov, ref.state_cov)
+
+
+def assert_same_observation(ref, fast):
+    (obs_a, cols_a), (obs_b, cols_b) = ref, fast
+    assert obs_a.keys() == obs_b.keys()
+    for key in obs_a:
+        assert obs_a[key].dtype == obs_b[key].dtype and obs_a[key].shape == obs_b[key].shape, key
+        np.testing.assert_array_equal(obs_b[key], obs_a[key], err_msg=key)  # the same float32 values, NaN included
+    np.testing.assert_array_equal(cols_b, cols_a)
+
+
+def random_problems(env_id, seeds, steps, **kwargs):
+    """The env at the problems met by nearest neighbour with a random action every third step (clutter as NEW,
+    tentative landmarks, deferrals and so pose clones, between stretches of a real map)."""
+    env = gym.make(env_id, **kwargs).unwrapped
+    nn = agents.make("nn")
+    for seed in seeds:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+        for k in range(steps):
+            yield env
+            if k % 3 == 2:
+                mask = env.action_masks().reshape(env.M, env.K + 3)
+                action = env.action_space.sample(mask=tuple(m.astype(np.int8) for m in mask))
+            else:
+                action = Decisions(nn.act(env.problem))
+            if env.step(action)[2]:
+                break
+
+
+@pytest.mark.parametrize("env_id", ["SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0"])
+def test_problem_kernel_equals_the_numpy_problem(env_id):
+    compared = 0
+    for env in random_problems(env_id, seeds=(0, 1), steps=120):
+        b = env.backend
+        if b.clones or not b.pz.shape[0] or not b.lm_ids.shape[0]:
+            continue  # the kernel's preconditions; these take the numpy path under either setting
+        ref, fast = both_problems(b)
+        assert_same_problem(ref, fast)
+        compared += 1
+    assert compared > 100
+
+
+def test_problem_kernel_gives_inf_where_s_is_not_positive_definite():
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=40).unwrapped
+    env.reset(seed=3)
+    while not (env.backend.lm_ids.size and env.backend.pz.shape[0] and not env.backend.clones):
+        env.step(Decisions(agents.make("oracle").act(env.problem, truth=env.oracle_view())))
+    b = env.backend
+    b.P = np.zeros_like(b.P)  # exact pose and map, and a noiseless sensor: S = 0
+    b.R = np.zeros((2, 2))
+    ref, fast = both_problems(b)
+    assert np.all(np.isinf(ref.d2))
+    assert_same_problem(ref, fast)
+
+
+def test_observation_kernel_equals_the_numpy_observation():
+    seen = 0
+    for env in random_problems("SlamGym/MdaCircle-v0", seeds=(0,), steps=200):
+        p = env.problem
+        assert_same_observation(encode_observation(p, env.M, env.K), encode_observation(p, env.M, env.K, KERN))
+        seen += p.n_measurements > 0 and p.n_landmarks > 0
+    assert seen > 100
+
+
+def test_observation_kernel_on_ties_unbounded_gates_overflow_and_nan():
+    env = gym.make("SlamGym/MdaDense-v0", episode_steps=60).unwrapped
+    env.reset(seed=5)
+    oracle = agents.make("oracle")
+    for _ in range(50):
+        env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    p = env.problem
+    n, L = p.d2.shape
+    assert n > 4 and L > 6
+    cases = {
+        "all tied": dataclasses.replace(p, d2=np.full((n, L), 1.5), gate=2.0),  # ties: lower column first
+        "more gated than K": dataclasses.replace(p, d2=np.tile(np.arange(L, 0, -1.0), (n, 1)), gate=np.inf),
+        "inf and nan with an unbounded gate": dataclasses.replace(
+            p, d2=np.broadcast_to(np.array([np.inf, np.nan, 0.5])[np.arange(L) % 3], (n, L)).copy(), gate=np.inf),
+        "nothing gated": dataclasses.replace(p, gate=0.0),
+        "huge values clipped": dataclasses.replace(p, d2=p.d2 * 1e12, S=p.S * 1e12, gate=np.inf),
+    }
+    for name, q in cases.items():
+        for M, K in ((env.M, env.K), (3, 2), (n + 4, 1)):  # (3, 2): more measurements than slots
+            assert_same_observation(encode_observation(q, M, K), encode_observation(q, M, K, KERN))
+    ties = encode_observation(cases["all tied"], env.M, env.K, KERN)[1]
+    np.testing.assert_array_equal(ties[0, :env.K], np.arange(env.K))
+
+
+def oracle_episode(env, seed):
+    oracle = agents.make("oracle")
+    env.reset(seed=seed)
+    decisions, rewards, done = [], [], False
+    while not done:
+        d = oracle.act(env.problem, truth=env.oracle_view())
+        decisions.append(np.asarray(d).copy())
+        _, r, done, _, _ = env.step(Decisions(d))
+        rewards.append(r)
+    return decisions, rewards, env.backend.x.copy(), env.backend.P.copy(), env.episode_metrics()
+
+
+def test_episodes_agree_with_numpy_and_repeat_exactly():
+    fast_env = gym.make("SlamGym/MdaCircle-v0", kernels="numba").unwrapped
+    ref_env = gym.make("SlamGym/MdaCircle-v0").unwrapped
+    for seed in (0, 1):
+        ref = oracle_episode(ref_env, seed)
+        fast = oracle_episode(fast_env, seed)
+        again = oracle_episode(fast_env, seed)
+        assert len(ref[0]) == len(fast[0]) == fast_env.scenario.episode_steps
+        assert all(np.array_equal(a, b) for a, b in zip(ref[0], fast[0]))
+        assert ref[1] == fast[1]
+        np.testing.assert_allclose(fast[2], ref[2], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(fast[3], ref[3], rtol=0, atol=1e-8)
+        for key, value in ref[4].items():
+            np.testing.assert_allclose(fast[4][key], value, rtol=1e-8, err_msg=key)
+        # the same seed, the same episode, exactly
+        assert all(np.array_equal(a, b) for a, b in zip(fast[0], again[0]))
+        assert np.array_equal(fast[2], again[2]) and np.array_equal(fast[3], again[3])
+
+
+def test_check_env_with_kernels_warnings_as_errors():
+    env = gym.make("SlamGym/MdaDynamic-v0", episode_steps=30, kernels="numba")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped, skip_render_check=False)
+
+
+@pytest.mark.parametrize("bad", ["fortran", "NUMBA", None, 1])
+def test_unknown_kernels_value_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match=r"kernels must be one of \['numpy', 'numba'\]"):
+        gym.make("SlamGym/MdaCircle-v0", kernels=bad)
+
+
+def test_missing_numba_says_what_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba now raises ImportError
+    monkeypatch.setattr(slam_gym.kernels, "_loaded", None)
+    with pytest.raises(ImportError, match=r'pip install "slam-gym\[numba\]"'):
+        gym.make("SlamGym/MdaCircle-v0", kernels="numba")
+    gym.make("SlamGym/MdaCircle-v0")  # the default needs no numba
