@@ -308,7 +308,7 @@ class SlamGymEnv(gym.Env):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self.expose_truth = bool(expose_truth)
-        self.source = source if source is not None else _make_source(self.scenario, data_dir)
+        self.source = source if source is not None else _make_source(self.scenario, data_dir, self._kern)
         sc = self.scenario
         M, K = sc.max_measurements, sc.n_candidates
         self.M, self.K = M, K
@@ -651,10 +651,11 @@ class SlamGymEnv(gym.Env):
         super().close()
 
 
-def _make_source(scenario: Scenario, data_dir=None):
+def _make_source(scenario: Scenario, data_dir=None, kernels=None):
     if scenario.world == "phd_synthetic":
         from .datasets import load_phd_synthetic
 
         world = load_phd_synthetic(data_dir)
-        return SimulatedSource(scenario, world_landmarks=world.landmarks, world_controls=world.controls)
-    return SimulatedSource(scenario)
+        return SimulatedSource(scenario, world_landmarks=world.landmarks, world_controls=world.controls,
+                               kernels=kernels)
+    return SimulatedSource(scenario, kernels=kernels)

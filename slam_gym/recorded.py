@@ -635,10 +635,12 @@ class MrclamEnv(SlamGymEnv):
     ---------
     ``dataset`` (7, the only one registered), ``robot`` (1..5, default 1), ``data_dir`` (default ``SLAM_GYM_DATA``),
     ``episode_steps`` (default: the whole log), ``gospa_c`` (final-map GOSPA cut-off, default 1 m), ``render_mode``,
-    ``expose_truth``, ``kernels`` (as :class:`~slam_gym.env.SlamGymEnv`), and any :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example
-    ``clutter_rate``: added clutter per image, default 0). The model facts handed to agents (``problem.clutter_rate``
-    and ``clutter_density``) are ``clutter_rate`` plus the data's own false-return rate per image (other robots and
-    misreads: 0.27-0.48 by robot, counted once over the robot's whole log, whatever ``episode_steps``). Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
+    ``expose_truth``, ``kernels`` (as :class:`~slam_gym.env.SlamGymEnv`), and any
+    :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example ``clutter_rate``: added
+    clutter per image, default 0). The model facts handed to agents (``problem.clutter_rate`` and
+    ``clutter_density``) are ``clutter_rate`` plus the data's own false-return rate per image (other robots and
+    misreads: 0.27-0.48 by robot, counted once over the robot's whole log, whatever ``episode_steps``).
+    Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
     GOSPA against the observed true landmarks with c = 1 m: the arena is 4 x 9 m and its 15 landmarks sit in groups a
     few metres apart (0.18-0.25 m within a group), so a map landmark more than 1 m from every true one is a wrong one.
     The first pose is Vicon at the first image. Robot 1's log is the hard one for SLAM: after two landmarks in the

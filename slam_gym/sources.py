@@ -118,8 +118,9 @@ class SimulatedSource:
     """
 
     def __init__(self, scenario: Scenario, world_landmarks: np.ndarray | None = None,
-                 world_controls: np.ndarray | None = None):
+                 world_controls: np.ndarray | None = None, kernels=None):
         self.scenario = scenario
+        self.kernels = kernels  # None (numpy) or slam_gym.kernels.load("numba"): the same frames either way
         self.motion_model = _motion_model(scenario)
         self.sensor_model = models.RangeBearingSensor()
         self.initial_pose = np.asarray(scenario.initial_pose, dtype=float)  # known start: it fixes the map frame
@@ -235,6 +236,12 @@ class SimulatedSource:
             r_view = z_view[:, 0]
             p_d = sc.p_detect if sc.p_detect_model == "constant" else self._p_detect(r_view)
             kept = rng.random(n_view) < p_d
+            if self.kernels is not None:  # the same draws, in the same order, and the same values
+                noise = rng.standard_normal((int(np.count_nonzero(kept)), 2))
+                perm = rng.permutation(noise.shape[0] + n_clutter)
+                z, org = self.kernels.sim.common_frame(z_view, in_view, kept, noise, self._sigma, u, sc.max_range,
+                                                       sc.half_fov, sc.clutter_model == "area", perm, ORIGIN_CLUTTER)
+                return self._new_frame(k, controls, dts, z, org, pose, in_view)
             zk = z_view[kept]
             n_kept = zk.shape[0]
             z = np.empty((n_kept + n_clutter, 2))
@@ -286,10 +293,13 @@ class SimulatedSource:
         b -= np.pi
         z[:, 1] = b
         perm = self._rng.permutation(z.shape[0])
+        return self._new_frame(k, controls, dts, z[perm], org[perm], pose, in_view)
+
+    def _new_frame(self, k, controls, dts, z, org, pose, in_view) -> Frame:
         # Frame(...) without the frozen dataclass's per-field object.__setattr__ (the same object)
         frame = object.__new__(Frame)
-        frame.__dict__.update(index=k, time=k * self.scenario.dt, controls=controls, control_dts=dts, z=z[perm],
-                              true_pose=pose.copy(), origin=org[perm], detectable=in_view.astype(np.int64))
+        frame.__dict__.update(index=k, time=k * self.scenario.dt, controls=controls, control_dts=dts, z=z,
+                              true_pose=pose.copy(), origin=org, detectable=in_view.astype(np.int64))
         return frame
 
 

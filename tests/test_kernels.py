@@ -189,3 +189,27 @@ def test_missing_numba_says_what_to_install(monkeypatch):
     with pytest.raises(ImportError, match=r'pip install "slam-gym\[numba\]"'):
         gym.make("SlamGym/MdaCircle-v0", kernels="numba")
     gym.make("SlamGym/MdaCircle-v0")  # the default needs no numba
+
+
+@pytest.mark.parametrize("overrides", [{}, {"clutter_model": "range_bearing"}, {"p_detect_model": "linear"},
+                                       {"clutter_density": 0.0}])
+def test_simulated_frames_are_identical_under_either_setting(overrides):
+    from slam_gym.scenarios import get_preset
+    from slam_gym.sources import SimulatedSource
+
+    sc = get_preset("MdaDense").replace(episode_steps=150, **overrides)
+    ref, fast = SimulatedSource(sc), SimulatedSource(sc, kernels=KERN)
+    frames = 0
+    for seed in (0, 1):
+        rng_a, rng_b = np.random.default_rng(seed), np.random.default_rng(seed)
+        a, b = ref.reset(rng_a), fast.reset(rng_b)
+        while a is not None:
+            assert b is not None and a.index == b.index
+            for name in ("z", "origin", "detectable", "controls", "control_dts", "true_pose"):
+                x, y = getattr(a, name), getattr(b, name)
+                assert x.dtype == y.dtype and np.array_equal(x, y), name  # bit for bit
+            frames += a.z.shape[0] > 0
+            a, b = ref.next(), fast.next()
+        assert b is None
+        assert rng_a.bit_generator.state == rng_b.bit_generator.state  # the same draws
+    assert frames > 250
