@@ -590,6 +590,23 @@ class SlamGymEnv(gym.Env):
         origin = self._origin
         if n_defer is None:
             n_defer = int(np.count_nonzero(d == DEFER))
+        if self._kern is not None:
+            table, truth_pad = self._truth_tables(int(origin.max()) if origin.size else -1)
+            correct, c = self._kern.scoring.score(origin, d, table, truth_pad, DEFER, NEW)
+            n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed = c.tolist()
+            k = correct.shape[0]
+        else:
+            correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed = \
+                self._score_numpy(origin, d, n_defer)
+        self.metrics._add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
+                                 n_mapped, n_mapped_missed)
+        # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
+        r = float(n_correct - 0.5 * n_spurious - (k - n_correct - n_spurious))
+        reward = r - self.scenario.defer_cost * float(n_defer)
+        return reward, correct
+
+    def _score_numpy(self, origin, d, n_defer):
+        """Correctness of the decided measurements and the counts (see :func:`slam_gym.kernels.scoring.score`)."""
         if n_defer:
             decided = d != DEFER
             t, dd = origin[decided], d[decided]
@@ -615,12 +632,7 @@ class SlamGymEnv(gym.Env):
         n_spurious = int(count(new & not_lm))
         n_mapped = int(count(mapped))
         n_mapped_missed = int(count(mapped & ~correct))
-        self.metrics._add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
-                                 n_mapped, n_mapped_missed)
-        # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
-        r = float(n_correct - 0.5 * n_spurious - (k - n_correct - n_spurious))
-        reward = r - self.scenario.defer_cost * float(n_defer)
-        return reward, correct
+        return correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed
 
     def _truth_tables(self, t_max: int):
         """(bool table over truth indices: a live map landmark started from it, with a False entry at the end;

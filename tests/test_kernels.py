@@ -16,7 +16,7 @@ import agents
 import slam_gym  # noqa: F401
 import slam_gym.kernels
 from slam_gym import Decisions
-from slam_gym.env import encode_observation
+from slam_gym.env import encode_observation, oracle_decisions
 
 numba = pytest.importorskip("numba")
 KERN = slam_gym.kernels.load("numba")
@@ -213,3 +213,27 @@ def test_simulated_frames_are_identical_under_either_setting(overrides):
         assert b is None
         assert rng_a.bit_generator.state == rng_b.bit_generator.state  # the same draws
     assert frames > 250
+
+
+def test_scoring_kernel_equals_the_numpy_scoring():
+    from slam_gym import CLUTTER, DEFER, NEW
+
+    rng = np.random.default_rng(7)
+    kinds = set()
+    for env in random_problems("SlamGym/MdaDynamic-v0", seeds=(0,), steps=150):
+        p, origin = env.problem, env._origin
+        if not p.n_measurements:
+            continue
+        choices = np.concatenate([p.landmark_ids, [NEW, CLUTTER, DEFER]])
+        d = rng.choice(choices, size=p.n_measurements)
+        # and the truthful decision half the time, so that correct landmark associations occur too
+        good = oracle_decisions(p, *env.oracle_view())
+        d = np.where(rng.random(d.shape) < 0.5, good, d).astype(np.int64)
+        n_defer = int(np.count_nonzero(d == DEFER))
+        ref = env._score_numpy(origin, d, n_defer)
+        table, truth_pad = env._truth_tables(int(origin.max()))
+        correct, counts = KERN.scoring.score(origin, d, table, truth_pad, DEFER, NEW)
+        assert np.array_equal(correct, ref[0]) and correct.dtype == ref[0].dtype
+        assert correct.shape[0] == ref[1] and counts.tolist() == list(ref[2:])
+        kinds.update(zip((d[d != DEFER] >= 0).tolist(), correct.tolist()))  # (names a landmark, correct)
+    assert kinds == {(True, True), (True, False), (False, True), (False, False)}

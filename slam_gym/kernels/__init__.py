@@ -43,7 +43,7 @@ def load(kernels: str) -> SimpleNamespace | None:
             import numba  # noqa: F401
         except ImportError as e:
             raise ImportError('kernels="numba" needs numba: pip install "slam-gym[numba]" (or kernels="numpy")') from e
-        from . import pairs, sim
+        from . import pairs, scoring, sim
 
-        _loaded = SimpleNamespace(pairs=pairs, sim=sim)
+        _loaded = SimpleNamespace(pairs=pairs, scoring=scoring, sim=sim)
     return _loaded
