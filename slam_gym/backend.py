@@ -283,11 +283,13 @@ class EkfSlamBackend:
     def _problem_compiled(self, n, L):
         """:meth:`problem` through the compiled kernel (``kernels="numba"``): every pending measurement from the current
         pose, the range-bearing sensor, at least one measurement and one landmark."""
-        x, lm_idx = self.x, self.lm_idx
-        zp, _, _, _, Pmm, z_pred, H_pose, H_lm, S, innov, d2 = self.kernels.pairs.pairs_current(
-            x, self.P, lm_idx, self.pz, self.R)
-        return self._make_problem(n, x[lm_idx].reshape(L, 2), Pmm, _pose_rows(n), z_pred, innov, S, H_pose, H_lm,
-                                  d2, self._p_detect_at(zp))
+        sensor, const = self.sensor, self._p_detect_const
+        lm_mean, p_detect, Pmm, z_pred, H_pose, H_lm, S, innov, d2 = self.kernels.pairs.pairs_current(
+            self.x, self.P, self.lm_idx, self.pz, self.R, sensor.max_range, sensor.min_range, sensor.half_fov,
+            1.0 if const is None else const)
+        if const is None:  # p_D a function of range, where in view
+            p_detect = np.where(p_detect > 0.0, self.p_detect_fn(z_pred[0, :, 0]), 0.0)
+        return self._make_problem(n, lm_mean, Pmm, _pose_rows(n), z_pred, innov, S, H_pose, H_lm, d2, p_detect)
 
     def _make_problem(self, n, lm_mean, Pmm, z_pose_index, z_pred, innov, S, H_pose, H_lm, d2, p_detect):
         # pz, pframe, lm_ids, lm_confirmed, lm_idx, _controls and _dts are replaced, never written in place, so the

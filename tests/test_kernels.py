@@ -80,10 +80,12 @@ def random_problems(env_id, seeds, steps, **kwargs):
                 break
 
 
-@pytest.mark.parametrize("env_id", ["SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0"])
-def test_problem_kernel_equals_the_numpy_problem(env_id):
+@pytest.mark.parametrize("env_id, kwargs", [("SlamGym/MdaCircle-v0", {}), ("SlamGym/MdaDense-v0", {}),
+                                            ("SlamGym/MdaDynamic-v0", {}),
+                                            ("SlamGym/MdaCircle-v0", {"p_detect_model": "linear"})])
+def test_problem_kernel_equals_the_numpy_problem(env_id, kwargs):
     compared = 0
-    for env in random_problems(env_id, seeds=(0, 1), steps=120):
+    for env in random_problems(env_id, seeds=(0, 1), steps=120, **kwargs):
         b = env.backend
         if b.clones or not b.pz.shape[0] or not b.lm_ids.shape[0]:
             continue  # the kernel's preconditions; these take the numpy path under either setting

@@ -24,16 +24,18 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def pairs_current(x, P, lm_idx, pz, R):
+def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect):
     """Predicted measurements, Jacobians, innovation covariances and squared Mahalanobis distances of every
     (pending measurement, landmark) pair, all measurements from the current pose (state entries 0-2).
 
     Parameters: x (d,) state mean, P (d, d) joint covariance, lm_idx (L, 2) state indices of the landmarks,
-    pz (n, 2) pending measurements, R (2, 2). L >= 1 and n >= 1.
+    pz (n, 2) pending measurements, R (2, 2), the sensor's field of view (max_range, min_range, half_fov) and
+    the constant detection probability p_detect. L >= 1 and n >= 1.
 
-    Returns zp (L, 2), Hx (L, 2, 3), Hm (L, 2, 2), S_pair (L, 2, 2) = H P H^T + R, Pmm (L, 2, 2) landmark blocks,
-    and the problem's per-pair arrays z_pred (n, L, 2), H_pose (n, L, 2, 3), H_lm (n, L, 2, 2), S (n, L, 2, 2),
-    innov (n, L, 2) (bearing wrapped) and d2 (n, L) (inf where S is not positive definite).
+    Returns lm_mean (L, 2), p_d (L,) (p_detect where the landmark is predicted in view, else 0), Pmm (L, 2, 2)
+    landmark blocks of P, and the problem's per-pair arrays z_pred (n, L, 2), H_pose (n, L, 2, 3),
+    H_lm (n, L, 2, 2), S (n, L, 2, 2) = H P H^T + R, innov (n, L, 2) (bearing wrapped) and d2 (n, L) (inf where S
+    is not positive definite).
     """
     L = lm_idx.shape[0]
     n = pz.shape[0]
@@ -42,6 +44,8 @@ def pairs_current(x, P, lm_idx, pz, R):
     Hm = np.empty((L, 2, 2))
     Sp = np.empty((L, 2, 2))
     Pmm = np.empty((L, 2, 2))
+    lm_mean = np.empty((L, 2))
+    p_d = np.empty(L)
     H = np.zeros((2, 5))  # [H_x, H_m] of one landmark
     H[1, 2] = -1.0
     idx = np.empty(5, np.int64)
@@ -54,6 +58,10 @@ def pairs_current(x, P, lm_idx, pz, R):
         r = math.sqrt(q)
         zp[j, 0] = r
         zp[j, 1] = _wrap(math.atan2(dy, dx) - x[2])
+        lm_mean[j, 0], lm_mean[j, 1] = x[lm_idx[j, 0]], x[lm_idx[j, 1]]
+        # SensorGeometry.contains (a NaN range is out of view)
+        in_view = r <= max_range and abs(zp[j, 1]) <= half_fov and (min_range <= 0.0 or r >= min_range)
+        p_d[j] = p_detect if in_view else 0.0
         h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
         Hm[j, 0, 0], Hm[j, 0, 1], Hm[j, 1, 0], Hm[j, 1, 1] = h00, h01, h10, h11
         Hx[j, 0, 0], Hx[j, 0, 1], Hx[j, 1, 0], Hx[j, 1, 1] = -h00, -h01, -h10, -h11
@@ -100,7 +108,7 @@ def pairs_current(x, P, lm_idx, pz, R):
                 d2[i, j] = v0 * (v0 * (e * inv_det) - v1 * ((b + c) * inv_det)) + v1 * v1 * (a * inv_det)
             else:
                 d2[i, j] = np.inf
-    return zp, Hx, Hm, Sp, Pmm, z_pred, H_pose, H_lm, S, innov, d2
+    return lm_mean, p_d, Pmm, z_pred, H_pose, H_lm, S, innov, d2
 
 
 @njit(cache=True)
