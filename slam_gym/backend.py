@@ -457,6 +457,9 @@ class EkfSlamBackend:
         x_new, F, Fu = self.motion_model.predict(self.x[:3], u, dt)
         self.x[:3] = x_new
         P = self._own_P()
+        if self.kernels is not None and F.shape == (3, 3) and Fu.shape == (3, self.Q.shape[0]):
+            self.kernels.ekf.predict_cov(P, F, Fu, self.Q)
+            return
         rows = F @ P[:3, 3:]
         P[:3, 3:] = rows
         P[3:, :3] = rows.T
@@ -509,6 +512,9 @@ class EkfSlamBackend:
         else:
             nu, H = linearised
             nu = nu.reshape(-1)
+        if self.kernels is not None and k:
+            self._update_compiled(k, idx, H, nu, restrict)
+            return
         P = self.P
         # M^T = H P, (2k, d): the rows P[idx_j, :] of the (exactly symmetric) P are the columns P H_j^T needs
         Mt = np.matmul(H, P[idx]).reshape(2 * k, d)
@@ -546,6 +552,21 @@ class EkfSlamBackend:
         W = K_r @ S @ K_r.T
         P[block] += W
         P[block] = 0.5 * (P[block] + P[block].T)  # the only entries whose two updates above differ in rounding
+
+    def _update_compiled(self, k, idx, H, nu, restrict):
+        """:meth:`_update`'s arithmetic through the compiled kernels (``kernels="numba"``), from the index table idx
+        (k, 5), the Jacobians H (k, 2, 5) and the innovations nu (2k,); the same errors, and nothing changed when
+        one is raised."""
+        ekf = self.kernels.ekf
+        if not restrict:
+            x, P, status = ekf.update_full(self.x, self.P, idx, H, nu, self.R)  # new arrays (P may be held)
+        else:
+            # the Schmidt update writes rows and columns of P in place; on failure the copy (if any) equals P
+            status = ekf.update_schmidt(self.x, self._own_P(), idx, H, nu, self.R)
+        if status == ekf.NOT_POSITIVE_DEFINITE:
+            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite")
+        if not restrict:
+            self.x, self.P = x, P
 
     def _R_block(self, k: int) -> np.ndarray:
         """blockdiag(R, ..., R) for k measurements (cached: the same few sizes recur every step)."""

@@ -2,9 +2,15 @@
 
 The default, ``kernels="numpy"``, runs the numpy code of :mod:`slam_gym.backend` and :mod:`slam_gym.env`, which
 made every figure the README quotes. ``kernels="numba"`` (``pip install "slam-gym[numba]"``) runs the same
-arithmetic as loops compiled by numba where the step spends its time on many tiny numpy calls: the association
-problem's pairs and the observation (:mod:`slam_gym.kernels.pairs`). Anything outside what a kernel covers (another sensor model, pose clones, a
-measurement pair the kernel does not handle) takes the numpy path.
+arithmetic as loops compiled by numba where the step spends its time on many tiny numpy calls:
+
+- :mod:`slam_gym.kernels.pairs`: the association problem's pairs and the observation;
+- :mod:`slam_gym.kernels.ekf`: the EKF update (the full-gain Joseph update and the Schmidt update of tentative
+  landmarks, from the current pose or pose clones, any sensor model) and the covariance propagation of the
+  prediction (the motion model itself stays numpy).
+
+Anything outside what a kernel covers (another sensor model or pose clones for the pairs, a measurement pair the
+kernel does not handle) takes the numpy path.
 
 What to expect from the switch:
 
@@ -43,7 +49,7 @@ def load(kernels: str) -> SimpleNamespace | None:
             import numba  # noqa: F401
         except ImportError as e:
             raise ImportError('kernels="numba" needs numba: pip install "slam-gym[numba]" (or kernels="numpy")') from e
-        from . import pairs
+        from . import ekf, pairs
 
-        _loaded = SimpleNamespace(pairs=pairs)
+        _loaded = SimpleNamespace(pairs=pairs, ekf=ekf)
     return _loaded
