@@ -556,7 +556,7 @@ class EkfSlamBackend:
     def _update_compiled(self, k, idx, H, nu, restrict):
         """:meth:`_update`'s arithmetic through the compiled kernels (``kernels="numba"``), from the index table idx
         (k, 5), the Jacobians H (k, 2, 5) and the innovations nu (2k,); the same errors, and nothing changed when
-        one is raised."""
+        one is raised. (A NaN in S is 'not positive definite' here, where OpenBLAS's potrf lets it through.)"""
         ekf = self.kernels.ekf
         if not restrict:
             x, P, status = ekf.update_full(self.x, self.P, idx, H, nu, self.R)  # new arrays (P may be held)
