@@ -2,18 +2,29 @@
 
 The default, ``kernels="numpy"``, runs the numpy code of :mod:`slam_gym.backend` and :mod:`slam_gym.env`, which
 made every figure the README quotes. ``kernels="numba"`` (``pip install "slam-gym[numba]"``) runs the same
-arithmetic as loops compiled by numba where the step spends its time on many tiny numpy calls: the association
-problem's pairs and the observation (:mod:`slam_gym.kernels.pairs`). Anything outside what a kernel covers (another sensor model, pose clones, a
-measurement pair the kernel does not handle) takes the numpy path.
+arithmetic as loops compiled by numba where the step spends its time on many tiny numpy calls:
+
+- :mod:`slam_gym.kernels.pairs`: the association problem's pairs (every pending measurement from the current
+  pose, the range-bearing sensor) and the observation;
+- :mod:`slam_gym.kernels.ekf`: the EKF update (the full-gain Joseph update and the Schmidt update of tentative
+  landmarks, from the current pose or pose clones, any sensor model) and the covariance propagation of the
+  prediction (the motion model itself stays numpy);
+- :mod:`slam_gym.kernels.sim`: the simulator's common frame (no moving object, noise before thinning), on draws
+  made from the env's generator in the numpy code's order;
+- :mod:`slam_gym.kernels.scoring`: the scoring of decisions against truth.
+
+Anything outside what a kernel covers (another sensor model or pose clones for the pairs, moving objects in the
+simulator) takes the numpy path.
 
 What to expect from the switch:
 
 - The same seed gives the same episode, with either setting.
-- The two settings agree to rounding (the tests compare them to 1e-12 on every kind of step), not bit for bit:
-  the kernels sum in their own order, where numpy hands small products to BLAS. Over a long episode a difference
-  in the last bits can, rarely, tip a gate or a tie, after which the episodes go their own ways. Figures meant
-  to be compared with published ones (the leaderboard, the reproductions) therefore use the default, and a run
-  records which setting it used.
+- The worlds are the same: the simulator's frames and the scoring are bit for bit the numpy code's.
+- The filter agrees with the numpy code to rounding (the tests compare single steps to 1e-12 and whole episodes
+  to 1e-8), not bit for bit: the kernels sum in their own order, where numpy hands small products to BLAS. Over a
+  long episode a difference in the last bits can, rarely, tip a gate or a tie, after which the episodes go their
+  own ways. Figures meant to be compared with published ones (the leaderboard, the reproductions) therefore use
+  the default.
 - The first call in a process compiles the kernels (a few seconds; numba caches the result on disk, so later
   processes load it).
 """
@@ -43,7 +54,7 @@ def load(kernels: str) -> SimpleNamespace | None:
             import numba  # noqa: F401
         except ImportError as e:
             raise ImportError('kernels="numba" needs numba: pip install "slam-gym[numba]" (or kernels="numpy")') from e
-        from . import pairs, scoring, sim
+        from . import ekf, pairs, scoring, sim
 
-        _loaded = SimpleNamespace(pairs=pairs, scoring=scoring, sim=sim)
+        _loaded = SimpleNamespace(ekf=ekf, pairs=pairs, scoring=scoring, sim=sim)
     return _loaded
