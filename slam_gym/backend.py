@@ -23,6 +23,8 @@ late by several frames at once ends close to, not equal to, its on-time estimate
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
@@ -53,6 +55,11 @@ def _pose_rows(n: int) -> np.ndarray:
 
 class BackendError(RuntimeError):
     """The filter cannot proceed (e.g. a non-positive-definite innovation covariance)."""
+
+
+def _constant_p_detect(p: float, r) -> np.ndarray:
+    """p_D = p at every range r (a module-level function, so that a back-end pickles)."""
+    return np.full(np.shape(r), p)
 
 
 def _pairs_of(problem: AssociationProblem, rows: np.ndarray, cols: np.ndarray):
@@ -100,7 +107,7 @@ class EkfSlamBackend:
             const = float(p_detect)
             if not 0.0 <= const <= 1.0:
                 raise ValueError(f"p_detect must be a probability in [0, 1] or a callable, got {p_detect!r}")
-            self.p_detect_fn, self._p_detect_const = (lambda r: np.full(np.shape(r), const)), const
+            self.p_detect_fn, self._p_detect_const = functools.partial(_constant_p_detect, const), const
         self.clutter_density = float(clutter_density)
         self.clutter_rate = float(clutter_rate)
         self.dt = float(dt)

@@ -239,3 +239,54 @@ def test_scoring_kernel_equals_the_numpy_scoring():
         assert correct.shape[0] == ref[1] and counts.tolist() == list(ref[2:])
         kinds.update(zip((d[d != DEFER] >= 0).tolist(), correct.tolist()))  # (names a landmark, correct)
     assert kinds == {(True, True), (True, False), (False, True), (False, False)}
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+def test_an_env_pickles_and_deep_copies_mid_episode(kernels):
+    import copy
+    import pickle
+
+    oracle = agents.make("oracle")
+
+    def started():
+        env = gym.make("SlamGym/MdaCircle-v0", kernels=kernels, episode_steps=20).unwrapped
+        env.reset(seed=4)
+        for _ in range(5):
+            env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+        return env
+
+    for clone in (lambda e: pickle.loads(pickle.dumps(e)), copy.deepcopy):
+        env = started()
+        other = clone(env)
+        assert other.kernels == kernels and other.backend.kernels is env.backend.kernels
+        assert other.source.kernels is env.source.kernels
+        steps = 0
+        while True:  # the copy goes on exactly as the original
+            a = env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+            b = other.step(Decisions(oracle.act(other.problem, truth=other.oracle_view())))
+            assert a[1] == b[1] and np.array_equal(env.backend.x, other.backend.x)
+            steps += 1
+            if a[2]:
+                break
+        assert b[2] and steps == 15
+
+
+@pytest.mark.parametrize("env_id, kwargs", [("SlamGym/Mrclam-v0", {"robot": 2, "episode_steps": 400}),
+                                            ("SlamGym/VictoriaPark-v0", {"episode_steps": 300})])
+def test_recorded_data_with_kernels_agree_with_numpy(env_id, kwargs, data_dir):
+    nn = agents.make("nn")
+    runs = []
+    for kernels in ("numpy", "numba"):
+        env = gym.make(env_id, kernels=kernels, data_dir=data_dir, **kwargs).unwrapped
+        env.reset(seed=0)
+        decisions, done = [], False
+        while not done:
+            d = nn.act(env.problem)
+            decisions.append(np.asarray(d).copy())
+            done = env.step(Decisions(d))[2]
+        runs.append((decisions, env.backend.x.copy(), env.episode_metrics()))
+    (da, xa, ma), (db, xb, mb) = runs
+    assert len(da) == len(db) and all(np.array_equal(a, b) for a, b in zip(da, db))
+    np.testing.assert_allclose(xb, xa, rtol=0, atol=1e-7)
+    for key, value in ma.items():
+        np.testing.assert_allclose(mb[key], value, rtol=1e-8, err_msg=key)

@@ -36,7 +36,15 @@ from types import SimpleNamespace
 #: the accepted values of the env's ``kernels`` argument
 KERNELS = ("numpy", "numba")
 
-_loaded: SimpleNamespace | None = None
+class _Kernels(SimpleNamespace):
+    """The kernel modules, by name; pickled and copied as a reference to :func:`load` (an env holding them can be
+    pickled or deep-copied like one on the numpy path)."""
+
+    def __reduce__(self):
+        return load, ("numba",)
+
+
+_loaded: _Kernels | None = None
 
 
 def load(kernels: str) -> SimpleNamespace | None:
@@ -56,5 +64,5 @@ def load(kernels: str) -> SimpleNamespace | None:
             raise ImportError('kernels="numba" needs numba: pip install "slam-gym[numba]" (or kernels="numpy")') from e
         from . import ekf, pairs, scoring, sim
 
-        _loaded = SimpleNamespace(ekf=ekf, pairs=pairs, scoring=scoring, sim=sim)
+        _loaded = _Kernels(ekf=ekf, pairs=pairs, scoring=scoring, sim=sim)
     return _loaded
