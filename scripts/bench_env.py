@@ -57,13 +57,13 @@ def bench(env_id: str, episodes: int, kwargs: dict, gym_actions: bool, warm_up: 
     return steps / (time.perf_counter() - t0), steps / (time.process_time() - c0), steps
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=1, help="rounds per figure; the best round is printed")
     ap.add_argument("--kernels", nargs="+", choices=KERNELS, default=None,
                     help="the env's kernels settings to time (default: numpy, and numba where installed)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.episodes < 1 or args.repeat < 1:
         ap.error("--episodes and --repeat must be at least 1")
     settings = args.kernels

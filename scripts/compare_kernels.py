@@ -41,12 +41,12 @@ def episode(env_id: str, agent: str, seed: int, steps: int | None, kernels: str)
     return decisions, env.backend.x.copy(), env.episode_metrics()
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--steps", type=int, default=None, help="episode length (default: each env's own)")
     ap.add_argument("--agents", nargs="+", default=["oracle", "nn", "jcbb", "mda"])
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.episodes < 1 or (args.steps is not None and args.steps < 2):
         ap.error("--episodes must be at least 1 and --steps at least 2")
     unknown = sorted(set(args.agents) - set(agents.names()))

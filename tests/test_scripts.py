@@ -111,3 +111,21 @@ def test_evaluate_real_data_robot_out_of_range(script, capsys, tmp_path):
     _argparse_error(capsys, lambda: main(["--robots", "9", "--datasets", "mrclam", "--agents", "nn", "--out",
                                           str(out)]), "--robots", "9")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, fragment", [(["--episodes", "0"], "--episodes"), (["--steps", "1"], "--steps"),
+                                            (["--agents", "nn", "nope"], "nope")])
+def test_compare_kernels_bad_arguments(script, capsys, argv, fragment):
+    _argparse_error(capsys, lambda: script("compare_kernels").main(argv), fragment)
+
+
+def test_compare_kernels_counts_identical_episodes(script, capsys):
+    pytest.importorskip("numba")
+    script("compare_kernels").main(["--episodes", "1", "--steps", "6", "--agents", "nn"])
+    rows = capsys.readouterr().out.strip().splitlines()[1:]
+    assert [r.split()[:3] for r in rows] == [[env, "nn", "1/1"] for env in ("MdaCircle", "MdaDense", "MdaDynamic")]
+
+
+@pytest.mark.parametrize("argv, fragment", [(["--episodes", "0"], "--episodes"), (["--kernels", "cuda"], "--kernels")])
+def test_bench_env_bad_arguments(script, capsys, argv, fragment):
+    _argparse_error(capsys, lambda: script("bench_env").main(argv), fragment)
