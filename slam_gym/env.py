@@ -448,8 +448,8 @@ class SlamGymEnv(gym.Env):
 
     def encode(self, decisions) -> np.ndarray:
         """Action codes for problem decisions (landmark ids must be among the slot's candidates)."""
-        d = self.problem.validate(decisions)
-        return self._codes_for(d, strict=True)
+        d, rows, cols = _validated_columns(self.problem, decisions)  # problem.validate's checks and errors
+        return self._codes_for(d, strict=True, rows=rows, cols=cols)
 
     # ---- harness-only accessors (truth) ------------------------------------------------------------------------
     def oracle_view(self) -> tuple[np.ndarray, np.ndarray]:
@@ -507,17 +507,23 @@ class SlamGymEnv(gym.Env):
             info["episode_metrics"] = self.episode_metrics() if self.expose_truth else None
         return info
 
-    def _codes_for(self, decisions: np.ndarray, strict: bool = False) -> np.ndarray:
+    def _codes_for(self, decisions: np.ndarray, strict: bool = False, rows=None, cols=None) -> np.ndarray:
         """Action codes of valid decisions; a landmark outside its slot's candidates raises (``strict``) or gets
-        CLUTTER. Pending measurements beyond the M slots have no code."""
-        K = self.K
-        act = np.empty(self.M, dtype=np.int64)
+        CLUTTER. Pending measurements beyond the M slots have no code. ``rows``, ``cols``: the rows that name
+        landmarks and their columns, when the caller has them."""
+        K, M = self.K, self.M
+        act = np.empty(M, dtype=np.int64)
         act.fill(K + 1)
-        d = decisions[: self.M]
+        d = decisions[:M]
         act[: d.shape[0]] = K - 1 - d  # NEW (-1) -> K, CLUTTER (-2) -> K + 1, DEFER (-3) -> K + 2
-        rows = (d >= 0).nonzero()[0]
+        if rows is None:
+            rows = (d >= 0).nonzero()[0]
+            cols = self.problem.columns(d[rows]) if rows.size else rows
+        elif rows.size and rows[-1] >= M:  # (rows are increasing) beyond the slots: no code
+            inside = rows < M
+            rows, cols = rows[inside], cols[inside]
         if rows.size:
-            hit = self._cand_cols[rows] == self.problem.columns(d[rows])[:, None]  # (r, K)
+            hit = self._cand_cols[rows] == cols[:, None]  # (r, K)
             found = np.logical_or.reduce(hit, axis=1)  # hit.any(axis=1) without the Python-level wrappers
             if strict and np.count_nonzero(found) != found.size:
                 i = int(rows[~found][0])

@@ -94,6 +94,33 @@ def test_codes_map_to_candidates_new_clutter_defer():
     assert env.backend.lm_ids.size >= n_before
 
 
+def test_encode_codes_and_errors():
+    env = gym.make("SlamGym/MdaDense-v0", episode_steps=80, clutter_density=0.05, max_measurements=12).unwrapped
+    env.reset(seed=2)
+    oracle, seen_overflow, seen_outside = agents.make("oracle"), 0, 0
+    for _ in range(60):
+        p = env.problem
+        d = oracle.act(p, truth=env.oracle_view())
+        # the same codes as through the general look-up, also with more measurements than slots
+        np.testing.assert_array_equal(env.encode(d), env._codes_for(p.validate(d)))
+        seen_overflow += bool(np.count_nonzero(d[env.M:] >= 0))  # landmark decisions beyond the slots
+        if p.n_landmarks and p.n_measurements:
+            with pytest.raises(ValueError, match="unknown decisions"):
+                env.encode(np.full(p.n_measurements, int(p.landmark_ids.max()) + 7))
+            lm = (d[:env.M] >= 0).nonzero()[0]
+            outside = [c for c in range(p.n_landmarks) if lm.size and c not in env._cand_cols[lm[0]]]
+            if outside:
+                seen_outside += 1
+                bad = d.copy()
+                bad[lm[0]] = p.landmark_ids[outside[0]]
+                with pytest.raises(ValueError, match="is not among the"):
+                    env.encode(bad)
+        with pytest.raises(ValueError, match="decisions"):
+            env.encode(np.full(p.n_measurements + 1, CLUTTER))
+        env.step(Decisions(d))
+    assert seen_overflow > 3 and seen_outside > 10
+
+
 def test_contradictory_decisions_follow_the_documented_rules():
     env = gym.make("SlamGym/MdaCircle-v0", episode_steps=40, clutter_density=0.0, max_deferral=1).unwrapped
     env.reset(seed=3, options=NEAR_START)
