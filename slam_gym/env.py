@@ -556,10 +556,17 @@ class SlamGymEnv(gym.Env):
             if np.count_nonzero(bad):
                 bad = bad.nonzero()[0]
                 raise ValueError(f"action codes must be in [0, {K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
-            d = np.empty(n, dtype=np.int64)
-            d.fill(CLUTTER)
             m = min(n, self.M)
             counts["overflow"] = n - m
+            if self._kern is not None:
+                zf = problem.z_frame
+                d, c = self._kern.resolve.resolve_codes(
+                    a[:m].astype(np.int64), n, self._cand_cols, problem.landmark_ids, problem.can_defer, zf,
+                    problem.d2, not (n and zf[0] == zf[-1] and not self.backend.clones), NEW, CLUTTER, DEFER)
+                counts["invalid"], counts["forced"], counts["conflicts"] = c.tolist()
+                return d, counts
+            d = np.empty(n, dtype=np.int64)
+            d.fill(CLUTTER)
             codes = a[:m].astype(np.int64)
             is_cand = codes < K
             slot_cols = np.where(is_cand, self._cand_cols[_row_index(m)[:, 0], np.minimum(codes, K - 1)], -1)

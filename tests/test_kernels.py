@@ -290,3 +290,26 @@ def test_recorded_data_with_kernels_agree_with_numpy(env_id, kwargs, data_dir):
     np.testing.assert_allclose(xb, xa, rtol=0, atol=1e-7)
     for key, value in ma.items():
         np.testing.assert_allclose(mb[key], value, rtol=1e-8, err_msg=key)
+
+
+def test_action_rules_kernel_equals_the_numpy_rules():
+    rng = np.random.default_rng(11)
+    seen = {"invalid": 0, "forced": 0, "conflicts": 0, "overflow": 0}
+    for env in random_problems("SlamGym/MdaDense-v0", seeds=(0, 1), steps=120, clutter_density=0.05,
+                               max_measurements=16, max_deferral=1):
+        p = env.problem
+        mask = env.action_masks().reshape(env.M, env.K + 3)
+        actions = [rng.integers(0, env.K + 3, env.M),  # anything in the space: empty slots, DEFER at the limit
+                   env.action_space.sample(mask=tuple(m.astype(np.int8) for m in mask)),
+                   np.full(env.M, 0, dtype=np.uint8)]  # every slot its nearest candidate: conflicts
+        for a in actions:
+            env._kern = None
+            ref = env._resolve(p, a)
+            env._kern = KERN
+            fast = env._resolve(p, a)
+            env._kern = None
+            assert fast[0].dtype == ref[0].dtype and np.array_equal(fast[0], ref[0])
+            assert fast[1] == ref[1]
+            for key in seen:
+                seen[key] += ref[1][key] > 0
+    assert all(v > 5 for v in seen.values()), seen

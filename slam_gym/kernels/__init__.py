@@ -11,6 +11,7 @@ arithmetic as loops compiled by numba where the step spends its time on many tin
   prediction (the motion model itself stays numpy);
 - :mod:`slam_gym.kernels.sim`: the simulator's common frame (no moving object, noise before thinning), on draws
   made from the env's generator in the numpy code's order;
+- :mod:`slam_gym.kernels.resolve`: the env's rules that turn a Gym action into decisions;
 - :mod:`slam_gym.kernels.scoring`: the scoring of decisions against truth.
 
 Anything outside what a kernel covers (another sensor model or pose clones for the pairs, moving objects in the
@@ -19,7 +20,8 @@ simulator) takes the numpy path.
 What to expect from the switch:
 
 - The same seed gives the same episode, with either setting.
-- The worlds are the same: the simulator's frames and the scoring are bit for bit the numpy code's.
+- The worlds are the same: the simulator's frames, the action rules and the scoring are bit for bit the numpy
+  code's.
 - The filter agrees with the numpy code to rounding (the tests compare single steps to 1e-12 and whole episodes
   to 1e-8), not bit for bit: the kernels sum in their own order, where numpy hands small products to BLAS. A
   difference in the last bits could in principle tip a gate or a tie somewhere in a long episode, after which the
@@ -63,7 +65,7 @@ def load(kernels: str) -> SimpleNamespace | None:
             import numba  # noqa: F401
         except ImportError as e:
             raise ImportError('kernels="numba" needs numba: pip install "slam-gym[numba]" (or kernels="numpy")') from e
-        from . import ekf, pairs, scoring, sim
+        from . import ekf, pairs, resolve, scoring, sim
 
-        _loaded = _Kernels(ekf=ekf, pairs=pairs, scoring=scoring, sim=sim)
+        _loaded = _Kernels(ekf=ekf, pairs=pairs, resolve=resolve, scoring=scoring, sim=sim)
     return _loaded
