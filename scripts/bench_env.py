@@ -39,11 +39,12 @@ def bench(env_id: str, episodes: int, kwargs: dict, gym_actions: bool, warm_up: 
     episode if ``warm_up``."""
     env = gym.make(env_id, **kwargs).unwrapped
     oracle = agents.make("oracle")
-    if warm_up:
+    if warm_up:  # through the path that is timed, so that each of its kernels is compiled (or loaded) first
         env.reset(seed=episodes)
         done = False
         while not done:
-            done = env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))[2]
+            d = oracle.act(env.problem, truth=env.oracle_view())
+            done = env.step(env.encode(d) if gym_actions else Decisions(d))[2]
     steps = 0
     t0, c0 = time.perf_counter(), time.process_time()
     for seed in range(episodes):

@@ -67,8 +67,11 @@ def main(argv: list[str] | None = None) -> None:
                     same += 1
                     dx = max(dx, float(np.max(np.abs(xa - xb))))
                 for key, value in ma.items():
-                    if np.isfinite(value) and np.isfinite(mb[key]):
-                        dm = max(dm, abs(float(value) - float(mb[key])))
+                    a, b = float(value), float(mb[key])
+                    if np.isnan(a) != np.isnan(b) or (np.isinf(a) or np.isinf(b)) and a != b:
+                        dm = np.inf  # one side has no value (or an infinite one) where the other has another
+                    elif np.isfinite(a):
+                        dm = max(dm, abs(a - b))
             name = env_id.removeprefix("SlamGym/").removesuffix("-v0")
             print(f"{name:<24}{agent:<8}{f'{same}/{args.episodes}':>10}{dx:>11.1e}{dm:>17.1e}", flush=True)
 

@@ -28,6 +28,7 @@ import functools
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
+from .kernels import select as select_kernels
 from .models import RangeBearingSensor
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
@@ -90,7 +91,7 @@ class EkfSlamBackend:
 
     def __init__(self, motion_model, sensor_model, R, Q, pose_noise, gate, max_deferral, confirm_after,
                  sensor: SensorGeometry, p_detect, clutter_density, clutter_rate, dt, kernels=None):
-        self.kernels = kernels  # None (numpy) or slam_gym.kernels.load("numba")
+        self.kernels = select_kernels(kernels)  # None (numpy) or slam_gym.kernels.load("numba")
         self.motion_model = motion_model
         self.sensor_model = sensor_model
         # copies: the problems hand R and Q to agents read-only, which must not freeze the caller's arrays
@@ -533,7 +534,7 @@ class EkfSlamBackend:
         S = 0.5 * (S + S.T)
         # S = L L^T and L^-1 straight from LAPACK (numpy's wrappers cost more than the work at these sizes)
         L, info = _potrf(S, lower=1, clean=1)
-        if info != 0:
+        if info != 0 or not L.trace() > 0.0:  # (OpenBLAS's potrf passes NaN through: a NaN in S reaches L's diagonal)
             raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite")
         L_inv, info = _trtri(L, lower=1)  # (2k, 2k), lower triangular; S^-1 = L^-T L^-1
         if info != 0:
@@ -564,8 +565,8 @@ class EkfSlamBackend:
 
     def _update_compiled(self, k, idx, H, nu, restrict):
         """:meth:`_update`'s arithmetic through the compiled kernels (``kernels="numba"``), from the index table idx
-        (k, 5), the Jacobians H (k, 2, 5) and the innovations nu (2k,); the same errors, and nothing changed when
-        one is raised. (A NaN in S is 'not positive definite' here, where OpenBLAS's potrf lets it through.)"""
+        (k, 5), the Jacobians H (k, 2, 5) and the innovations nu (2k,); the same errors (a NaN in S is 'not
+        positive definite' on both paths), and nothing changed when one is raised."""
         ekf = self.kernels.ekf
         if not restrict:
             x, P, status = ekf.update_full(self.x, self.P, idx, H, nu, self.R)  # new arrays (P may be held)

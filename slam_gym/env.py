@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from .backend import EkfSlamBackend
 from .kernels import load as load_kernels
+from .kernels import select as select_kernels
 from .metrics import EpisodeMetrics
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions, SensorGeometry
 from .scenarios import Scenario, get_preset
@@ -112,7 +113,7 @@ def _empty_slots(M: int, K: int):
 def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int, kernels=None):
     """The fixed-shape observation of a problem, and the landmark column behind each candidate slot.
 
-    ``kernels``: None (numpy) or :func:`slam_gym.kernels.load` ``("numba")``; the same values either way.
+    ``kernels``: None or ``"numpy"``, or ``"numba"`` (:mod:`slam_gym.kernels`); the same values either way.
 
     Returns
     -------
@@ -120,7 +121,7 @@ def encode_observation(problem: AssociationProblem, max_measurements: int, n_can
     cand_cols : (M, K) int, the landmark column of each candidate (-1 where empty)
     """
     M, K = max_measurements, n_candidates
-    if kernels is not None:
+    if kernels is not None and (kernels := select_kernels(kernels)) is not None:
         return _encode_compiled(problem, M, K, kernels)
     n = min(problem.n_measurements, M)
     L = problem.n_landmarks

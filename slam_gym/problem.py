@@ -157,7 +157,27 @@ class AssociationProblem:
                 a.setflags(write=False)
             else:
                 object.__setattr__(self, name, _readonly(a))
+        self._check_shapes()
         # ``_column`` (landmark id -> column) is filled on first use: most steps never look an id up one by one
+
+    def _check_shapes(self):
+        """ValueError naming the first array whose shape disagrees with n = len(z), L = len(landmark_ids) and
+        d = len(state_mean) (a problem built by hand; the back-end's own are right by construction)."""
+        d = self.__dict__
+        if d["z"].ndim != 2 or d["z"].shape[1] != 2:
+            raise ValueError(f"AssociationProblem.z must have shape (n, 2), got {d['z'].shape}")
+        n, L, dim = d["z"].shape[0], d["landmark_ids"].shape[0], d["state_mean"].shape[0]
+        expected = {
+            "z_frame": (n,), "can_defer": (n,), "landmark_ids": (L,), "landmark_confirmed": (L,),
+            "landmark_mean": (L, 2), "landmark_cov": (L, 2, 2), "state_mean": (dim,), "state_cov": (dim, dim),
+            "pose_index": (3,), "landmark_index": (L, 2), "z_pose_index": (n, 3), "z_pred": (n, L, 2),
+            "innovation": (n, L, 2), "S": (n, L, 2, 2), "H_pose": (n, L, 2, 3), "H_landmark": (n, L, 2, 2),
+            "d2": (n, L), "R": (2, 2), "p_detect": (L,), "control_dts": (d["controls"].shape[0],),
+        }
+        for name, shape in expected.items():
+            if d[name].shape != shape:
+                raise ValueError(f"AssociationProblem.{name} must have shape {shape} (n = {n} measurements, "
+                                 f"L = {L} landmarks, d = {dim} states), got {d[name].shape}")
 
     @classmethod
     def _trusted(cls, fields: dict) -> "AssociationProblem":

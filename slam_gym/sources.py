@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import models
+from .kernels import select as select_kernels
 from .scenarios import Scenario
 
 __all__ = ["ORIGIN_CLUTTER", "ORIGIN_MOVING", "Frame", "SimulatedSource", "true_trajectory"]
@@ -120,7 +121,7 @@ class SimulatedSource:
     def __init__(self, scenario: Scenario, world_landmarks: np.ndarray | None = None,
                  world_controls: np.ndarray | None = None, kernels=None):
         self.scenario = scenario
-        self.kernels = kernels  # None (numpy) or slam_gym.kernels.load("numba"): the same frames either way
+        self.kernels = select_kernels(kernels)  # None (numpy) or the numba kernels: the same frames either way
         self.motion_model = _motion_model(scenario)
         self.sensor_model = models.RangeBearingSensor()
         self.initial_pose = np.asarray(scenario.initial_pose, dtype=float)  # known start: it fixes the map frame

@@ -1,5 +1,6 @@
 """The Gymnasium env: API conformance, determinism, decision rules, bad input, truth hygiene."""
 
+import sys
 import warnings
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import agents
 import slam_gym
+import slam_gym.kernels
 from slam_gym import CLUTTER, DEFER, NEW, Decisions
 from slam_gym.datasets import DataNotFoundError
 
@@ -397,3 +399,61 @@ def test_unsigned_decisions_beyond_int64_are_refused():
         Decisions(np.full(n, 2**64 - 2, dtype=np.uint64))
     with pytest.raises(ValueError, match="unknown decision"):
         env.problem.validate(np.full(n, 2**64 - 1, dtype=np.uint64))
+
+
+def test_a_hand_built_problem_with_inconsistent_shapes_is_refused():
+    import dataclasses
+
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=20).unwrapped
+    env.reset(seed=0, options=NEAR_START)
+    oracle = agents.make("oracle")
+    for _ in range(5):
+        env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    p = env.problem
+    assert p.n_landmarks > 1 and p.n_measurements > 1
+    for name in ("landmark_confirmed", "d2", "S", "z_pose_index", "state_cov", "p_detect"):
+        a = getattr(p, name)
+        with pytest.raises(ValueError, match=rf"AssociationProblem\.{name} must have shape"):
+            dataclasses.replace(p, **{name: a[:-1]})
+    with pytest.raises(ValueError, match=r"AssociationProblem\.z must have shape \(n, 2\)"):
+        dataclasses.replace(p, z=p.z[:, 0])
+    assert dataclasses.replace(p, d2=p.d2 + 1.0).n_landmarks == p.n_landmarks  # right shapes pass
+
+
+@pytest.mark.parametrize("bad", ["fortran", "NUMBA", None, 1])
+def test_unknown_kernels_value_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match=r"kernels must be one of \['numpy', 'numba'\]"):
+        gym.make("SlamGym/MdaCircle-v0", kernels=bad)
+
+
+def test_missing_numba_says_what_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba now raises ImportError
+    monkeypatch.setattr(slam_gym.kernels, "_loaded", None)
+    with pytest.raises(ImportError, match=r'pip install "slam-gym\[numba\]"'):
+        gym.make("SlamGym/MdaCircle-v0", kernels="numba")
+    gym.make("SlamGym/MdaCircle-v0")  # the default needs no numba
+
+
+def test_kernels_arguments_of_the_lower_level_pieces():
+    from slam_gym.backend import EkfSlamBackend
+    from slam_gym.env import encode_observation
+    from slam_gym.scenarios import get_preset
+    from slam_gym.sources import SimulatedSource
+
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=20).unwrapped
+    env.reset(seed=0)
+    p = env.problem
+    ref = encode_observation(p, env.M, env.K)
+    for k in (None, "numpy"):
+        obs, cols = encode_observation(p, env.M, env.K, k)
+        assert all(np.array_equal(obs[key], ref[0][key]) for key in obs) and np.array_equal(cols, ref[1])
+    for bad in ("fortran", 3, object()):
+        with pytest.raises(ValueError, match="kernels must be one of"):
+            encode_observation(p, env.M, env.K, bad)
+        with pytest.raises(ValueError, match="kernels must be one of"):
+            SimulatedSource(get_preset("MdaCircle"), kernels=bad)
+        with pytest.raises(ValueError, match="kernels must be one of"):
+            EkfSlamBackend(motion_model=env.backend.motion_model, sensor_model=env.backend.sensor_model,
+                           R=np.eye(2), Q=np.eye(2), pose_noise=np.eye(3), gate=9.0, max_deferral=2,
+                           confirm_after=3, sensor=env.sensor, p_detect=0.9, clutter_density=0.0, clutter_rate=0.0,
+                           dt=0.1, kernels=bad)

@@ -27,6 +27,20 @@ EXACT_FIELDS = ("z", "z_frame", "can_defer", "landmark_ids", "landmark_confirmed
                 "z_pose_index", "pose_index", "controls", "control_dts")
 
 
+@pytest.fixture
+def calls(monkeypatch):
+    """Counts of the kernels' calls, so that a comparison cannot pass by both sides taking the numpy path."""
+    counts = {}
+    for module, name in ((KERN.pairs, "pairs_current"), (KERN.pairs, "encode"), (KERN.sim, "common_frame"),
+                         (KERN.scoring, "score"), (KERN.resolve, "resolve_codes")):
+        def counted(*args, _fn=getattr(module, name), _name=name):
+            counts[_name] = counts.get(_name, 0) + 1
+            return _fn(*args)
+
+        monkeypatch.setattr(module, name, counted)
+    return counts
+
+
 def both_problems(backend):
     """The back-end's current problem by the numpy code and by the kernel (the back-end is left as it was)."""
     saved = backend.kernels, backend._problem
@@ -83,7 +97,7 @@ def random_problems(env_id, seeds, steps, **kwargs):
 @pytest.mark.parametrize("env_id, kwargs", [("SlamGym/MdaCircle-v0", {}), ("SlamGym/MdaDense-v0", {}),
                                             ("SlamGym/MdaDynamic-v0", {}),
                                             ("SlamGym/MdaCircle-v0", {"p_detect_model": "linear"})])
-def test_problem_kernel_equals_the_numpy_problem(env_id, kwargs):
+def test_problem_kernel_equals_the_numpy_problem(env_id, kwargs, calls):
     compared = 0
     for env in random_problems(env_id, seeds=(0, 1), steps=120, **kwargs):
         b = env.backend
@@ -92,10 +106,10 @@ def test_problem_kernel_equals_the_numpy_problem(env_id, kwargs):
         ref, fast = both_problems(b)
         assert_same_problem(ref, fast)
         compared += 1
-    assert compared > 100
+    assert compared > 100 and calls["pairs_current"] >= compared
 
 
-def test_problem_kernel_gives_inf_where_s_is_not_positive_definite():
+def test_problem_kernel_gives_inf_where_s_is_not_positive_definite(calls):
     env = gym.make("SlamGym/MdaCircle-v0", episode_steps=40).unwrapped
     env.reset(seed=3)
     while not (env.backend.lm_ids.size and env.backend.pz.shape[0] and not env.backend.clones):
@@ -103,21 +117,22 @@ def test_problem_kernel_gives_inf_where_s_is_not_positive_definite():
     b = env.backend
     b.P = np.zeros_like(b.P)  # exact pose and map, and a noiseless sensor: S = 0
     b.R = np.zeros((2, 2))
+    calls.clear()
     ref, fast = both_problems(b)
-    assert np.all(np.isinf(ref.d2))
+    assert np.all(np.isinf(ref.d2)) and calls == {"pairs_current": 1}
     assert_same_problem(ref, fast)
 
 
-def test_observation_kernel_equals_the_numpy_observation():
+def test_observation_kernel_equals_the_numpy_observation(calls):
     seen = 0
     for env in random_problems("SlamGym/MdaCircle-v0", seeds=(0,), steps=200):
         p = env.problem
         assert_same_observation(encode_observation(p, env.M, env.K), encode_observation(p, env.M, env.K, KERN))
         seen += p.n_measurements > 0 and p.n_landmarks > 0
-    assert seen > 100
+    assert seen > 100 and calls["encode"] == 200
 
 
-def test_observation_kernel_on_ties_unbounded_gates_overflow_and_nan():
+def test_observation_kernel_on_ties_unbounded_gates_overflow_and_nan(calls):
     env = gym.make("SlamGym/MdaDense-v0", episode_steps=60).unwrapped
     env.reset(seed=5)
     oracle = agents.make("oracle")
@@ -137,6 +152,7 @@ def test_observation_kernel_on_ties_unbounded_gates_overflow_and_nan():
     for name, q in cases.items():
         for M, K in ((env.M, env.K), (3, 2), (n + 4, 1)):  # (3, 2): more measurements than slots
             assert_same_observation(encode_observation(q, M, K), encode_observation(q, M, K, KERN))
+    assert calls["encode"] == 3 * len(cases)
     ties = encode_observation(cases["all tied"], env.M, env.K, KERN)[1]
     np.testing.assert_array_equal(ties[0, :env.K], np.arange(env.K))
 
@@ -153,7 +169,7 @@ def oracle_episode(env, seed):
     return decisions, rewards, env.backend.x.copy(), env.backend.P.copy(), env.episode_metrics()
 
 
-def test_episodes_agree_with_numpy_and_repeat_exactly():
+def test_episodes_agree_with_numpy_and_repeat_exactly(calls):
     fast_env = gym.make("SlamGym/MdaCircle-v0", kernels="numba").unwrapped
     ref_env = gym.make("SlamGym/MdaCircle-v0").unwrapped
     for seed in (0, 1):
@@ -170,6 +186,10 @@ def test_episodes_agree_with_numpy_and_repeat_exactly():
         # the same seed, the same episode, exactly
         assert all(np.array_equal(a, b) for a, b in zip(fast[0], again[0]))
         assert np.array_equal(fast[2], again[2]) and np.array_equal(fast[3], again[3])
+    steps = 4 * fast_env.scenario.episode_steps  # two seeds, twice each
+    assert {k: calls.get(k, 0) for k in ("encode", "common_frame", "score")} == {
+        "encode": steps + 4, "common_frame": steps, "score": steps}  # (an observation at each reset too)
+    assert calls["pairs_current"] > steps // 2
 
 
 def test_check_env_with_kernels_warnings_as_errors():
@@ -179,23 +199,9 @@ def test_check_env_with_kernels_warnings_as_errors():
         check_env(env.unwrapped, skip_render_check=False)
 
 
-@pytest.mark.parametrize("bad", ["fortran", "NUMBA", None, 1])
-def test_unknown_kernels_value_is_a_clear_error(bad):
-    with pytest.raises(ValueError, match=r"kernels must be one of \['numpy', 'numba'\]"):
-        gym.make("SlamGym/MdaCircle-v0", kernels=bad)
-
-
-def test_missing_numba_says_what_to_install(monkeypatch):
-    monkeypatch.setitem(sys.modules, "numba", None)  # import numba now raises ImportError
-    monkeypatch.setattr(slam_gym.kernels, "_loaded", None)
-    with pytest.raises(ImportError, match=r'pip install "slam-gym\[numba\]"'):
-        gym.make("SlamGym/MdaCircle-v0", kernels="numba")
-    gym.make("SlamGym/MdaCircle-v0")  # the default needs no numba
-
-
 @pytest.mark.parametrize("overrides", [{}, {"clutter_model": "range_bearing"}, {"p_detect_model": "linear"},
                                        {"clutter_density": 0.0}])
-def test_simulated_frames_are_identical_under_either_setting(overrides):
+def test_simulated_frames_are_identical_under_either_setting(overrides, calls):
     from slam_gym.scenarios import get_preset
     from slam_gym.sources import SimulatedSource
 
@@ -214,7 +220,7 @@ def test_simulated_frames_are_identical_under_either_setting(overrides):
             a, b = ref.next(), fast.next()
         assert b is None
         assert rng_a.bit_generator.state == rng_b.bit_generator.state  # the same draws
-    assert frames > 250
+    assert frames > 250 and calls["common_frame"] == 2 * sc.episode_steps
 
 
 def test_scoring_kernel_equals_the_numpy_scoring():
@@ -292,7 +298,7 @@ def test_recorded_data_with_kernels_agree_with_numpy(env_id, kwargs, data_dir):
         np.testing.assert_allclose(mb[key], value, rtol=1e-8, err_msg=key)
 
 
-def test_action_rules_kernel_equals_the_numpy_rules():
+def test_action_rules_kernel_equals_the_numpy_rules(calls):
     rng = np.random.default_rng(11)
     seen = {"invalid": 0, "forced": 0, "conflicts": 0, "overflow": 0}
     for env in random_problems("SlamGym/MdaDense-v0", seeds=(0, 1), steps=120, clutter_density=0.05,
@@ -313,3 +319,4 @@ def test_action_rules_kernel_equals_the_numpy_rules():
             for key in seen:
                 seen[key] += ref[1][key] > 0
     assert all(v > 5 for v in seen.values()), seen
+    assert calls["resolve_codes"] == 3 * 2 * 120

@@ -161,17 +161,19 @@ def test_non_positive_definite_innovation_covariance_raises_the_same_error(restr
     assert sum(kernel_calls(calls).values()) == 1
 
 
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
 @pytest.mark.parametrize("restrict", [False, True])
-def test_nan_innovation_covariance_raises_through_the_kernel(restrict, calls):
-    """A NaN pivot is 'not positive definite' for the kernel's own Cholesky (OpenBLAS's potrf lets NaN through)."""
-    b = make_backend("numba", 4)
+def test_nan_innovation_covariance_raises_on_both_paths(kernels, restrict, calls):
+    """A NaN in S is 'not positive definite' on both paths (OpenBLAS's potrf passes NaN through; the numpy path
+    checks L's diagonal) and nothing is changed."""
+    b = make_backend(kernels, 4)
     H = np.ones((2, 2, 5))
     H[1, 1, 4] = np.nan
     x0, P0 = b.x.copy(), b.P.copy()
     with pytest.raises(BackendError, match="not positive definite"):
         b._update(np.zeros((2, 2)), np.tile(np.arange(3), (2, 1)), np.array([0, 2]), restrict=restrict,
                   linearised=(np.ones((2, 2)), H))
-    assert sum(kernel_calls(calls).values()) == 1
+    assert sum(kernel_calls(calls).values()) == (kernels == "numba")
     np.testing.assert_array_equal(b.x, x0)
     np.testing.assert_array_equal(b.P, P0)
 

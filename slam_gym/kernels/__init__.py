@@ -64,8 +64,20 @@ def load(kernels: str) -> SimpleNamespace | None:
         try:
             import numba  # noqa: F401
         except ImportError as e:
-            raise ImportError('kernels="numba" needs numba: pip install "slam-gym[numba]" (or kernels="numpy")') from e
+            raise ImportError(f'kernels="numba" needs numba, which does not import ({e}): pip install '
+                              f'"slam-gym[numba]" (or kernels="numpy")') from e
         from . import ekf, pairs, resolve, scoring, sim
 
         _loaded = _Kernels(ekf=ekf, pairs=pairs, resolve=resolve, scoring=scoring, sim=sim)
     return _loaded
+
+
+def select(kernels) -> SimpleNamespace | None:
+    """The kernels object for the ``kernels`` argument of the lower-level pieces (the back-end, the simulator,
+    :func:`slam_gym.env.encode_observation`): None or ``"numpy"`` -> None, ``"numba"`` -> :func:`load` ``("numba")``,
+    and that object itself; anything else raises ValueError."""
+    if kernels is None or isinstance(kernels, _Kernels):
+        return kernels
+    if isinstance(kernels, str):
+        return load(kernels)
+    raise ValueError(f"kernels must be one of {list(KERNELS)} (or None), got {kernels!r}")

@@ -25,7 +25,7 @@ from numba import njit
 NOT_POSITIVE_DEFINITE = 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gain_terms(P, idx, H, R):
     """M^T = H P (m, d) and S = H P H^T + blockdiag(R, ..., R) (m, m), symmetrised, for an exactly symmetric P.
 
@@ -64,7 +64,7 @@ def _gain_terms(P, idx, H, R):
     return Mt, S
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cholesky(S):
     """The lower-triangular L with S = L L^T (zeros above the diagonal), and False when a pivot
     S[j, j] - sum_p L[j, p]^2 is not positive (NaN included): S is then not positive definite.
@@ -89,7 +89,7 @@ def _cholesky(S):
     return L, True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_spd(L, B):
     """S^-1 B for S = L L^T and B (m, n), by forward substitution L Y = B, then back substitution L^T X = Y.
 
@@ -118,7 +118,7 @@ def _solve_spd(L, B):
     return X
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def update_full(x, P, idx, H, nu, R):
     """Full-gain EKF update in Joseph form, as :meth:`slam_gym.backend.EkfSlamBackend._update` (``restrict=False``).
 
@@ -181,7 +181,7 @@ def update_full(x, P, idx, H, nu, R):
     return x_new, B, 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def update_schmidt(x, P, idx, H, nu, R):
     """Schmidt ("consider") EKF update, as :meth:`slam_gym.backend.EkfSlamBackend._update` (``restrict=True``): the
     gain K = M S^-1 is kept only on the rows ``rows`` of the measured landmarks (the sorted distinct idx[:, 3:5]).
@@ -251,7 +251,7 @@ def update_schmidt(x, P, idx, H, nu, R):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def predict_cov(P, F, Fu, Q):
     """The covariance part of :meth:`slam_gym.backend.EkfSlamBackend._predict`, in place on P (d, d), writeable:
 

@@ -17,13 +17,13 @@ from numba import njit
 _TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _wrap(a):
     """:func:`slam_gym.models.wrap_angle` of one angle."""
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect):
     """Predicted measurements, Jacobians, innovation covariances and squared Mahalanobis distances of every
     (pending measurement, landmark) pair, all measurements from the current pose (state entries 0-2).
@@ -111,7 +111,7 @@ def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect)
     return lm_mean, p_d, Pmm, z_pred, H_pose, H_lm, S, innov, d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _clip(v, lo, hi):
     """min(max(v, lo), hi), NaN kept (np.maximum / np.minimum)."""
     if v < lo:
@@ -121,7 +121,7 @@ def _clip(v, lo, hi):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def encode(z, z_age, can_defer, d2, gate, innovation, S, confirmed, M, K, big):
     """The padded arrays of :func:`slam_gym.env.encode_observation`: per slot (the first M pending measurements)
     the gated landmarks by increasing d2 (ties: lower column first), the first K kept.

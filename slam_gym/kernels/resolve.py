@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _before(a, ia, b, ib):
     """(d2 a, position ia) sorts before (d2 b, position ib): by d2, NaN last, then by position (a stable sort)."""
     if a == b or (a != a and b != b):
@@ -23,7 +23,7 @@ def _before(a, ia, b, ib):
     return a < b
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def resolve_codes(codes, n, cand_cols, landmark_ids, can_defer, z_frame, d2, frame_key, new, clutter, defer):
     """Decisions (n,) from the codes (m,) of the first m = len(codes) slots, and the counts (invalid, forced,
     conflicts).

@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def score(origin, d, table, truth_pad, defer, new):
     """Correctness of each decided measurement, and the counts the metrics take.
 

@@ -16,7 +16,7 @@ from numba import njit
 _TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def common_frame(z_view, in_view, kept, noise, sigma, u, max_range, half_fov, area, perm, clutter_origin):
     """The frame's returns and their origins, in the order ``perm``.
 

@@ -148,6 +148,5 @@ def test_bad_model_facts_are_refused(name, field, value, match):
 
     p = single_frame_problem(np.zeros(3), np.eye(3) * 0.01, np.array([[10.0, 0.0]]), np.eye(2) * 1e-3,
                              np.array([[10.0, 0.05]]), np.eye(2) * 0.01, sensor_model=CartesianSensor())
-    bad = dataclasses.replace(p, **{field: value}, _column={})
-    with pytest.raises(ValueError, match=match):
-        agents.make(name).act(bad)
+    with pytest.raises(ValueError, match=match):  # (a wrong shape is refused by the problem itself)
+        agents.make(name).act(dataclasses.replace(p, **{field: value}, _column={}))
