@@ -6,10 +6,12 @@ MDA, on SlamGym/MdaDense-v0 (scenario II: 100 landmarks in 100 x 100 m, the pape
 
 Each (agent, density) is run on the same ``--runs`` seeds (0 .. runs-1: the same worlds and noise for every agent).
 Writes ``fig7_runs.csv`` (one row per episode), ``fig7.csv`` (per agent and density: mean, standard deviation and
-standard error of missed_assoc_pct over the runs, and the mean paired difference to MDA with its standard error) and
-``fig7.png`` (mean with +-1 standard deviation bars). ``--extended`` adds densities 0.05 and 0.1 [m^-2] beyond the
-paper's range. The metric is ``missed_assoc_pct``: of the returns of landmarks already in the map, the percentage not
-associated with their landmark (slam_gym.metrics).
+standard error of missed_assoc_pct over the runs, and the mean paired difference to MDA with its standard error),
+``fig7_paired.csv`` (per density and pair of agents a, b in the paper's order MDA < JCBB < NN: the mean over seeds of
+a - b, its standard error, and whether a is below b by more than two standard errors) and ``fig7.png`` (mean with
++-1 standard deviation bars). ``--extended`` adds densities 0.05 and 0.1 [m^-2] beyond the paper's range. The metric
+is ``missed_assoc_pct``: of the returns of landmarks already in the map, the percentage not associated with their
+landmark (slam_gym.metrics).
 
 ``--tentative after`` is a sensitivity experiment, not the paper's setting: nn and jcbb associate with confirmed
 landmarks first and give tentative ones only what those leave (``tentative`` in agents._common; mda has no such
@@ -87,10 +89,15 @@ def main(argv=None) -> int:
     runs.to_csv(a.out / "fig7_runs.csv", index=False)
     summary = summarise(runs, names)
     summary.to_csv(a.out / "fig7.csv", index=False)
+    paired = paired_differences(runs, names)
+    paired.to_csv(a.out / "fig7_paired.csv", index=False)
     plot(summary, names, a.out / "fig7.png", a.runs, a.steps)
     print(summary.to_string(index=False))
+    if len(paired):
+        print("\npaired differences over seeds (a - b; below: a < b by more than two standard errors)")
+        print(paired.to_string(index=False))
     print(f"{len(tasks)} episodes ({a.runs} runs x {len(dens)} densities x {len(names)} agents, {a.steps} steps) "
-          f"in {time.perf_counter() - t0:.0f} s; wrote {a.out}/fig7.csv, fig7_runs.csv, fig7.png")
+          f"in {time.perf_counter() - t0:.0f} s; wrote {a.out}/fig7.csv, fig7_runs.csv, fig7_paired.csv, fig7.png")
     return 0
 
 
@@ -114,6 +121,32 @@ def summarise(runs: pd.DataFrame, names) -> pd.DataFrame:
     s = pd.DataFrame(out)
     order = {n: i for i, n in enumerate(names)}
     return s.sort_values(["clutter_density", "agent"], key=lambda c: c.map(order) if c.name == "agent" else c)
+
+
+#: the paper's ordering, best first: the pairs (a, b) of paired_differences are taken in this order
+PAPER_ORDER = ("mda", "jcbb", "nn")
+
+
+def paired_differences(runs: pd.DataFrame, names) -> pd.DataFrame:
+    """Per density and pair (a, b) of the agents run, a before b in :data:`PAPER_ORDER` (agents outside it after,
+    in ``names`` order): mean over the shared seeds of missed_assoc_pct(a) - missed_assoc_pct(b), its standard error
+    and ``below`` (a < b by more than two standard errors). Pairs with fewer than two shared seeds are left out."""
+    ranked = [n for n in PAPER_ORDER if n in names] + [n for n in names if n not in PAPER_ORDER]
+    out = []
+    for d, g in runs.groupby("param"):
+        table = g.pivot_table(index="seed", columns="label", values="missed_assoc_pct", aggfunc="first")
+        for i, a in enumerate(ranked):
+            for b in ranked[i + 1:]:
+                if a not in table or b not in table:
+                    continue
+                diff = (table[a] - table[b]).dropna().to_numpy()
+                if diff.size < 2:
+                    continue
+                mean, se = diff.mean(), diff.std(ddof=1) / np.sqrt(diff.size)
+                out.append(dict(clutter_density=d, a=a, b=b, seeds=diff.size, a_minus_b_mean=mean,
+                                a_minus_b_se=se, below=bool(mean < -2.0 * se)))
+    return pd.DataFrame(out, columns=["clutter_density", "a", "b", "seeds", "a_minus_b_mean", "a_minus_b_se",
+                                      "below"])
 
 
 def plot(summary: pd.DataFrame, names, path: Path, runs: int, steps: int):

@@ -129,3 +129,26 @@ def test_compare_kernels_counts_identical_episodes(script, capsys):
 @pytest.mark.parametrize("argv, fragment", [(["--episodes", "0"], "--episodes"), (["--kernels", "cuda"], "--kernels")])
 def test_bench_env_bad_arguments(script, capsys, argv, fragment):
     _argparse_error(capsys, lambda: script("bench_env").main(argv), fragment)
+
+
+def test_reproduce_mda_fig7_paired_differences(script):
+    """The paired table takes a - b over the seeds both agents ran, in the paper's order (MDA < JCBB < NN), and
+    says 'below' only when a is under b by more than two standard errors."""
+    import numpy as np
+
+    f = script("reproduce_mda_fig7").paired_differences
+    missed = {"nn": [2.0, 2.2, 2.1, 1.9], "jcbb": [1.5, 1.9, 1.5, 1.7], "mda": [1.6, 1.8, 1.6, 1.8]}
+    rows = [dict(param=0.03, label=a, seed=s, missed_assoc_pct=v) for a, vs in missed.items()
+            for s, v in enumerate(vs)]
+    rows.append(dict(param=0.03, label="nn", seed=9, missed_assoc_pct=50.0))  # no partner: must not count
+    out = f(pd.DataFrame(rows), ["nn", "jcbb", "mda"])
+    assert [(r.a, r.b) for r in out.itertuples()] == [("mda", "jcbb"), ("mda", "nn"), ("jcbb", "nn")]
+    for r in out.itertuples():
+        d = np.subtract(missed[r.a], missed[r.b])
+        assert r.seeds == 4
+        assert r.a_minus_b_mean == pytest.approx(d.mean())
+        assert r.a_minus_b_se == pytest.approx(d.std(ddof=1) / 2.0)
+    below = {(r.a, r.b): r.below for r in out.itertuples()}
+    # jcbb - nn = -0.40 (se 0.091) and mda - nn = -0.35 (se 0.087): below; mda - jcbb = +0.05: not below
+    assert below == {("mda", "jcbb"): False, ("mda", "nn"): True, ("jcbb", "nn"): True}
+    assert f(pd.DataFrame(rows[:1]), ["nn"]).empty
