@@ -52,7 +52,7 @@ nn / jcbb with "together" and with "after": 0.0025: 1.19 / 1.30 and 1.20 / 1.39;
 0.1: 3.12 / 4.06 and 2.78 / 2.78. The rule helps nn as much as JCBB, so it is no reason for JCBB to beat nn: at 0.03
 over 32 runs (seeds 0-31) the paired difference JCBB - nn is +0.13 (standard error 0.05) with "together" for both
 and +0.08 (0.03) with "after" for both (``scripts/reproduce_mda_fig7.py --densities 0.03 --runs 32 [--tentative
-after]``).
+after]``); over 64 runs with "together", +0.15 (0.03) on 300 steps and +0.10 (0.04) on the whole 900-step path.
 
 Why JCBB does not beat nn here: clutter seldom lands in a confirmed landmark's gate (expected clutter returns per
 gate per frame, pi * gate * sqrt(det S) * density * r: 0.001 at 0.0025 m^-2, 0.016 at 0.03, 0.05 at 0.1), so nearest
