@@ -85,8 +85,7 @@ def logpdf3(x, mu, L) -> float:
 def kl3(mu0, s0, mu1, s1) -> float:
     """KL(N(mu0, S0) || N(mu1, S1)) of 3-D Gaussians with positive definite symmetric 6-tuples S0, S1.
 
-    Exactly 0 for identical Gaussians (the closed form would leave a rounding residue of either sign there, and
-    the IPL's ``KL < tol`` test with ``tol = 0`` must not stop on it).
+    Exactly 0 for identical Gaussians (the closed form would leave a rounding residue of either sign there).
     """
     if tuple(mu0) == tuple(mu1) and tuple(s0) == tuple(s1):
         return 0.0

@@ -28,7 +28,7 @@ from agents.phd.gmphd import (
     prune_and_merge,
     update_activity,
 )
-from agents.phd.proposal import importance_density, sample_importance
+from agents.phd.proposal import IPL_MIN_TOLERANCE, importance_density, sample_importance
 from agents.phd.resampling import effective_sample_size, normalize_log_weights, systematic_resample
 from slam_gym.models import velocity_motion
 from slam_gym.problem import CLUTTER, NEW
@@ -48,7 +48,7 @@ class PhdSettings:
     hypothesis_ratio: float = 1e-3  #: T_gamma: keep hypotheses while gamma_t / gamma_1 >= this (0: no limit)
     append_all_missed: bool = True  #: append the all-missed (prior) component to the mixture (Gamma = Gamma~ + 1)
     ipl_iterations: int = 5  #: L, IPL iterations per hypothesis
-    ipl_tolerance: float = 1e-3  #: epsilon, KL divergence convergence threshold
+    ipl_tolerance: float = 1e-3  #: epsilon, KL divergence convergence threshold (0: always ipl_iterations)
     ipl_joint_update: bool = False  #: one stacked update per IPL iteration instead of Algorithm 1's sequence (same result)
     control_noise_std: tuple[float, float] = (0.8, math.radians(0.5))  #: sqrt diag Q_u [m/s], [rad/s]
     pose_noise_var: tuple[float, float, float] = (1e-9, 1e-9, 1e-18)  #: diag Q_n [m^2, m^2, rad^2], once per prediction
@@ -93,7 +93,7 @@ class PhdSettings:
                 bad(name, f"must be {size} finite {'positive' if strict else 'non-negative'} numbers")
         checks = {
             "hypothesis_ratio": 0.0 <= self.hypothesis_ratio <= 1.0,
-            "ipl_tolerance": self.ipl_tolerance >= 0.0,
+            "ipl_tolerance": self.ipl_tolerance == 0.0 or self.ipl_tolerance >= IPL_MIN_TOLERANCE,
             "p_detect": 0.0 <= self.p_detect <= 1.0,
             "clutter_intensity": 0.0 < self.clutter_intensity < math.inf,
             "birth_weight": 0.0 < self.birth_weight < math.inf,

@@ -254,6 +254,14 @@ def ipl_moments(
     (its Cholesky factorisation fails), with the previous iterate. With one iteration this is the EKF update at the
     prior mean; iterated to convergence it is the iterated EKF (Gauss-Newton) fixed point.
 
+    Stopping rules that do not read rounding:
+
+    - a hypothesis that assigns no measurement has nothing to linearise: its moments are the prior, with 0
+      iterations, and it never enters the loop;
+    - ``tol = 0`` runs exactly ``iterations`` iterations, with no KL test: at convergence the KL is zero up to a
+      rounding residue of either sign, so comparing it with 0 would decide by the last bit;
+    - ``0 < tol < IPL_MIN_TOLERANCE`` is refused for the same reason (a KL that small is rounding).
+
     Within an iteration the linearisation point is fixed, so the linearised measurements are linear-Gaussian and
     conditionally independent: the sequence of 2-D updates equals one joint update with the stacked measurement
     (``joint=True``: one batched solve of size 2k per hypothesis instead of k sequential steps). The two agree to
@@ -270,13 +278,16 @@ def ipl_moments(
     assoc : (T, J) int, measurement per component or -1
     R : (2, 2) measurement noise covariance
     iterations : L >= 0 (0 returns the prior for every hypothesis)
-    tol : KL convergence threshold (epsilon)
+    tol : KL convergence threshold (epsilon): 0 (no early stop) or at least ``IPL_MIN_TOLERANCE``
     joint : one stacked update per iteration instead of the partitioned sequence (same result)
 
     Returns
     -------
     mu : (T, 3), Sigma : (T, 3, 3), n_iter : (T,) iterations whose result was kept
     """
+    if not (tol == 0.0 or tol >= IPL_MIN_TOLERANCE):
+        raise ValueError(f"ipl_moments: tol must be 0 (no early stop) or at least {IPL_MIN_TOLERANCE:g} (a smaller "
+                         f"KL divergence is rounding), got {tol!r}")
     assoc = np.asarray(assoc, dtype=np.int64)
     T = assoc.shape[0]
     z = np.asarray(z, dtype=float).reshape(-1, 2)
@@ -288,7 +299,7 @@ def ipl_moments(
     xbar = np.tile(x_pred, (T, 1))  # linearisation density, one per hypothesis
     Pbar = np.tile(P_pred, (T, 1, 1))
     n_iter = np.zeros(T, dtype=np.int64)
-    running = np.ones(T, dtype=bool)
+    running = (assoc >= 0).any(axis=1)  # a hypothesis that assigns nothing keeps the prior, with 0 iterations
     prior_pd = bool(_is_pd3(P_pred[None])[0])
     for _ in range(int(iterations)):
         run = np.flatnonzero(running)
@@ -325,7 +336,7 @@ def ipl_moments(
             xbar[good] = mu[ok]
             Pbar[good] = Sig[ok]
             n_iter[good] += 1
-            if kl is not None:
+            if kl is not None and tol > 0.0:
                 running[good[kl < tol]] = False
     return xbar, Pbar, n_iter
 
@@ -341,6 +352,10 @@ _TWO_PI = 2.0 * math.pi  # angles wrapped inline as (a + pi) % 2pi - pi, the for
 #: hypotheses (measured on the 2-core development machine).
 IPL_SCALAR_MAX_HYPOTHESES = 16
 
+#: The smallest positive KL tolerance of the IPL: the KL of two 3-D Gaussians sums terms of order 1 (the trace is
+#: about 3), so its rounding error is some 1e-15; a threshold below 1e-12 would compare rounding.
+IPL_MIN_TOLERANCE = 1e-12
+
 
 def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
     """Algorithm 1 for one hypothesis in Python floats: the same steps as the vectorised :func:`ipl_moments` loop.
@@ -354,6 +369,8 @@ def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
     xp0, xp1, xp2 = x_pred
     xbar, Pbar = (xp0, xp1, xp2), P_pred
     kept = 0
+    if not pairs:  # nothing assigned: nothing to linearise, the prior with 0 iterations
+        return xbar, Pbar, kept
     for _ in range(iterations):
         l0, l1, l2 = xbar  # linearisation point of this iteration
         s00, s01, s02, s11, s12, s22 = P_pred  # restart from the prior (Algorithm 1 line 3)
@@ -412,7 +429,7 @@ def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
         kl = kl3(mu, Sig, xbar, Pbar) if prior_pd else None
         xbar, Pbar = mu, Sig
         kept += 1
-        if kl is not None and kl < tol:
+        if kl is not None and tol > 0.0 and kl < tol:
             break
     return xbar, Pbar, kept
 

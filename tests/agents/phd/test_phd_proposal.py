@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
+import agents.phd.proposal as proposal
+
 from agents.phd.proposal import (
     ImportanceDensity,
     association_log_likelihoods,
@@ -160,7 +162,20 @@ def test_ipl_one_iteration_equals_joint_ekf(seed):
         xb, Pb = batch_iekf(x, P, means, covs, z, a, 1)[-1]
         np.testing.assert_allclose(mu[t], xb, atol=1e-10, rtol=0)
         np.testing.assert_allclose(Sig[t], Pb, atol=1e-10, rtol=0)
-    assert n_iter.tolist() == [1] * len(assoc)
+    assert n_iter.tolist() == (assoc >= 0).any(axis=1).astype(int).tolist()  # an empty hypothesis: 0 iterations
+
+
+def _kl_stop(iterates, tol, margin=1e-9):
+    """The iteration at which the KL rule stops on a sequence of iterates (the last if never), or None where some
+    KL up to that point lies within ``margin`` of ``tol``: there two correct computations may stop differently."""
+    for l in range(1, len(iterates)):
+        kl = gaussian_kl(iterates[l][0][None], iterates[l][1][None], iterates[l - 1][0][None],
+                         iterates[l - 1][1][None])[0]
+        if abs(kl - tol) < margin:
+            return None
+        if kl < tol:
+            return l
+    return len(iterates) - 1
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -169,34 +184,34 @@ def test_ipl_iterations_equal_batch_iekf_and_kl_rule(seed):
     P = P * 25.0  # a wide prior makes relinearisation matter
     L = association_log_likelihoods(x, P, means, covs, lw, p_d, z, R, LAMBDA_C)
     assoc, _ = rank_hypotheses(L, len(z), 4, None)
-    mu, Sig, n_iter = ipl_moments(x, P, means, covs, z, assoc, R, iterations=5, tol=0.0)  # never converges early
+    mu, Sig, n_iter = ipl_moments(x, P, means, covs, z, assoc, R, iterations=5, tol=0.0)  # tol 0: no KL test
     for t, a in enumerate(assoc):
         xb, Pb = batch_iekf(x, P, means, covs, z, a, 5)[-1]
         np.testing.assert_allclose(mu[t], xb, atol=1e-8, rtol=0)
         np.testing.assert_allclose(Sig[t], Pb, atol=1e-10, rtol=0)
-    assert n_iter.tolist() == [5] * len(assoc)
+    assert n_iter.tolist() == [5 if (a >= 0).any() else 0 for a in assoc]
     # KL stopping rule: stop at the first l with KL(iterate_l || iterate_{l-1}) < tol, keeping iterate_l
     tol = 1e-3
     mu, Sig, n_iter = ipl_moments(x, P, means, covs, z, assoc, R, iterations=5, tol=tol)
+    checked = 0
     for t, a in enumerate(assoc):
         its = batch_iekf(x, P, means, covs, z, a, 5)
-        stop = 5
-        for l in range(1, 6):
-            kl = gaussian_kl(its[l][0][None], its[l][1][None], its[l - 1][0][None], its[l - 1][1][None])[0]
-            if kl < tol:
-                stop = l
-                break
+        stop = _kl_stop(its, tol) if (a >= 0).any() else 0
+        if stop is None:  # a KL within rounding of tol: either count is right
+            continue
         assert n_iter[t] == stop
         np.testing.assert_allclose(mu[t], its[stop][0], atol=1e-8)
+        checked += 1
+    assert checked >= len(assoc) - 1  # the margin leaves out at most a rare coincidence, not the test
 
 
 def test_ipl_edge_cases():
     x, P, means, covs, lw, p_d, z = scene(0)
-    # no assigned component: the prior, converged after one iteration (KL = 0)
+    # no assigned component: nothing to linearise, the prior with no iteration
     mu, Sig, n = ipl_moments(x, P, means, covs, z, np.full((1, len(means)), -1), R)
     np.testing.assert_array_equal(mu[0], x)
     np.testing.assert_array_equal(Sig[0], P)
-    assert n.tolist() == [1]
+    assert n.tolist() == [0]
     # L = 0: the prior
     a = np.array([[0, -1, -1, -1]])
     mu, Sig, n = ipl_moments(x, P, means, covs, z, a, R, iterations=0)
@@ -319,6 +334,33 @@ def test_ipl_joint_form_equals_partitioned(seed):
     for iters, tol in ((1, 0.0), (5, 0.0), (5, 1e-3)):
         a = ipl_moments(x, P, means, covs, z, assoc, R, iters, tol, joint=False)
         b = ipl_moments(x, P, means, covs, z, assoc, R, iters, tol, joint=True)
+        # the moments must agree (rounding apart); a count at tol > 0 hangs on a KL near tol, so only the
+        # structural counts are compared: no KL test at tol 0, and 0 iterations for the all-missed hypothesis
         np.testing.assert_allclose(a[0], b[0], atol=1e-10, rtol=0)
         np.testing.assert_allclose(a[1], b[1], atol=1e-10, rtol=0)
-        np.testing.assert_array_equal(a[2], b[2])
+        assert a[2][-1] == b[2][-1] == 0
+        if tol == 0.0:
+            np.testing.assert_array_equal(a[2], b[2])
+
+
+@pytest.mark.parametrize("joint", [False, True])
+@pytest.mark.parametrize("scalar_max", [proposal.IPL_SCALAR_MAX_HYPOTHESES, 0])
+def test_ipl_all_missed_hypothesis_is_the_prior_at_once(joint, scalar_max, monkeypatch):
+    """Nothing assigned: nothing to linearise. Every path returns the prior itself with 0 iterations, whatever
+    the tolerance (at tol 0 the KL of the prior against itself is a rounding residue of either sign, which once
+    decided between 1 and 5 iterations by the CPU's BLAS kernel)."""
+    monkeypatch.setattr(proposal, "IPL_SCALAR_MAX_HYPOTHESES", scalar_max)
+    x, P, means, covs, lw, p_d, z = scene(0)
+    assoc = np.vstack([np.arange(len(means)) % len(z), np.full(len(means), -1)])
+    for tol in (0.0, 1e-3):
+        mu, Sig, n_iter = ipl_moments(x, P, means, covs, z, assoc, R, 5, tol, joint=joint)
+        np.testing.assert_array_equal(mu[1], x)
+        np.testing.assert_array_equal(Sig[1], P)
+        assert n_iter[1] == 0 and n_iter[0] >= 1
+
+
+@pytest.mark.parametrize("tol", [1e-13, -1e-3, 5e-300])
+def test_ipl_refuses_a_tolerance_that_reads_rounding(tol):
+    x, P, means, covs, lw, p_d, z = scene(0)
+    with pytest.raises(ValueError, match="tol must be 0"):
+        ipl_moments(x, P, means, covs, z, np.full((1, len(means)), -1), R, 5, tol)

@@ -106,9 +106,15 @@ def test_float_ipl_and_weights_equal_vectorised(seed, count, monkeypatch):
             m.setattr(proposal, "IPL_SCALAR_MAX_HYPOTHESES", 0)  # force the vectorised code
             slow = ipl_moments(x, P, means, covs, z, assoc, R, iters, tol)
             w_slow = mixture_log_weights(fast[0], fast[1], means, covs, lw, p_d, z, assoc, R, LAMBDA_C)
+        # the moments and weights must agree (rounding apart); of the counts only the structural ones are
+        # compared (no KL test at tol 0; 0 iterations for a hypothesis that assigns nothing): at tol > 0 a count
+        # hangs on a KL near tol, which two correct computations may round to either side
         np.testing.assert_allclose(fast[0], slow[0], atol=1e-10, rtol=0)
         np.testing.assert_allclose(fast[1], slow[1], atol=1e-10, rtol=0)
-        np.testing.assert_array_equal(fast[2], slow[2])
+        empty = ~(assoc >= 0).any(axis=1)
+        assert (fast[2][empty] == 0).all() and (slow[2][empty] == 0).all()
+        if tol == 0.0:
+            np.testing.assert_array_equal(fast[2], slow[2])
         np.testing.assert_allclose(w_fast, w_slow, atol=1e-9, rtol=1e-12)
 
 
