@@ -36,3 +36,18 @@ def pytest_configure(config):
     d = find_data_dir()
     if d is not None:
         os.environ.setdefault("SLAM_GYM_DATA", str(d))
+
+
+def blas_kernels() -> list[str]:
+    """The kernels (core types) of the OpenBLAS libraries loaded by numpy and scipy, e.g. ['SkylakeX']."""
+    import numpy  # noqa: F401  (loads numpy's OpenBLAS)
+    import scipy.linalg  # noqa: F401  (and scipy's)
+    from threadpoolctl import threadpool_info
+
+    return sorted({str(i.get("architecture")) for i in threadpool_info() if i.get("internal_api") == "openblas"})
+
+
+def pytest_report_header(config):
+    """Say which BLAS kernel the run uses: the suite must pass on every one (CI runs it on two)."""
+    return [f"blas kernels: {', '.join(blas_kernels()) or 'no OpenBLAS found'} "
+            f"(OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '<unset>')})"]
