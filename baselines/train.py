@@ -93,5 +93,14 @@ def main(argv: list[str] | None = None, prog: str = "python scripts/train.py") -
     return run(args, argv_for_record=argv, prog=prog)
 
 
+def cli(argv: list[str], prog: str = "slam-gym train") -> int:
+    """``slam-gym train ...``, the ``slam_gym.commands`` entry point: :func:`main`, with a missing torch or SB3
+    (imported once the arguments are parsed, so that ``--help`` works without them) said in one line."""
+    try:
+        return main(argv, prog=prog)
+    except ImportError as exc:
+        raise SystemExit(f"slam-gym train needs the learn extra (pip install 'slam-gym[learn]'): {exc}") from exc
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

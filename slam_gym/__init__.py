@@ -6,7 +6,7 @@ Importing the package registers the env ids (``SlamGym/...-v0``). ``slam_gym`` i
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
+import gymnasium.envs.registration as _gym_registration
 
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions
 
@@ -21,8 +21,8 @@ SIMULATED_ENVS = {
 }
 
 for _env_id, _preset in SIMULATED_ENVS.items():
-    if _env_id not in registry:
-        register(id=_env_id, entry_point="slam_gym.env:SlamGymEnv", kwargs={"scenario": _preset})
+    if _env_id not in _gym_registration.registry:
+        _gym_registration.register(id=_env_id, entry_point="slam_gym.env:SlamGymEnv", kwargs={"scenario": _preset})
 
 
 from .leaderboard import evaluate  # noqa: E402  (after the registrations it needs)
@@ -30,7 +30,7 @@ from .leaderboard import evaluate  # noqa: E402  (after the registrations it nee
 
 def env_ids() -> list[str]:
     """Every registered slam-gym env id."""
-    return sorted(k for k in registry if k.startswith("SlamGym/"))
+    return sorted(k for k in _gym_registration.registry if k.startswith("SlamGym/"))
 
 
 __all__ = ["NEW", "CLUTTER", "DEFER", "AssociationProblem", "Decisions", "SIMULATED_ENVS", "env_ids", "evaluate"]
@@ -43,7 +43,7 @@ RECORDED_ENVS = {
 }
 
 for _env_id, _entry in RECORDED_ENVS.items():
-    if _env_id not in registry:
-        register(id=_env_id, entry_point=_entry)
+    if _env_id not in _gym_registration.registry:
+        _gym_registration.register(id=_env_id, entry_point=_entry)
 
 __all__ += ["RECORDED_ENVS"]

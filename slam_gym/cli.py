@@ -1,4 +1,9 @@
-"""The ``slam-gym`` command line: ``list`` and ``run`` (more subcommands register themselves here)."""
+"""The ``slam-gym`` command line: ``list``, ``run`` and ``leaderboard``.
+
+Subcommands that live outside the env package (``train``) join through the ``slam_gym.commands`` entry-point group,
+``name = "module:function"`` with ``function(argv: list[str], prog: str) -> int``: every argument after the name
+passes through, and the module is imported only when its subcommand runs.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +11,14 @@ import argparse
 import json
 import math
 import sys
+from importlib import metadata
 
+from . import registry
 from .metrics import METRIC_COLUMNS
+
+COMMANDS_GROUP = "slam_gym.commands"
+_ALLOW_IMPORT_HELP = ("accept agents given as module:Class, which imports that module and runs its code (off by "
+                      "default: only registered names)")
 
 
 def parse_kv(items: list[str], what: str) -> dict:
@@ -24,14 +35,6 @@ def parse_kv(items: list[str], what: str) -> dict:
     return out
 
 
-def _agents():
-    try:
-        import agents
-    except ImportError as exc:  # pragma: no cover - the distribution ships both packages
-        raise SystemExit(f"slam-gym: the 'agents' package is not importable: {exc}") from exc
-    return agents
-
-
 def cmd_list(args) -> int:
     import slam_gym
 
@@ -39,7 +42,7 @@ def cmd_list(args) -> int:
     for env_id in slam_gym.env_ids():
         print(f"  {env_id}")
     print("agents:")
-    for name in _agents().names():
+    for name in registry.names():
         print(f"  {name}")
     return 0
 
@@ -63,16 +66,19 @@ def cmd_run(args) -> int:
     # render_mode="human" without pygame, which gymnasium checks before the env sees the argument
     try:
         env = gym.make(args.env, **env_kwargs)
-        agent = _agents().make(args.agent, **agent_kwargs)
+        agent = registry.make(args.agent, allow_import=args.allow_import, **agent_kwargs)
     except (ValueError, TypeError, FileNotFoundError, ImportError, gym.error.Error) as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
     rows = []
-    bar = tqdm(range(args.episodes), desc=f"{args.agent} on {args.env}", unit="episode", file=sys.stderr,
-               disable=args.quiet)
-    for k in bar:
+    # one bar over the steps of all episodes (an mda episode of a few thousand steps takes a minute)
+    n_steps = getattr(getattr(env.unwrapped, "source", None), "n_frames", None)
+    bar = tqdm(total=None if n_steps is None else args.episodes * int(n_steps), desc=f"{args.agent} on {args.env}",
+               unit="step", file=sys.stderr, disable=args.quiet)
+    for k in range(args.episodes):
         seed = args.seed + k
+        bar.set_description(f"{args.agent} on {args.env}, episode {k + 1}/{args.episodes}")
         try:
-            row = run_episode(env, agent, seed)
+            row = run_episode(env, agent, seed, on_step=lambda rec: bar.update(1))
         except gym.error.Error as exc:  # raised by the wrappers' reset/step/render, before or after the env's own
             bar.close()
             raise SystemExit(f"slam-gym: {exc}") from exc
@@ -96,11 +102,10 @@ def cmd_leaderboard(args) -> int:
     from .leaderboard import ResultsFileError, load_grid, run_leaderboard
 
     try:
-        grid = load_grid(preset=None if args.config else args.preset, config=args.config)
+        grid = load_grid(preset=None if args.config else args.preset, config=args.config,
+                         allow_import=args.allow_import)
         if args.rank_by:
             from dataclasses import replace
-
-            from .metrics import METRIC_COLUMNS
 
             if args.rank_by not in METRIC_COLUMNS:
                 raise ValueError(f"unknown metric {args.rank_by!r}; valid: {list(METRIC_COLUMNS)}")
@@ -141,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_list)
     sp = sub.add_parser("run", help="run an agent on an env for some seeded episodes")
     sp.add_argument("--env", required=True, help="env id, e.g. SlamGym/MdaCircle-v0")
-    sp.add_argument("--agent", required=True, help="agent name (see `slam-gym list`) or module:Class")
+    sp.add_argument("--agent", required=True,
+                    help="agent name (see `slam-gym list`), or module:Class with --allow-import")
     sp.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode k uses seed + k)")
     sp.add_argument("--episodes", type=int, default=1)
     sp.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
@@ -149,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--agent-kwarg", action="append", default=[], metavar="KEY=VALUE",
                     help="agent setting (repeatable)")
     sp.add_argument("--json", action="store_true", help="print one JSON list with one object per episode")
+    sp.add_argument("--allow-import", action="store_true", help=_ALLOW_IMPORT_HELP)
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("leaderboard", help="run a grid of agents x envs x seeds and write the leaderboard")
@@ -160,36 +167,24 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     sp.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
     sp.add_argument("--rank-by", default=None, help="metric that orders the tables (default: missed_assoc_pct)")
+    sp.add_argument("--allow-import", action="store_true", help=_ALLOW_IMPORT_HELP)
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_leaderboard)
-    for register in _EXTRA_COMMANDS:
-        register(sub)
+    for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
+        if ep.name in sub.choices:
+            continue  # a built-in command keeps its name
+        sp = sub.add_parser(ep.name, help=f"{ep.value} (slam-gym {ep.name} --help for its options)", add_help=False,
+                            prefix_chars="\x00")  # no option of its own: everything passes through
+        sp.add_argument("args", nargs=argparse.REMAINDER)
+        sp.set_defaults(func=_entry_point_command(ep))
     return p
 
 
-def _register_train(sub) -> None:
-    """``slam-gym train ...``: every argument goes to ``baselines.train``, imported only when the command runs
-    (it needs torch, which ``slam_gym`` never imports)."""
-    sp = sub.add_parser("train", help="train a learned policy (needs the 'learn' extra); train --help for more",
-                        add_help=False, prefix_chars="\x00")  # no option of its own: all pass through
-    sp.add_argument("args", nargs=argparse.REMAINDER)
-    sp.set_defaults(func=_cmd_train)
+def _entry_point_command(ep):
+    def run(args) -> int:
+        return ep.load()(list(args.args), prog=f"slam-gym {ep.name}")
 
-
-def _cmd_train(args) -> int:
-    hint = "slam-gym train needs the learn extra (pip install 'slam-gym[learn]')"
-    try:
-        from baselines.train import main as train_main
-    except ImportError as exc:
-        raise SystemExit(f"{hint}: {exc}") from exc
-    try:
-        return train_main(args.args, prog="slam-gym train")
-    except ImportError as exc:  # torch and SB3 are imported once the arguments are parsed (so --help works without)
-        raise SystemExit(f"{hint}: {exc}") from exc
-
-
-#: callables ``f(subparsers)`` adding more subcommands (leaderboard, train)
-_EXTRA_COMMANDS: list = [_register_train]
+    return run
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,12 +33,11 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from . import registry
 from .metrics import METRIC_COLUMNS
 
 __all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names", "evaluate", "run_leaderboard",
-           "ResultsFileError", "summarise", "ENTRY_POINT_GROUP"]
-
-ENTRY_POINT_GROUP = "slam_gym.agents"  #: agents from other distributions register here (name = "module:Class")
+           "ResultsFileError", "summarise"]
 RESULTS_FILE = "results.jsonl"
 _HEADER_KEY = "slam_gym_results"
 _FORMAT = 1
@@ -53,32 +52,16 @@ class ResultsFileError(RuntimeError):
     """A results file that is not ours, or is damaged: refused, never overwritten."""
 
 
-# ---- agents -------------------------------------------------------------------------------------------------------
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
+# ---- agents ----------------------------------------------------------------------------------------------------
 def agent_names() -> list[str]:
-    """Agent names known to the leaderboard: the ``slam_gym.agents`` entry points (the built-in ones are there)."""
-    return sorted(_entry_points())
+    """Agent names known to the leaderboard: those of :mod:`slam_gym.registry` (entry points and run-time ones)."""
+    return registry.names()
 
 
-def resolve_agent(name: str, **kwargs):
-    """A new agent from an entry-point name or a ``module:Class`` reference, with keyword settings."""
-    eps = _entry_points()
-    if name in eps:
-        factory = eps[name].load()
-    elif ":" in name:
-        module, _, attr = name.partition(":")
-        try:
-            import importlib
-
-            factory = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as exc:
-            raise ValueError(f"cannot import agent {name!r}: {exc}") from exc
-    else:
-        raise ValueError(f"unknown agent {name!r}; known: {agent_names()} (or give 'module:Class')")
-    return factory(**kwargs)
+def resolve_agent(name: str, allow_import: bool = False, **kwargs):
+    """A new agent from a registered name (or, with ``allow_import``, a ``module:Class`` reference), with keyword
+    settings; see :func:`slam_gym.registry.make`."""
+    return registry.make(name, allow_import=allow_import, **kwargs)
 
 
 # ---- the grid ------------------------------------------------------------------------------------------------------
@@ -110,6 +93,7 @@ class Grid:
     sweeps: dict  # env id -> names of its swept parameters
     rank_by: str = "missed_assoc_pct"
     skipped: dict = field(default_factory=dict)  # agent left out of "*" -> why (a missing optional extra)
+    allow_import: bool = False  # the grid may name agents as module:Class (which imports and runs that module)
 
 
 _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
@@ -157,11 +141,11 @@ def _missing_requirement(factory) -> str | None:
 def _available_agents() -> tuple[list[str], dict[str, str]]:
     """The agents of ``"*"`` (every registered one but the excluded) and those left out for a missing extra."""
     out, skipped = [], {}
-    for name, ep in sorted(_entry_points().items()):
+    for name in registry.names():
         if name in _EXCLUDE_FROM_STAR:
             continue
         try:
-            factory = ep.load()
+            factory = registry.factory(name)
         except ImportError as exc:  # an optional extra is missing at import time
             skipped[name] = f"cannot be imported: {exc}"
             continue
@@ -205,8 +189,13 @@ def _check_block(b: int, block) -> None:
             raise ValueError(f"grid block {b}: sweep.{name} must be a list of values, got {values!r}")
 
 
-def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None) -> Grid:
-    """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused."""
+def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None,
+              allow_import: bool = False) -> Grid:
+    """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused.
+
+    Agents are registered names (:mod:`slam_gym.registry`). A ``module:Class`` agent imports that module and so runs
+    its code: a grid file is something people share, so that needs ``allow_import=True`` (``--allow-import``).
+    """
     import slam_gym
 
     if (preset is None) == (config is None):
@@ -254,8 +243,14 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
             agents = list(agents)
         known = agent_names()
         for a in agents:
-            if a not in known and ":" not in a:
-                raise ValueError(f"grid block {b}: unknown agent {a!r}; known: {known} (or 'module:Class')")
+            if a in known:
+                continue
+            if ":" not in a:
+                raise ValueError(f"grid block {b}: unknown agent {a!r}; known: {known}")
+            if not allow_import:
+                raise ValueError(f"grid block {b}: agent {a!r} is not a registered name; as 'module:Class' it would "
+                                 "import that module and run its code, which needs an explicit opt-in "
+                                 "(--allow-import, or load_grid(..., allow_import=True))")
         agent_kwargs = block.get("agent_kwargs", {})
         for a, settings in agent_kwargs.items():
             # keyed by an agent of the block (or one "*" left out here for a missing extra), each a table
@@ -285,7 +280,7 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
                     tasks.append(task)
     if not tasks:
         raise ValueError("the grid has no episodes")
-    return Grid(tuple(tasks), sweeps, rank_by, skipped)
+    return Grid(tuple(tasks), sweeps, rank_by, skipped, bool(allow_import))
 
 
 # ---- running one episode ----------------------------------------------------------------------------------------
@@ -314,17 +309,23 @@ def _episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kw
             "env_params": env_kwargs, "seed": seed, **row, "versions": _versions()}
 
 
-def run_task(task: Task) -> dict:
-    """Play one task; an exception is recorded in the row (``error``), never raised."""
+def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None = None) -> dict:
+    """Play one task; an exception is recorded in the row (``error``), never raised.
+
+    ``runtime_agents``: agents registered at run time in the parent process (:func:`registry.runtime_entries`),
+    installed here first, so that a worker process knows the names the grid was built with.
+    """
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import gymnasium as gym
 
     import slam_gym  # noqa: F401  (registers the ids in a fresh worker)
 
+    if runtime_agents:
+        registry.install_runtime_entries(runtime_agents)
     t0 = time.perf_counter()
     try:
         env = gym.make(task.env_id, **task.env_kwargs)
-        agent = resolve_agent(task.agent, **task.agent_kwargs)
+        agent = resolve_agent(task.agent, allow_import, **task.agent_kwargs)
         row = _episode_row(agent, task.agent, task.agent_kwargs, task.env_id, task.env_kwargs, task.seed, env)
         env.close()
         row["error"] = None
@@ -353,12 +354,14 @@ def _evaluate_seeds(seeds) -> list[int]:
     raise ValueError(f"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got {seeds!r}")
 
 
-def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, **env_kwargs):
+def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, allow_import: bool = False,
+             **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
     Parameters
     ----------
-    agent_or_name : an agent object (the :class:`agents.Agent` protocol) or a registered name / ``module:Class``
+    agent_or_name : an agent object (the :class:`slam_gym.registry.Agent` protocol) or a registered name (a
+        ``module:Class`` reference with ``allow_import=True``, which imports that module)
     env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
     seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
     agent_kwargs : settings when the agent is given by name
@@ -379,7 +382,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     seeds = _evaluate_seeds(seeds)
     agent_kwargs = dict(agent_kwargs or {})
     if isinstance(agent_or_name, str):
-        name, agent = agent_or_name, resolve_agent(agent_or_name, **agent_kwargs)
+        name, agent = agent_or_name, resolve_agent(agent_or_name, allow_import, **agent_kwargs)
     else:
         agent = agent_or_name
         name = getattr(agent, "name", type(agent).__name__)
@@ -457,7 +460,7 @@ def _json_default(o):
 
 
 # ---- backends -----------------------------------------------------------------------------------------------------
-def _run_local(tasks: list[Task], workers: int, on_result) -> None:
+def _run_local(tasks: list[Task], workers: int, on_result, job: tuple = ()) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
     import multiprocessing as mp
 
@@ -465,7 +468,7 @@ def _run_local(tasks: list[Task], workers: int, on_result) -> None:
     os.environ.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")  # inherited by the spawned workers
     try:
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(run_task, t) for t in tasks]
+            futures = [pool.submit(run_task, t, *job) for t in tasks]
             for fut in as_completed(futures):
                 on_result(fut.result())
     finally:
@@ -476,7 +479,7 @@ def _run_local(tasks: list[Task], workers: int, on_result) -> None:
                 os.environ[k] = v
 
 
-def _run_ray(tasks: list[Task], workers: int, address: str | None, on_result) -> None:
+def _run_ray(tasks: list[Task], workers: int, address: str | None, on_result, job: tuple = ()) -> None:
     try:
         import ray
     except ImportError as exc:
@@ -494,7 +497,7 @@ def _run_ray(tasks: list[Task], workers: int, address: str | None, on_result) ->
         started = True
     try:
         remote = ray.remote(num_cpus=1)(run_task)
-        pending = [remote.remote(t) for t in tasks]
+        pending = [remote.remote(t, *job) for t in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
@@ -713,6 +716,8 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
             import ray  # noqa: F401
         except ImportError as exc:
             raise ValueError(f"the ray backend (--backend ray) needs Ray: pip install 'slam-gym[ray]' ({exc})") from exc
+    # run_task's arguments after the task: the import opt-in, and the run-time registrations the workers need
+    job = (grid.allow_import, registry.runtime_entries({t.agent for t in grid.tasks}))
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
@@ -756,9 +761,9 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     try:
         if todo:
             if backend == "local":
-                _run_local(todo, workers, on_result)
+                _run_local(todo, workers, on_result, job)
             else:
-                _run_ray(todo, workers, address, on_result)
+                _run_ray(todo, workers, address, on_result, job)
     except BaseException:
         if made_file and not written:  # a start that failed before any episode leaves nothing behind
             appender.close()

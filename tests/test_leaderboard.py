@@ -12,7 +12,14 @@ import pandas as pd
 import pytest
 
 import slam_gym
-from slam_gym.leaderboard import ResultsFileError, load_grid, run_leaderboard
+from slam_gym import leaderboard
+from slam_gym.leaderboard import ResultsFileError, run_leaderboard
+
+
+def load_grid(*args, **kwargs):
+    """The test grids name test agents as ``module:Class`` (tests/leaderboard_agents.py): they opt in to the import."""
+    return leaderboard.load_grid(*args, allow_import=True, **kwargs)
+
 
 GRID = """
 rank_by = "pos_rmse"
@@ -72,7 +79,7 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     out = tmp_path / "killed"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
     cmd = [sys.executable, "-m", "slam_gym.cli", "leaderboard", "--config", str(cfg), "--out", str(out),
-           "--workers", "1", "--quiet"]
+           "--workers", "1", "--quiet", "--allow-import"]
     proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     results = out / "results.jsonl"
@@ -368,17 +375,17 @@ def test_out_that_is_a_file_is_refused_and_untouched(tmp_path):
     from slam_gym.cli import main
 
     with pytest.raises(SystemExit, match="slam-gym: --out .*afile is a file, not a folder"):
-        main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(f), "--quiet"])
+        main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(f), "--quiet", "--allow-import"])
     with pytest.raises(SystemExit, match=r"slam-gym: workers \(--workers\) must be an int >= 1"):
         main(["leaderboard", "--config", str(grid_file(tmp_path)), "--out", str(tmp_path / "w"), "--workers", "-1",
-              "--quiet"])
+              "--quiet", "--allow-import"])
     assert not (tmp_path / "w").exists()
 
 
 def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, monkeypatch):
     import slam_gym.leaderboard as lb
 
-    def broken(tasks, workers, on_result):
+    def broken(tasks, workers, on_result, job=()):
         raise RuntimeError("the pool could not start")
 
     monkeypatch.setattr(lb, "_run_local", broken)
