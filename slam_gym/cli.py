@@ -62,6 +62,9 @@ def cmd_run(args) -> int:
     # ImportError: a learned agent without torch (the message names the extra); gymnasium's own errors, e.g.
     # render_mode="human" without pygame, which gymnasium checks before the env sees the argument
     try:
+        from .env import check_render_mode  # a mode the env cannot honour (e.g. "human" without pygame), by name
+
+        check_render_mode(env_kwargs.get("render_mode"))
         env = gym.make(args.env, **env_kwargs)
         agent = _agents().make(args.agent, **agent_kwargs)
     except (ValueError, TypeError, FileNotFoundError, ImportError, gym.error.Error) as exc:

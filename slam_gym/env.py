@@ -17,12 +17,43 @@ from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions, SensorG
 from .scenarios import Scenario, get_preset
 from .sources import ORIGIN_CLUTTER, SimulatedSource
 
-__all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation"]
+__all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation", "check_render_mode"]
 
 _RESET_OPTIONS = ("landmarks",)
 _NO_ORIGIN = np.zeros(0, dtype=np.int64)
 _NO_ORIGIN.flags.writeable = False
 _BIG = 1e6  # bound of the observation's unbounded quantities (values are clipped to it)
+
+
+def check_render_mode(mode) -> None:
+    """Refuse a render mode the slam-gym envs cannot honour here, naming the supported ones.
+
+    Call it before ``gym.make``: gymnasium meets ``"human"`` (which the envs do not draw themselves) by wrapping
+    the env in its ``HumanRendering``, whose failure without pygame says only that pygame is missing.
+
+    Parameters
+    ----------
+    mode : the ``render_mode`` given to ``gym.make``. Supported: None, ``"rgb_array"`` (the env draws the frame),
+        ``"rgb_array_list"`` (gymnasium's ``RenderCollection`` over it) and ``"human"`` where pygame is installed
+        (gymnasium's ``HumanRendering`` shows the frames in a window).
+
+    Raises
+    ------
+    ValueError
+        for any other mode, and for ``"human"`` without pygame; the message lists the supported modes.
+    """
+    import importlib.util
+
+    human = importlib.util.find_spec("pygame") is not None
+    supported = [None, "rgb_array", "rgb_array_list"] + (["human"] if human else [])
+    if mode is None or (isinstance(mode, str) and mode in supported):
+        return
+    listed = ", ".join(repr(m) for m in supported)
+    if mode == "human":
+        raise ValueError(f"render_mode 'human' needs pygame, which is not installed (pip install pygame); "
+                         f"supported here: {listed}")
+    raise ValueError(f"unknown render_mode {mode!r}; supported here: {listed}"
+                     + ("" if human else " (and 'human' where pygame is installed)"))
 
 
 def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_truth: np.ndarray) -> np.ndarray:

@@ -98,12 +98,39 @@ def test_run_refuses_a_negative_seed():
     assert str(exc.value) == "slam-gym: --seed must be >= 0"
 
 
-@pytest.mark.skipif(importlib.util.find_spec("pygame") is not None, reason="pygame is installed: human mode works")
-@pytest.mark.filterwarnings("ignore:.*HumanRendering wrapper:UserWarning")  # gymnasium's notice, expected here
-def test_run_human_render_mode_without_pygame_is_one_line(capsys):
+def _without_pygame(monkeypatch):
+    """``find_spec("pygame")`` finds nothing, as on an install without it (whether or not it is installed here)."""
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a, **k: None if name == "pygame" else real(name, *a, **k))
+
+
+def test_run_human_render_mode_without_pygame_is_one_line(monkeypatch):
+    _without_pygame(monkeypatch)
     with pytest.raises(SystemExit) as exc:
         main([*_RUN, "--agent", "nn", "--env-kwarg", "render_mode=human"])
-    assert str(exc.value).startswith("slam-gym: ") and "pygame" in str(exc.value)
+    assert str(exc.value) == ("slam-gym: render_mode 'human' needs pygame, which is not installed (pip install "
+                              "pygame); supported here: None, 'rgb_array', 'rgb_array_list'")
+
+
+def test_run_unknown_render_mode_names_the_supported_ones(monkeypatch):
+    _without_pygame(monkeypatch)
+    with pytest.raises(SystemExit) as exc:
+        main([*_RUN, "--agent", "nn", "--env-kwarg", "render_mode=ansi"])
+    assert str(exc.value) == ("slam-gym: unknown render_mode 'ansi'; supported here: None, 'rgb_array', "
+                              "'rgb_array_list' (and 'human' where pygame is installed)")
+    assert main([*_RUN, "--agent", "nn", "--env-kwarg", "render_mode=rgb_array"]) == 0  # a supported mode plays
+
+
+def test_human_render_mode_is_accepted_where_pygame_is_installed(monkeypatch):
+    from slam_gym.env import check_render_mode
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a, **k: object() if name == "pygame" else real(name, *a, **k))
+    check_render_mode("human")  # no error: gymnasium's HumanRendering will show the frames
+    with pytest.raises(ValueError, match=r"supported here: None, 'rgb_array', 'rgb_array_list', 'human'$"):
+        check_render_mode("ansi")
 
 
 def test_run_turns_gymnasium_errors_during_an_episode_into_one_line(monkeypatch):
