@@ -4,6 +4,9 @@
   moment it completes; a restarted run with the same folder skips finished episodes and retries failed ones (an
   episode's newest record is the one the tables use). The file starts with a header
   line; a file without it (foreign) or with a line that does not parse (corrupt) is refused and left untouched.
+  Every line carries the sha256 of its own content (``checksum``), so a line edited into other valid JSON (a
+  parameter renamed, a figure changed) is refused the same way instead of reaching the tables; a file of an older
+  format (without checksums) is refused with what to do. The checksum catches edits and damage, not forgery.
 - The tables are built from the records in grid order, so they are the same whichever backend ran the episodes and
   however often the run was interrupted (up to the measured time, ``ms_per_step``).
 - Outputs: ``results.csv`` (tidy long table: one row per episode and metric), ``results.parquet`` (wide, when pyarrow
@@ -41,7 +44,8 @@ __all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names
 ENTRY_POINT_GROUP = "slam_gym.agents"  #: agents from other distributions register here (name = "module:Class")
 RESULTS_FILE = "results.jsonl"
 _HEADER_KEY = "slam_gym_results"
-_FORMAT = 1
+_FORMAT = 2  #: 2: every line carries a checksum; 1 (before): none
+_CHECKSUM_KEY = "checksum"
 LOWER_IS_BETTER = {"assoc_tpr": False, "assoc_tnr": False, "missed_assoc_pct": True, "pos_rmse": True,
                    "heading_rmse": True, "gospa": True, "nees": None, "ms_per_step": True}
 #: degrees of freedom of the ``nees`` column (the mean pose NEES: x, y, heading); 2 where the truth has no heading
@@ -393,8 +397,50 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
 
 
 # ---- the durable results file -------------------------------------------------------------------------------------
+def _checksum(record: dict) -> str:
+    """sha256 of the canonical JSON of ``record`` without its checksum field (hex).
+
+    Parameters
+    ----------
+    record : a line's content as JSON reads it back (plain dicts, lists, str, numbers, None)
+    """
+    content = {k: v for k, v in record.items() if k != _CHECKSUM_KEY}
+    return hashlib.sha256(_canon(content).encode()).hexdigest()
+
+
+def _damaged(path: Path, n: int, what: str) -> ResultsFileError:
+    return ResultsFileError(f"{path}: line {n} {what}; the file is damaged and was left untouched. Remove that line "
+                            "(its episode is played again), move the file away, or choose another --out")
+
+
+def _check_record(path: Path, n: int, record) -> None:
+    """Refuse line ``n``, a record, that is not a JSON object or whose checksum is missing or does not match."""
+    if not isinstance(record, dict):
+        raise _damaged(path, n, "is not a results record (not a JSON object)")
+    if _CHECKSUM_KEY not in record:
+        raise _damaged(path, n, "has no checksum")
+    if record[_CHECKSUM_KEY] != _checksum(record):
+        raise _damaged(path, n, "does not match its checksum (it was edited or damaged)")
+
+
 def _read_results(path: Path) -> dict[str, dict]:
-    """Rows by task key (a key's newest record wins); raises ResultsFileError for a foreign or damaged file."""
+    """The records of a results file by task key, a key's newest record winning.
+
+    Parameters
+    ----------
+    path : the ``results.jsonl`` file; absent: no records
+
+    Returns
+    -------
+    dict of task key -> record (without its checksum)
+
+    Raises
+    ------
+    ResultsFileError
+        for a file that is not ours (no header), of another format, or damaged: an incomplete last line, a line that
+        does not parse or is not a record, a checksum that is missing or does not match. The message names the file
+        and the line; the file is never changed.
+    """
     if not path.exists():
         return {}
     rows: dict[str, dict] = {}
@@ -412,22 +458,40 @@ def _read_results(path: Path) -> dict[str, dict]:
         header = json.loads(lines[0])
     except (json.JSONDecodeError, UnicodeDecodeError):
         header = None
-    if not isinstance(header, dict) or header.get(_HEADER_KEY) != _FORMAT:
+    version = header.get(_HEADER_KEY) if isinstance(header, dict) else None
+    if not _is_int(version):
         raise ResultsFileError(f"{path} is not a slam-gym results file (no header line); it was left untouched. "
                                "Choose another --out or move the file away")
+    if version < _FORMAT:
+        raise ResultsFileError(f"{path} is a results file of format {version}, written by an older slam-gym: this one "
+                               f"reads format {_FORMAT} (a checksum on every record) and cannot resume it. It was left "
+                               "untouched: move it away or choose another --out")
+    if version > _FORMAT:
+        raise ResultsFileError(f"{path} is a results file of format {version}, written by a newer slam-gym: this one "
+                               f"reads format {_FORMAT}. It was left untouched: upgrade slam-gym, move it away or "
+                               "choose another --out")
+    if header.get(_CHECKSUM_KEY) != _checksum(header):
+        raise ResultsFileError(f"{path}: line 1, the header, has no checksum or does not match it (it was edited or "
+                               "damaged); the file was left untouched. Move it away or choose another --out")
     for n, line in enumerate(lines[1:], start=2):
         try:
             row = json.loads(line)
-            key = row["key"]
-        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
-            raise ResultsFileError(f"{path}: line {n} is not a results record; the file is damaged and was left "
-                                   "untouched. Repair or remove it, or choose another --out") from None
-        rows[key] = row
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise _damaged(path, n, "is not a results record (not JSON)") from None
+        _check_record(path, n, row)
+        if not isinstance(row.get("key"), str):
+            raise _damaged(path, n, "is not a results record (no task key)")
+        del row[_CHECKSUM_KEY]
+        rows[row["key"]] = row
     return rows
 
 
 class _Appender:
-    """Appends one JSON line per record with a single write, flushed and fsynced (durable as it completes)."""
+    """Appends one JSON line per record with a single write, flushed and fsynced (durable as it completes).
+
+    Each line carries the checksum of its content as it reads back (:func:`_checksum`); the caller's record is not
+    changed.
+    """
 
     def __init__(self, path: Path):
         new = not path.exists()
@@ -436,7 +500,10 @@ class _Appender:
             self.write({_HEADER_KEY: _FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S")})
 
     def write(self, record: dict) -> None:
-        line = (json.dumps(record, default=_json_default, allow_nan=True) + "\n").encode()
+        # the checksum is of what JSON reads back (numpy values become plain ones), the content a reader checks
+        content = json.loads(json.dumps(record, default=_json_default, allow_nan=True))
+        content[_CHECKSUM_KEY] = _checksum(content)
+        line = (json.dumps(content, allow_nan=True) + "\n").encode()
         os.write(self.fd, line)
         os.fsync(self.fd)
 

@@ -96,11 +96,33 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     assert strip_time(mw) == strip_time(mk)
 
 
+def checked_line(record: dict) -> bytes:
+    """A results-file line as the leaderboard writes it: the record plus the sha256 of its canonical JSON."""
+    import hashlib
+
+    canon = json.dumps(record, sort_keys=True, separators=(",", ":"))
+    return (json.dumps({**record, "checksum": hashlib.sha256(canon.encode()).hexdigest()}) + "\n").encode()
+
+
+HEADER = checked_line({"slam_gym_results": 2, "created": "2026-01-01T00:00:00"})
+RECORD = checked_line({"key": "abc", "agent": "nn", "env_params": {"clutter_density": 0.01}})
+
+
 @pytest.mark.parametrize("content, message", [
     (b"not json at all\n", "not a slam-gym results file"),
-    (b'{"slam_gym_results": 1}\n{"key": "abc"}\n{"key": \n', "line 3"),
-    (b'{"slam_gym_results": 1}\n{"key": "abc"}', "incomplete"),
+    (HEADER + RECORD + b'{"key": \n', r"results.jsonl: line 3 is not a results record \(not JSON\)"),
+    (HEADER + RECORD + b'[1, 2]\n', r"line 3 is not a results record \(not a JSON object\)"),
+    (HEADER + RECORD + RECORD[:-20], r"the last line is incomplete \(line 3\)"),  # a crash mid-write
     (b"", "empty"),
+    (HEADER + b'{"key": "abc"}\n' + RECORD, r"results.jsonl: line 2 has no checksum; the file is damaged and was "
+                                             r"left untouched. Remove that line"),
+    (HEADER + RECORD.replace(b'"nn"', b'"jcbb"'), "line 2 does not match its checksum \\(it was edited or damaged\\)"),
+    (HEADER + checked_line({"agent": "nn"}), r"line 2 is not a results record \(no task key\)"),
+    (HEADER.replace(b"2026", b"2025") + RECORD, "line 1, the header, has no checksum or does not match it"),
+    (b'{"slam_gym_results": 1, "created": "2025-01-01T00:00:00"}\n{"key": "abc"}\n',
+     r"results.jsonl is a results file of format 1, written by an older slam-gym: this one reads format 2 \(a "
+     r"checksum on every record\) and cannot resume it. It was left untouched: move it away or choose another --out"),
+    (checked_line({"slam_gym_results": 3}), "format 3, written by a newer slam-gym.*upgrade slam-gym"),
 ])
 def test_damaged_or_foreign_results_file_is_refused_and_untouched(tmp_path, content, message):
     out = tmp_path / "out"
@@ -112,6 +134,45 @@ def test_damaged_or_foreign_results_file_is_refused_and_untouched(tmp_path, cont
     assert (out / "results.jsonl").read_bytes() == content
     assert (out / "results.jsonl").stat().st_mtime_ns == before.st_mtime_ns
     assert not (out / "results.csv").exists()
+
+
+def test_each_record_carries_the_checksum_of_its_content(tmp_path):
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5, clutter_density = 0.01}\n")
+    run_leaderboard(load_grid(config=cfg), tmp_path / "o", workers=1, progress=False)
+    lines = (tmp_path / "o" / "results.jsonl").read_bytes().splitlines(keepends=True)
+    assert len(lines) == 3 and json.loads(lines[0])["slam_gym_results"] == 2
+    for line in lines:  # recomputed here from the content: sha256 of its canonical JSON without the checksum
+        record = json.loads(line)
+        del record["checksum"]
+        assert checked_line(record) == line
+
+
+def test_a_record_edited_into_other_valid_json_is_refused_and_the_file_untouched(tmp_path):
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5, clutter_density = 0.01}\n")
+    out = tmp_path / "o"
+    first = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
+    assert first["timing"]["episodes_run"] == 2
+    again = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)  # untampered: resumes
+    assert again["timing"]["episodes_run"] == 0 and again["markdown"] == first["markdown"]
+    path = out / "results.jsonl"
+    lines = path.read_bytes().splitlines(keepends=True)
+    assert b'"clutter_density"' in lines[2]
+    lines[2] = lines[2].replace(b'"clutter_density"', b'"clutter_densitx"')  # a parameter renamed in the middle
+    json.loads(lines[2])  # still valid JSON: only the checksum tells
+    tampered = b"".join(lines)
+    path.write_bytes(tampered)
+    csv_before = (out / "results.csv").read_bytes()
+    with pytest.raises(ResultsFileError, match=rf"{path}: line 3 does not match its checksum \(it was edited or "
+                                               r"damaged\); the file is damaged and was left untouched"):
+        run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
+    assert path.read_bytes() == tampered
+    assert (out / "results.csv").read_bytes() == csv_before  # the edited name never reaches the tables
+    assert b"clutter_densitx" not in csv_before
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit, match="slam-gym: .*line 3 does not match its checksum"):
+        main(["leaderboard", "--config", str(cfg), "--out", str(out), "--workers", "1", "--quiet"])
+    assert path.read_bytes() == tampered
 
 
 def test_an_episode_that_raises_is_recorded_and_the_grid_goes_on(tmp_path):
