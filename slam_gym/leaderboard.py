@@ -759,14 +759,76 @@ def _remove_empty(dirs: list[Path]) -> None:
             return
 
 
+def _settings(kwargs: dict) -> str:
+    """Keyword settings for a message: ``{robot: 1, dataset: 7}`` (empty: nothing)."""
+    if not kwargs:
+        return ""
+    return " {" + ", ".join(f"{k}: {_canon(v)}" for k, v in kwargs.items()) + "}"
+
+
+def _preflight(tasks: Iterable[Task]) -> None:
+    """Construct every distinct env and agent of ``tasks`` once, and close the envs, before any episode is played.
+
+    An env is checked with :func:`slam_gym.env.check_render_mode` and ``gym.make`` (which loads a recorded data
+    set), an agent with :func:`resolve_agent`; every distinct (env id, env kwargs) and (agent, agent kwargs) once.
+
+    Parameters
+    ----------
+    tasks : the episodes about to be played
+
+    Raises
+    ------
+    ValueError
+        naming every problem once, one line each, with what has it (``N problems in the grid, nothing was
+        played:`` and ``- SlamGym/Mrclam-v0 {robot: 1}: <message>``); settings sharing one message share its line.
+    """
+    import warnings
+
+    import gymnasium as gym
+
+    from .env import check_render_mode
+
+    tasks = list(tasks)
+    problems: dict[str, list[str]] = {}  # message -> what has it: the envs first, then the agents, in grid order
+
+    def note(exc: Exception, who: str) -> None:
+        problems.setdefault(str(exc) or type(exc).__name__, []).append(who)
+
+    envs = {(t.env_id, _canon(t.env_kwargs)): t.env_kwargs for t in tasks}
+    for (env_id, _), env_kwargs in envs.items():
+        try:
+            check_render_mode(env_kwargs.get("render_mode"))
+            with warnings.catch_warnings():  # the episodes' own envs say the same where they should
+                warnings.simplefilter("ignore")
+                gym.make(env_id, **env_kwargs).close()
+        except Exception as exc:  # whatever stops the env would fail every one of its episodes
+            note(exc, env_id + _settings(env_kwargs))
+    agents = {(t.agent, _canon(t.agent_kwargs)): t.agent_kwargs for t in tasks}
+    for (name, _), agent_kwargs in agents.items():
+        try:
+            resolve_agent(name, **agent_kwargs)
+        except Exception as exc:
+            note(exc, f"agent {name!r}" + _settings(agent_kwargs))
+    if problems:
+        n = len(problems)
+        raise ValueError(f"{n} problem{'s' if n > 1 else ''} in the grid, nothing was played:\n"
+                         + "\n".join(f"- {', '.join(who)}: {msg}" for msg, who in problems.items()))
+
+
 def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers: int | None = None,
                     address: str | None = None, progress: bool = True) -> dict:
     """Run (or resume) a grid into ``out``; write the tables; return them.
 
     The returned dict holds ``markdown``, ``summary``, ``long``, ``plots``, ``timing``: ``episodes_run`` (the
-    episodes this call played; a resumed run skips finished ones and retries failed ones) and ``episodes_s`` (wall
-    time of playing them, without the tables and plots), and ``episodes_failed``: how many episodes of the grid
-    have failed (their latest record holds an ``error``; 0 when all succeeded).
+    episodes this call played; a resumed run skips finished ones and retries failed ones), ``episodes_s`` (wall
+    time of playing them, without the tables and plots) and ``preflight_s`` (the check below), and
+    ``episodes_failed``: how many episodes of the grid have failed (their latest record holds an ``error``; 0 when
+    all succeeded).
+
+    Before the folder or the results file is made, every env and agent of the episodes to play is constructed once
+    (:func:`_preflight`): a missing data set, a render mode that cannot be honoured or an agent's bad setting is one
+    ValueError naming each problem, instead of the same error recorded for each of its episodes. Not with a Ray
+    cluster (``address``), whose workers have their own environment and data.
     """
     from tqdm import tqdm
 
@@ -787,6 +849,12 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     if path.exists() and not path.is_file():
         raise ResultsFileError(f"{path} is not a file; move it away or choose another --out")
     done = _read_results(path)  # refuses foreign or damaged files before anything is written
+    # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
+    todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
+    t_check = time.perf_counter()
+    if todo and not (backend == "ray" and address):
+        _preflight(todo)
+    preflight_s = time.perf_counter() - t_check
     made_dirs = []  # the folders this call creates (removed again if the start fails), deepest first
     for d in (out, *out.parents):
         if d.exists():
@@ -796,8 +864,6 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"cannot create the --out folder {out}: {exc}") from exc
-    # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
-    todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
     workers = workers or max(1, os.cpu_count() or 1)
     bar = tqdm(total=len(grid.tasks), initial=len(grid.tasks) - len(todo), unit="episode", desc="leaderboard",
                file=sys.stderr, disable=not progress, smoothing=0.1)
@@ -840,6 +906,6 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     episodes_s = time.perf_counter() - t0
     rows = _rows_in_grid_order(grid, done)
     result = write_tables(grid, rows, out)
-    result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s}
+    result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s, "preflight_s": preflight_s}
     result["episodes_failed"] = sum(1 for r in rows if r.get("error"))
     return result

@@ -458,3 +458,75 @@ def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, 
     with pytest.raises(RuntimeError, match="could not start"):
         run_leaderboard(load_grid(config=cfg2), tmp_path / "o", workers=1, progress=False)
     assert (tmp_path / "o" / "results.jsonl").read_bytes() == before
+
+
+# ---- the pre-flight: every env and agent is constructed once before anything is made or played ----------------------
+@pytest.fixture
+def nothing_played(monkeypatch):
+    """Records the episodes handed to the local backend (none, where the pre-flight refuses the grid)."""
+    import slam_gym.leaderboard as lb
+
+    played = []
+    monkeypatch.setattr(lb, "_run_local", lambda tasks, workers, on_result: played.extend(tasks))
+    return played
+
+
+def test_a_missing_data_set_is_one_error_before_anything_is_written_or_played(tmp_path, monkeypatch, nothing_played):
+    empty = tmp_path / "nodata"
+    empty.mkdir()
+    monkeypatch.setenv("SLAM_GYM_DATA", str(empty))
+    cfg = grid_file(tmp_path, '[[grid]]\nenv = "SlamGym/Mrclam-v0"\nagents = ["nn", "oracle"]\nseeds = 3\n'
+                              'env_kwargs = {robot = 1}\n' + BLOCK)  # 6 Mrclam episodes and a simulated one
+    out = tmp_path / "out" / "lb"
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["leaderboard", "--config", str(cfg), "--out", str(out), "--workers", "1", "--quiet"])
+    msg = str(exc.value)
+    lines = msg.splitlines()
+    assert lines[0] == "slam-gym: 1 problem in the grid, nothing was played:"
+    assert len(lines) == 2 and lines[1].startswith("- SlamGym/Mrclam-v0 {robot: 1}: data set 'mrclam7': ")
+    assert msg.count("missing file(s)") == 1 and str(empty) in lines[1]  # named once, not once per episode
+    assert not nothing_played
+    assert not (tmp_path / "out").exists()  # no folder, no results file
+
+
+def test_bad_settings_and_render_modes_are_named_once_each_up_front(tmp_path, monkeypatch, nothing_played):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a, **k: None if name == "pygame"
+                        else real(name, *a, **k))  # as on an install without pygame
+    cfg = grid_file(tmp_path, BLOCK.replace('["nn"]', '["nn", "jcbb"]') + "seeds = 2\n"
+                    "env_kwargs = {episode_steps = 5}\nsweep = {clutter_density = [0.01, 0.02]}\n"
+                    "agent_kwargs = {jcbb = {max_nodes = -1}, nn = {bogus = 1}}\n"
+                    + BLOCK.replace('["nn"]', '["oracle"]') + 'env_kwargs = {render_mode = "human"}\n'
+                    + BLOCK.replace('["nn"]', '["oracle"]') + "env_kwargs = {bogus_parameter = 1}\n")
+    with pytest.raises(ValueError) as exc:
+        run_leaderboard(load_grid(config=cfg), tmp_path / "out", workers=1, progress=False)
+    lines = str(exc.value).splitlines()
+    assert lines[0] == "4 problems in the grid, nothing was played:"
+    assert lines[1] == ("- SlamGym/MdaCircle-v0 {render_mode: \"human\"}: render_mode 'human' needs pygame, which is "
+                        "not installed (pip install pygame); supported here: None, 'rgb_array', 'rgb_array_list'")
+    assert lines[2].startswith("- SlamGym/MdaCircle-v0 {bogus_parameter: 1}: unknown scenario parameter(s) "
+                               "['bogus_parameter']; valid: [")
+    assert lines[3] == ("- agent 'nn' {bogus: 1}: nn: unknown setting(s) ['bogus']; valid: ['birth_density', "
+                        "'global_assignment', 'metric', 'miss_cost', 'new_cost', 'new_landmarks', 'tentative']")
+    assert lines[4] == ("- agent 'jcbb' {max_nodes: -1}: JCBBSettings.max_nodes: must be None or an integer >= 1, "
+                        "got -1")  # 4 episodes of it, one line
+    assert len(lines) == 5 and not nothing_played and not (tmp_path / "out").exists()
+
+
+def test_a_resumed_run_checks_only_the_episodes_it_plays(tmp_path, monkeypatch):
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 1\nenv_kwargs = {episode_steps = 5}\n")
+    out = tmp_path / "o"
+    first = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
+    assert first["timing"]["preflight_s"] > 0
+    import slam_gym.leaderboard as lb
+
+    def refuse(tasks):
+        raise AssertionError(f"checked {len(list(tasks))} episodes with none to play")
+
+    monkeypatch.setattr(lb, "_preflight", refuse)
+    again = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)  # all done: the tables only
+    assert again["timing"]["episodes_run"] == 0 and again["markdown"] == first["markdown"]
