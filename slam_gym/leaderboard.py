@@ -310,10 +310,11 @@ def _agent_params(agent, kwargs: dict) -> dict:
     return json.loads(_canon(kwargs))
 
 
-def _episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env) -> dict:
+def _episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env,
+                 on_step=None) -> dict:
     from .evaluation import run_episode
 
-    row = run_episode(env, agent, seed)
+    row = run_episode(env, agent, seed, on_step=on_step)
     return {"agent": agent_name, "agent_params": _agent_params(agent, agent_kwargs), "env_id": env_id,
             "env_params": env_kwargs, "seed": seed, **row, "versions": _versions()}
 
@@ -357,7 +358,32 @@ def _evaluate_seeds(seeds) -> list[int]:
     raise ValueError(f"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got {seeds!r}")
 
 
-def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, **env_kwargs):
+def _step_bar(bar, n_episodes: int):
+    """``on_step`` callbacks that advance ``bar`` by one per step, episode by episode.
+
+    The total is the steps so far plus this episode's length (when the source knows it) times the episodes left,
+    this one included: exact where the episodes are equally long.
+
+    Parameters
+    ----------
+    bar : a tqdm bar
+    n_episodes : how many episodes the bar spans
+    """
+    def for_episode(k: int):
+        before = bar.n
+
+        def on_step(record) -> None:
+            if record.step == 0 and record.n_steps is not None:
+                bar.total = before + record.n_steps * (n_episodes - k)
+            bar.update(1)
+
+        return on_step
+
+    return for_episode
+
+
+def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, progress: bool = False,
+             **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
     Parameters
@@ -366,6 +392,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
     seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
     agent_kwargs : settings when the agent is given by name
+    progress : show a progress bar over the episodes' steps on standard error (the results are the same)
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
     Returns
@@ -388,7 +415,18 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
         agent = agent_or_name
         name = getattr(agent, "name", type(agent).__name__)
     env = gym.make(env_id, **env_kwargs)
-    rows = [_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
+    rows = []
+    if progress:
+        from tqdm import tqdm
+
+        with tqdm(desc=f"{name} on {env_id}", unit="step", file=sys.stderr) as bar:
+            on_step = _step_bar(bar, len(seeds))
+            for k, s in enumerate(seeds):
+                bar.set_postfix_str(f"episode {k + 1}/{len(seeds)}, seed {s}", refresh=False)
+                rows.append(_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env, on_step(k)))
+            bar.total = bar.n  # the steps played, where an episode ended sooner or its length was not known
+    else:
+        rows = [_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
     env.close()
     df = pd.DataFrame(rows)
     for col in ("agent_params", "env_params", "versions"):

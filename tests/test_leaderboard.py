@@ -220,6 +220,28 @@ def test_evaluate_api_returns_one_row_per_episode():
     assert df2["agent"][0] == "all-clutter" and df2["assoc_tpr"][0] == 0.0
 
 
+def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypatch, capsys):
+    import tqdm
+
+    updates = []  # (steps shown, total) after each update
+
+    class Spy(tqdm.tqdm):
+        def update(self, n=1):
+            out = super().update(n)
+            updates.append((self.n, self.total))
+            return out
+
+    monkeypatch.setattr(tqdm, "tqdm", Spy)
+    quiet = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=[1, 2], episode_steps=30)
+    assert not updates and "nn on SlamGym" not in capsys.readouterr().err  # no bar unless asked
+    shown = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=[1, 2], episode_steps=30, progress=True)
+    assert updates == [(n, 60) for n in range(1, 61)]  # one per step; the total known from the first step on
+    err = capsys.readouterr().err
+    assert "nn on SlamGym/MdaCircle-v0: 100%" in err and "60/60" in err and "episode 2/2, seed 2" in err
+    timed = ["ms_per_step"]  # the agent's measured time is the one column that differs between runs
+    pd.testing.assert_frame_equal(quiet.drop(columns=timed), shown.drop(columns=timed))
+
+
 def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):
     """A core install (no torch): "*" skips the learned agents and says why, instead of failing every episode."""
     import importlib.util
