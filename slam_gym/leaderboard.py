@@ -4,6 +4,9 @@
   moment it completes; a restarted run with the same folder skips finished episodes and retries failed ones (an
   episode's newest record is the one the tables use). The file starts with a header
   line; a file without it (foreign) or with a line that does not parse (corrupt) is refused and left untouched.
+  Every line carries the sha256 of its own content (``checksum``), so a line edited into other valid JSON (a
+  parameter renamed, a figure changed) is refused the same way instead of reaching the tables; a file of an older
+  format (without checksums) is refused with what to do. The checksum catches edits and damage, not forgery.
 - The tables are built from the records in grid order, so they are the same whichever backend ran the episodes and
   however often the run was interrupted (up to the measured time, ``ms_per_step``).
 - Outputs: ``results.csv`` (tidy long table: one row per episode and metric), ``results.parquet`` (wide, when pyarrow
@@ -40,7 +43,8 @@ __all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names
            "ResultsFileError", "summarise"]
 RESULTS_FILE = "results.jsonl"
 _HEADER_KEY = "slam_gym_results"
-_FORMAT = 1
+_FORMAT = 2  #: 2: every line carries a checksum; 1 (before): none
+_CHECKSUM_KEY = "checksum"
 LOWER_IS_BETTER = {"assoc_tpr": False, "assoc_tnr": False, "missed_assoc_pct": True, "pos_rmse": True,
                    "heading_rmse": True, "gospa": True, "nees": None, "ms_per_step": True}
 #: degrees of freedom of the ``nees`` column (the mean pose NEES: x, y, heading); 2 where the truth has no heading
@@ -301,10 +305,11 @@ def _agent_params(agent, kwargs: dict) -> dict:
     return json.loads(_canon(kwargs))
 
 
-def _episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env) -> dict:
+def _episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env,
+                 on_step=None) -> dict:
     from .evaluation import run_episode
 
-    row = run_episode(env, agent, seed)
+    row = run_episode(env, agent, seed, on_step=on_step)
     return {"agent": agent_name, "agent_params": _agent_params(agent, agent_kwargs), "env_id": env_id,
             "env_params": env_kwargs, "seed": seed, **row, "versions": _versions()}
 
@@ -354,8 +359,32 @@ def _evaluate_seeds(seeds) -> list[int]:
     raise ValueError(f"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got {seeds!r}")
 
 
-def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, allow_import: bool = False,
-             **env_kwargs):
+def _step_bar(bar, n_episodes: int):
+    """``on_step`` callbacks that advance ``bar`` by one per step, episode by episode.
+
+    The total is the steps so far plus this episode's length (when the source knows it) times the episodes left,
+    this one included: exact where the episodes are equally long.
+
+    Parameters
+    ----------
+    bar : a tqdm bar
+    n_episodes : how many episodes the bar spans
+    """
+    def for_episode(k: int):
+        before = bar.n
+
+        def on_step(record) -> None:
+            if record.step == 0 and record.n_steps is not None:
+                bar.total = before + record.n_steps * (n_episodes - k)
+            bar.update(1)
+
+        return on_step
+
+    return for_episode
+
+
+def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, progress: bool = False,
+             allow_import: bool = False, **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
     Parameters
@@ -365,6 +394,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
     seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
     agent_kwargs : settings when the agent is given by name
+    progress : show a progress bar over the episodes' steps on standard error (the results are the same)
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
     Returns
@@ -387,7 +417,18 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
         agent = agent_or_name
         name = getattr(agent, "name", type(agent).__name__)
     env = gym.make(env_id, **env_kwargs)
-    rows = [_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
+    rows = []
+    if progress:
+        from tqdm import tqdm
+
+        with tqdm(desc=f"{name} on {env_id}", unit="step", file=sys.stderr) as bar:
+            on_step = _step_bar(bar, len(seeds))
+            for k, s in enumerate(seeds):
+                bar.set_postfix_str(f"episode {k + 1}/{len(seeds)}, seed {s}", refresh=False)
+                rows.append(_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env, on_step(k)))
+            bar.total = bar.n  # the steps played, where an episode ended sooner or its length was not known
+    else:
+        rows = [_episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
     env.close()
     df = pd.DataFrame(rows)
     for col in ("agent_params", "env_params", "versions"):
@@ -396,8 +437,50 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
 
 
 # ---- the durable results file -------------------------------------------------------------------------------------
+def _checksum(record: dict) -> str:
+    """sha256 of the canonical JSON of ``record`` without its checksum field (hex).
+
+    Parameters
+    ----------
+    record : a line's content as JSON reads it back (plain dicts, lists, str, numbers, None)
+    """
+    content = {k: v for k, v in record.items() if k != _CHECKSUM_KEY}
+    return hashlib.sha256(_canon(content).encode()).hexdigest()
+
+
+def _damaged(path: Path, n: int, what: str) -> ResultsFileError:
+    return ResultsFileError(f"{path}: line {n} {what}; the file is damaged and was left untouched. Remove that line "
+                            "(its episode is played again), move the file away, or choose another --out")
+
+
+def _check_record(path: Path, n: int, record) -> None:
+    """Refuse line ``n``, a record, that is not a JSON object or whose checksum is missing or does not match."""
+    if not isinstance(record, dict):
+        raise _damaged(path, n, "is not a results record (not a JSON object)")
+    if _CHECKSUM_KEY not in record:
+        raise _damaged(path, n, "has no checksum")
+    if record[_CHECKSUM_KEY] != _checksum(record):
+        raise _damaged(path, n, "does not match its checksum (it was edited or damaged)")
+
+
 def _read_results(path: Path) -> dict[str, dict]:
-    """Rows by task key (a key's newest record wins); raises ResultsFileError for a foreign or damaged file."""
+    """The records of a results file by task key, a key's newest record winning.
+
+    Parameters
+    ----------
+    path : the ``results.jsonl`` file; absent: no records
+
+    Returns
+    -------
+    dict of task key -> record (without its checksum)
+
+    Raises
+    ------
+    ResultsFileError
+        for a file that is not ours (no header), of another format, or damaged: an incomplete last line, a line that
+        does not parse or is not a record, a checksum that is missing or does not match. The message names the file
+        and the line; the file is never changed.
+    """
     if not path.exists():
         return {}
     rows: dict[str, dict] = {}
@@ -415,22 +498,40 @@ def _read_results(path: Path) -> dict[str, dict]:
         header = json.loads(lines[0])
     except (json.JSONDecodeError, UnicodeDecodeError):
         header = None
-    if not isinstance(header, dict) or header.get(_HEADER_KEY) != _FORMAT:
+    version = header.get(_HEADER_KEY) if isinstance(header, dict) else None
+    if not _is_int(version):
         raise ResultsFileError(f"{path} is not a slam-gym results file (no header line); it was left untouched. "
                                "Choose another --out or move the file away")
+    if version < _FORMAT:
+        raise ResultsFileError(f"{path} is a results file of format {version}, written by an older slam-gym: this one "
+                               f"reads format {_FORMAT} (a checksum on every record) and cannot resume it. It was left "
+                               "untouched: move it away or choose another --out")
+    if version > _FORMAT:
+        raise ResultsFileError(f"{path} is a results file of format {version}, written by a newer slam-gym: this one "
+                               f"reads format {_FORMAT}. It was left untouched: upgrade slam-gym, move it away or "
+                               "choose another --out")
+    if header.get(_CHECKSUM_KEY) != _checksum(header):
+        raise ResultsFileError(f"{path}: line 1, the header, has no checksum or does not match it (it was edited or "
+                               "damaged); the file was left untouched. Move it away or choose another --out")
     for n, line in enumerate(lines[1:], start=2):
         try:
             row = json.loads(line)
-            key = row["key"]
-        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
-            raise ResultsFileError(f"{path}: line {n} is not a results record; the file is damaged and was left "
-                                   "untouched. Repair or remove it, or choose another --out") from None
-        rows[key] = row
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise _damaged(path, n, "is not a results record (not JSON)") from None
+        _check_record(path, n, row)
+        if not isinstance(row.get("key"), str):
+            raise _damaged(path, n, "is not a results record (no task key)")
+        del row[_CHECKSUM_KEY]
+        rows[row["key"]] = row
     return rows
 
 
 class _Appender:
-    """Appends one JSON line per record with a single write, flushed and fsynced (durable as it completes)."""
+    """Appends one JSON line per record with a single write, flushed and fsynced (durable as it completes).
+
+    Each line carries the checksum of its content as it reads back (:func:`_checksum`); the caller's record is not
+    changed.
+    """
 
     def __init__(self, path: Path):
         new = not path.exists()
@@ -439,7 +540,10 @@ class _Appender:
             self.write({_HEADER_KEY: _FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S")})
 
     def write(self, record: dict) -> None:
-        line = (json.dumps(record, default=_json_default, allow_nan=True) + "\n").encode()
+        # the checksum is of what JSON reads back (numpy values become plain ones), the content a reader checks
+        content = json.loads(json.dumps(record, default=_json_default, allow_nan=True))
+        content[_CHECKSUM_KEY] = _checksum(content)
+        line = (json.dumps(content, allow_nan=True) + "\n").encode()
         os.write(self.fd, line)
         os.fsync(self.fd)
 
@@ -695,14 +799,77 @@ def _remove_empty(dirs: list[Path]) -> None:
             return
 
 
+def _settings(kwargs: dict) -> str:
+    """Keyword settings for a message: ``{robot: 1, dataset: 7}`` (empty: nothing)."""
+    if not kwargs:
+        return ""
+    return " {" + ", ".join(f"{k}: {_canon(v)}" for k, v in kwargs.items()) + "}"
+
+
+def _preflight(tasks: Iterable[Task], allow_import: bool = False) -> None:
+    """Construct every distinct env and agent of ``tasks`` once, and close the envs, before any episode is played.
+
+    An env is checked with :func:`slam_gym.env.check_render_mode` and ``gym.make`` (which loads a recorded data
+    set), an agent with :func:`resolve_agent`; every distinct (env id, env kwargs) and (agent, agent kwargs) once.
+
+    Parameters
+    ----------
+    tasks : the episodes about to be played
+    allow_import : the grid's opt-in to ``module:Class`` agents
+
+    Raises
+    ------
+    ValueError
+        naming every problem once, one line each, with what has it (``N problems in the grid, nothing was
+        played:`` and ``- SlamGym/Mrclam-v0 {robot: 1}: <message>``); settings sharing one message share its line.
+    """
+    import warnings
+
+    import gymnasium as gym
+
+    from .env import check_render_mode
+
+    tasks = list(tasks)
+    problems: dict[str, list[str]] = {}  # message -> what has it: the envs first, then the agents, in grid order
+
+    def note(exc: Exception, who: str) -> None:
+        problems.setdefault(str(exc) or type(exc).__name__, []).append(who)
+
+    envs = {(t.env_id, _canon(t.env_kwargs)): t.env_kwargs for t in tasks}
+    for (env_id, _), env_kwargs in envs.items():
+        try:
+            check_render_mode(env_kwargs.get("render_mode"))
+            with warnings.catch_warnings():  # the episodes' own envs say the same where they should
+                warnings.simplefilter("ignore")
+                gym.make(env_id, **env_kwargs).close()
+        except Exception as exc:  # whatever stops the env would fail every one of its episodes
+            note(exc, env_id + _settings(env_kwargs))
+    agents = {(t.agent, _canon(t.agent_kwargs)): t.agent_kwargs for t in tasks}
+    for (name, _), agent_kwargs in agents.items():
+        try:
+            resolve_agent(name, allow_import, **agent_kwargs)
+        except Exception as exc:
+            note(exc, f"agent {name!r}" + _settings(agent_kwargs))
+    if problems:
+        n = len(problems)
+        raise ValueError(f"{n} problem{'s' if n > 1 else ''} in the grid, nothing was played:\n"
+                         + "\n".join(f"- {', '.join(who)}: {msg}" for msg, who in problems.items()))
+
+
 def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers: int | None = None,
                     address: str | None = None, progress: bool = True) -> dict:
     """Run (or resume) a grid into ``out``; write the tables; return them.
 
     The returned dict holds ``markdown``, ``summary``, ``long``, ``plots``, ``timing``: ``episodes_run`` (the
-    episodes this call played; a resumed run skips finished ones and retries failed ones) and ``episodes_s`` (wall
-    time of playing them, without the tables and plots), and ``episodes_failed``: how many episodes of the grid
-    have failed (their latest record holds an ``error``; 0 when all succeeded).
+    episodes this call played; a resumed run skips finished ones and retries failed ones), ``episodes_s`` (wall
+    time of playing them, without the tables and plots) and ``preflight_s`` (the check below), and
+    ``episodes_failed``: how many episodes of the grid have failed (their latest record holds an ``error``; 0 when
+    all succeeded).
+
+    Before the folder or the results file is made, every env and agent of the episodes to play is constructed once
+    (:func:`_preflight`): a missing data set, a render mode that cannot be honoured or an agent's bad setting is one
+    ValueError naming each problem, instead of the same error recorded for each of its episodes. Not with a Ray
+    cluster (``address``), whose workers have their own environment and data.
     """
     from tqdm import tqdm
 
@@ -725,6 +892,12 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     if path.exists() and not path.is_file():
         raise ResultsFileError(f"{path} is not a file; move it away or choose another --out")
     done = _read_results(path)  # refuses foreign or damaged files before anything is written
+    # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
+    todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
+    t_check = time.perf_counter()
+    if todo and not (backend == "ray" and address):
+        _preflight(todo, grid.allow_import)
+    preflight_s = time.perf_counter() - t_check
     made_dirs = []  # the folders this call creates (removed again if the start fails), deepest first
     for d in (out, *out.parents):
         if d.exists():
@@ -734,8 +907,6 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"cannot create the --out folder {out}: {exc}") from exc
-    # a failed episode is not done: a resumed run retries it (its newer record wins when the file is read back)
-    todo = [t for t in grid.tasks if t.key not in done or done[t.key].get("error")]
     workers = workers or max(1, os.cpu_count() or 1)
     bar = tqdm(total=len(grid.tasks), initial=len(grid.tasks) - len(todo), unit="episode", desc="leaderboard",
                file=sys.stderr, disable=not progress, smoothing=0.1)
@@ -778,6 +949,6 @@ def run_leaderboard(grid: Grid, out: str | Path, backend: str = "local", workers
     episodes_s = time.perf_counter() - t0
     rows = _rows_in_grid_order(grid, done)
     result = write_tables(grid, rows, out)
-    result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s}
+    result["timing"] = {"episodes_run": len(todo), "episodes_s": episodes_s, "preflight_s": preflight_s}
     result["episodes_failed"] = sum(1 for r in rows if r.get("error"))
     return result

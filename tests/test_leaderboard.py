@@ -103,11 +103,33 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     assert strip_time(mw) == strip_time(mk)
 
 
+def checked_line(record: dict) -> bytes:
+    """A results-file line as the leaderboard writes it: the record plus the sha256 of its canonical JSON."""
+    import hashlib
+
+    canon = json.dumps(record, sort_keys=True, separators=(",", ":"))
+    return (json.dumps({**record, "checksum": hashlib.sha256(canon.encode()).hexdigest()}) + "\n").encode()
+
+
+HEADER = checked_line({"slam_gym_results": 2, "created": "2026-01-01T00:00:00"})
+RECORD = checked_line({"key": "abc", "agent": "nn", "env_params": {"clutter_density": 0.01}})
+
+
 @pytest.mark.parametrize("content, message", [
     (b"not json at all\n", "not a slam-gym results file"),
-    (b'{"slam_gym_results": 1}\n{"key": "abc"}\n{"key": \n', "line 3"),
-    (b'{"slam_gym_results": 1}\n{"key": "abc"}', "incomplete"),
+    (HEADER + RECORD + b'{"key": \n', r"results.jsonl: line 3 is not a results record \(not JSON\)"),
+    (HEADER + RECORD + b'[1, 2]\n', r"line 3 is not a results record \(not a JSON object\)"),
+    (HEADER + RECORD + RECORD[:-20], r"the last line is incomplete \(line 3\)"),  # a crash mid-write
     (b"", "empty"),
+    (HEADER + b'{"key": "abc"}\n' + RECORD, r"results.jsonl: line 2 has no checksum; the file is damaged and was "
+                                             r"left untouched. Remove that line"),
+    (HEADER + RECORD.replace(b'"nn"', b'"jcbb"'), "line 2 does not match its checksum \\(it was edited or damaged\\)"),
+    (HEADER + checked_line({"agent": "nn"}), r"line 2 is not a results record \(no task key\)"),
+    (HEADER.replace(b"2026", b"2025") + RECORD, "line 1, the header, has no checksum or does not match it"),
+    (b'{"slam_gym_results": 1, "created": "2025-01-01T00:00:00"}\n{"key": "abc"}\n',
+     r"results.jsonl is a results file of format 1, written by an older slam-gym: this one reads format 2 \(a "
+     r"checksum on every record\) and cannot resume it. It was left untouched: move it away or choose another --out"),
+    (checked_line({"slam_gym_results": 3}), "format 3, written by a newer slam-gym.*upgrade slam-gym"),
 ])
 def test_damaged_or_foreign_results_file_is_refused_and_untouched(tmp_path, content, message):
     out = tmp_path / "out"
@@ -119,6 +141,45 @@ def test_damaged_or_foreign_results_file_is_refused_and_untouched(tmp_path, cont
     assert (out / "results.jsonl").read_bytes() == content
     assert (out / "results.jsonl").stat().st_mtime_ns == before.st_mtime_ns
     assert not (out / "results.csv").exists()
+
+
+def test_each_record_carries_the_checksum_of_its_content(tmp_path):
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5, clutter_density = 0.01}\n")
+    run_leaderboard(load_grid(config=cfg), tmp_path / "o", workers=1, progress=False)
+    lines = (tmp_path / "o" / "results.jsonl").read_bytes().splitlines(keepends=True)
+    assert len(lines) == 3 and json.loads(lines[0])["slam_gym_results"] == 2
+    for line in lines:  # recomputed here from the content: sha256 of its canonical JSON without the checksum
+        record = json.loads(line)
+        del record["checksum"]
+        assert checked_line(record) == line
+
+
+def test_a_record_edited_into_other_valid_json_is_refused_and_the_file_untouched(tmp_path):
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5, clutter_density = 0.01}\n")
+    out = tmp_path / "o"
+    first = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
+    assert first["timing"]["episodes_run"] == 2
+    again = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)  # untampered: resumes
+    assert again["timing"]["episodes_run"] == 0 and again["markdown"] == first["markdown"]
+    path = out / "results.jsonl"
+    lines = path.read_bytes().splitlines(keepends=True)
+    assert b'"clutter_density"' in lines[2]
+    lines[2] = lines[2].replace(b'"clutter_density"', b'"clutter_densitx"')  # a parameter renamed in the middle
+    json.loads(lines[2])  # still valid JSON: only the checksum tells
+    tampered = b"".join(lines)
+    path.write_bytes(tampered)
+    csv_before = (out / "results.csv").read_bytes()
+    with pytest.raises(ResultsFileError, match=rf"{path}: line 3 does not match its checksum \(it was edited or "
+                                               r"damaged\); the file is damaged and was left untouched"):
+        run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
+    assert path.read_bytes() == tampered
+    assert (out / "results.csv").read_bytes() == csv_before  # the edited name never reaches the tables
+    assert b"clutter_densitx" not in csv_before
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit, match="slam-gym: .*line 3 does not match its checksum"):
+        main(["leaderboard", "--config", str(cfg), "--out", str(out), "--workers", "1", "--quiet"])
+    assert path.read_bytes() == tampered
 
 
 def test_an_episode_that_raises_is_recorded_and_the_grid_goes_on(tmp_path):
@@ -164,6 +225,28 @@ def test_evaluate_api_returns_one_row_per_episode():
 
     df2 = slam_gym.evaluate(AllClutter(), "SlamGym/MdaCircle-v0", seeds=1, episode_steps=10)
     assert df2["agent"][0] == "all-clutter" and df2["assoc_tpr"][0] == 0.0
+
+
+def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypatch, capsys):
+    import tqdm
+
+    updates = []  # (steps shown, total) after each update
+
+    class Spy(tqdm.tqdm):
+        def update(self, n=1):
+            out = super().update(n)
+            updates.append((self.n, self.total))
+            return out
+
+    monkeypatch.setattr(tqdm, "tqdm", Spy)
+    quiet = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=[1, 2], episode_steps=30)
+    assert not updates and "nn on SlamGym" not in capsys.readouterr().err  # no bar unless asked
+    shown = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=[1, 2], episode_steps=30, progress=True)
+    assert updates == [(n, 60) for n in range(1, 61)]  # one per step; the total known from the first step on
+    err = capsys.readouterr().err
+    assert "nn on SlamGym/MdaCircle-v0: 100%" in err and "60/60" in err and "episode 2/2, seed 2" in err
+    timed = ["ms_per_step"]  # the agent's measured time is the one column that differs between runs
+    pd.testing.assert_frame_equal(quiet.drop(columns=timed), shown.drop(columns=timed))
 
 
 def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):
@@ -404,3 +487,75 @@ def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, 
     with pytest.raises(RuntimeError, match="could not start"):
         run_leaderboard(load_grid(config=cfg2), tmp_path / "o", workers=1, progress=False)
     assert (tmp_path / "o" / "results.jsonl").read_bytes() == before
+
+
+# ---- the pre-flight: every env and agent is constructed once before anything is made or played ----------------------
+@pytest.fixture
+def nothing_played(monkeypatch):
+    """Records the episodes handed to the local backend (none, where the pre-flight refuses the grid)."""
+    import slam_gym.leaderboard as lb
+
+    played = []
+    monkeypatch.setattr(lb, "_run_local", lambda tasks, workers, on_result: played.extend(tasks))
+    return played
+
+
+def test_a_missing_data_set_is_one_error_before_anything_is_written_or_played(tmp_path, monkeypatch, nothing_played):
+    empty = tmp_path / "nodata"
+    empty.mkdir()
+    monkeypatch.setenv("SLAM_GYM_DATA", str(empty))
+    cfg = grid_file(tmp_path, '[[grid]]\nenv = "SlamGym/Mrclam-v0"\nagents = ["nn", "oracle"]\nseeds = 3\n'
+                              'env_kwargs = {robot = 1}\n' + BLOCK)  # 6 Mrclam episodes and a simulated one
+    out = tmp_path / "out" / "lb"
+    from slam_gym.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["leaderboard", "--config", str(cfg), "--out", str(out), "--workers", "1", "--quiet"])
+    msg = str(exc.value)
+    lines = msg.splitlines()
+    assert lines[0] == "slam-gym: 1 problem in the grid, nothing was played:"
+    assert len(lines) == 2 and lines[1].startswith("- SlamGym/Mrclam-v0 {robot: 1}: data set 'mrclam7': ")
+    assert msg.count("missing file(s)") == 1 and str(empty) in lines[1]  # named once, not once per episode
+    assert not nothing_played
+    assert not (tmp_path / "out").exists()  # no folder, no results file
+
+
+def test_bad_settings_and_render_modes_are_named_once_each_up_front(tmp_path, monkeypatch, nothing_played):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a, **k: None if name == "pygame"
+                        else real(name, *a, **k))  # as on an install without pygame
+    cfg = grid_file(tmp_path, BLOCK.replace('["nn"]', '["nn", "jcbb"]') + "seeds = 2\n"
+                    "env_kwargs = {episode_steps = 5}\nsweep = {clutter_density = [0.01, 0.02]}\n"
+                    "agent_kwargs = {jcbb = {max_nodes = -1}, nn = {bogus = 1}}\n"
+                    + BLOCK.replace('["nn"]', '["oracle"]') + 'env_kwargs = {render_mode = "human"}\n'
+                    + BLOCK.replace('["nn"]', '["oracle"]') + "env_kwargs = {bogus_parameter = 1}\n")
+    with pytest.raises(ValueError) as exc:
+        run_leaderboard(load_grid(config=cfg), tmp_path / "out", workers=1, progress=False)
+    lines = str(exc.value).splitlines()
+    assert lines[0] == "4 problems in the grid, nothing was played:"
+    assert lines[1] == ("- SlamGym/MdaCircle-v0 {render_mode: \"human\"}: render_mode 'human' needs pygame, which is "
+                        "not installed (pip install pygame); supported here: None, 'rgb_array', 'rgb_array_list'")
+    assert lines[2].startswith("- SlamGym/MdaCircle-v0 {bogus_parameter: 1}: unknown scenario parameter(s) "
+                               "['bogus_parameter']; valid: [")
+    assert lines[3] == ("- agent 'nn' {bogus: 1}: nn: unknown setting(s) ['bogus']; valid: ['birth_density', "
+                        "'global_assignment', 'metric', 'miss_cost', 'new_cost', 'new_landmarks', 'tentative']")
+    assert lines[4] == ("- agent 'jcbb' {max_nodes: -1}: JCBBSettings.max_nodes: must be None or an integer >= 1, "
+                        "got -1")  # 4 episodes of it, one line
+    assert len(lines) == 5 and not nothing_played and not (tmp_path / "out").exists()
+
+
+def test_a_resumed_run_checks_only_the_episodes_it_plays(tmp_path, monkeypatch):
+    cfg = grid_file(tmp_path, BLOCK + "seeds = 1\nenv_kwargs = {episode_steps = 5}\n")
+    out = tmp_path / "o"
+    first = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
+    assert first["timing"]["preflight_s"] > 0
+    import slam_gym.leaderboard as lb
+
+    def refuse(tasks):
+        raise AssertionError(f"checked {len(list(tasks))} episodes with none to play")
+
+    monkeypatch.setattr(lb, "_preflight", refuse)
+    again = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)  # all done: the tables only
+    assert again["timing"]["episodes_run"] == 0 and again["markdown"] == first["markdown"]
