@@ -14,6 +14,7 @@ import sys
 from importlib import metadata
 
 from . import registry
+from .env import check_render_mode
 from .metrics import METRIC_COLUMNS
 
 COMMANDS_GROUP = "slam_gym.commands"
@@ -62,11 +63,10 @@ def cmd_run(args) -> int:
         raise SystemExit("slam-gym: --seed must be >= 0")
     env_kwargs = parse_kv(args.env_kwarg, "--env-kwarg")
     agent_kwargs = parse_kv(args.agent_kwarg, "--agent-kwarg")
-    # ImportError: a learned agent without torch (the message names the extra); gymnasium's own errors, e.g.
-    # render_mode="human" without pygame, which gymnasium checks before the env sees the argument
+    # ValueError: a bad setting, a render mode the env cannot honour here (e.g. "human" without pygame, which
+    # gymnasium would only report once it wraps the env); ImportError: a learned agent without torch (the message
+    # names the extra); TypeError: a factory whose result is not an agent; gymnasium's own errors
     try:
-        from .env import check_render_mode  # a mode the env cannot honour (e.g. "human" without pygame), by name
-
         check_render_mode(env_kwargs.get("render_mode"))
         env = gym.make(args.env, **env_kwargs)
         agent = registry.make(args.agent, allow_import=args.allow_import, **agent_kwargs)

@@ -37,6 +37,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from . import registry
+from .env import check_render_mode
 from .metrics import METRIC_COLUMNS
 
 __all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names", "evaluate", "run_leaderboard",
@@ -416,6 +417,7 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     else:
         agent = agent_or_name
         name = getattr(agent, "name", type(agent).__name__)
+    check_render_mode(env_kwargs.get("render_mode"))
     env = gym.make(env_id, **env_kwargs)
     rows = []
     if progress:
@@ -826,8 +828,6 @@ def _preflight(tasks: Iterable[Task], allow_import: bool = False) -> None:
     import warnings
 
     import gymnasium as gym
-
-    from .env import check_render_mode
 
     tasks = list(tasks)
     problems: dict[str, list[str]] = {}  # message -> what has it: the envs first, then the agents, in grid order
