@@ -1,49 +1,32 @@
 """slam-gym: SLAM data association as a Gymnasium environment.
 
-Importing the package registers the env ids (``SlamGym/...-v0``). ``slam_gym`` imports neither ``agents`` nor
-``baselines``.
+Importing the package registers the env ids (``SlamGym/...-v0``, :mod:`slam_gym.registration`). ``import slam_gym``
+imports the env package's problem types and the registrations only: neither ``agents``, nor ``baselines``, nor the
+harness. ``slam_gym.evaluate`` is the leaderboard's :func:`~slam_gym.leaderboard.evaluate`, imported when it is
+first used.
 """
 
 from __future__ import annotations
 
-import gymnasium.envs.registration as _gym_registration
-
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions
+from .registration import RECORDED_ENVS, SIMULATED_ENVS, env_ids
 
 __version__ = "0.1.0"
 
-#: env id -> scenario preset of the simulated worlds
-SIMULATED_ENVS = {
-    "SlamGym/MdaCircle-v0": "MdaCircle",
-    "SlamGym/MdaDense-v0": "MdaDense",
-    "SlamGym/MdaDynamic-v0": "MdaDynamic",
-    "SlamGym/PhdSynthetic-v0": "PhdSynthetic",
-}
+__all__ = ["NEW", "CLUTTER", "DEFER", "AssociationProblem", "Decisions", "SIMULATED_ENVS", "RECORDED_ENVS",
+           "env_ids", "evaluate"]
 
-for _env_id, _preset in SIMULATED_ENVS.items():
-    if _env_id not in _gym_registration.registry:
-        _gym_registration.register(id=_env_id, entry_point="slam_gym.env:SlamGymEnv", kwargs={"scenario": _preset})
+_LAZY = ("evaluate",)  # names of the harness, imported on first use (PEP 562)
 
 
-from .leaderboard import evaluate  # noqa: E402  (after the registrations it needs)
+def __getattr__(name: str):
+    if name == "evaluate":
+        from .leaderboard import evaluate
+
+        globals()["evaluate"] = evaluate  # later look-ups find it without this hook
+        return evaluate
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def env_ids() -> list[str]:
-    """Every registered slam-gym env id."""
-    return sorted(k for k in _gym_registration.registry if k.startswith("SlamGym/"))
-
-
-__all__ = ["NEW", "CLUTTER", "DEFER", "AssociationProblem", "Decisions", "SIMULATED_ENVS", "env_ids", "evaluate"]
-
-#: env id -> entry point of the recorded data sets; they register without the data, and ``gym.make`` then raises
-#: :class:`~slam_gym.datasets.DataNotFoundError` saying what to download where
-RECORDED_ENVS = {
-    "SlamGym/VictoriaPark-v0": "slam_gym.recorded:VictoriaParkEnv",
-    "SlamGym/Mrclam-v0": "slam_gym.recorded:MrclamEnv",
-}
-
-for _env_id, _entry in RECORDED_ENVS.items():
-    if _env_id not in _gym_registration.registry:
-        _gym_registration.register(id=_env_id, entry_point=_entry)
-
-__all__ += ["RECORDED_ENVS"]
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

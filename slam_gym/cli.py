@@ -16,6 +16,7 @@ from importlib import metadata
 from . import registry
 from .env import check_render_mode
 from .metrics import METRIC_COLUMNS
+from .registration import env_ids
 
 COMMANDS_GROUP = "slam_gym.commands"
 _ALLOW_IMPORT_HELP = ("accept agents given as module:Class, which imports that module and runs its code (off by "
@@ -37,10 +38,8 @@ def parse_kv(items: list[str], what: str) -> dict:
 
 
 def cmd_list(args) -> int:
-    import slam_gym
-
     print("environments:")
-    for env_id in slam_gym.env_ids():
+    for env_id in env_ids():
         print(f"  {env_id}")
     print("agents:")
     for name in registry.names():
@@ -52,11 +51,10 @@ def cmd_run(args) -> int:
     import gymnasium as gym
     from tqdm import tqdm
 
-    import slam_gym
     from .evaluation import run_episode
 
-    if args.env not in slam_gym.env_ids():
-        raise SystemExit(f"slam-gym: unknown env id {args.env!r}; registered: {slam_gym.env_ids()}")
+    if args.env not in env_ids():
+        raise SystemExit(f"slam-gym: unknown env id {args.env!r}; registered: {env_ids()}")
     if args.episodes < 1:
         raise SystemExit("slam-gym: --episodes must be at least 1")
     if args.seed < 0:  # gymnasium refuses it in reset, with a traceback
