@@ -17,10 +17,9 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from agents.phd._small import cholesky3, lower3
+from agents.phd._numerics import is_pd, log0
 from agents.phd.gmphd import (
     GaussianMixtureMap,
-    _log0,
     birth_components,
     detection_probability,
     map_estimate,
@@ -288,7 +287,7 @@ class PhdSlam:
             w, lw, ess = np.ones(1), np.zeros(1), 1.0  # one particle: normalised weight 1, what the general path gives
         else:
             w = normalize_log_weights(lw)
-            lw = _log0(w)
+            lw = log0(w)
             ess = effective_sample_size(lw)
         best = int(lw.argmax())
         bp = self._particles[best]
@@ -328,13 +327,13 @@ class PhdSlam:
             bm, bP, blw = birth_components(p.pose, p.birth_z, self._R, self._log_birth)
             nb = bm.shape[0]
             bids = np.arange(self._next_id, self._next_id + nb, dtype=np.int64)
-            births = GaussianMixtureMap._trusted(blw, bm, bP, np.ones(nb, dtype=bool), bids)
+            births = GaussianMixtureMap.trusted(blw, bm, bP, np.ones(nb, dtype=bool), bids)
             self._next_id += nb
             self._born.append((bids, p.birth_from))
             gm = GaussianMixtureMap.concatenate(gm, births)
         # (a) pose prediction: P += Q_n once, then x = f(x, u), P = F_x P F_x^T + F_u Q_u F_u^T per control
         x_pred, P_pred = predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
-        prior_ok = controls.shape[0] > 0 and _is_pd(P_pred)
+        prior_ok = controls.shape[0] > 0 and is_pd(P_pred)
 
         act = gm.active.nonzero()[0]
         a_means = gm.means[act]
@@ -491,8 +490,3 @@ def _predict_velocity(pose, cov, controls, dts, Q_u, Q_n) -> tuple[np.ndarray, n
         ]
     Pa = np.array(P)
     return np.array([x, y, th]), 0.5 * (Pa + Pa.T)
-
-
-def _is_pd(P: np.ndarray) -> bool:
-    """Whether the Cholesky factorisation of a 3x3 covariance (its lower triangle, as LAPACK reads it) succeeds."""
-    return np.isfinite(P).all() and cholesky3(lower3(P.tolist())) is not None

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.phd._numerics import inv2, log0, log1m, quad, symmetrize
 from slam_gym.models import inverse_range_bearing, range_bearing, wrap_angle
 
 __all__ = [
@@ -85,8 +86,9 @@ class GaussianMixtureMap:
         return int(self.log_weights.shape[0])
 
     @classmethod
-    def _trusted(cls, log_weights, means, covs, active, ids) -> GaussianMixtureMap:
-        """Internal constructor without the shape checks, for arrays consistent by construction (hot paths)."""
+    def trusted(cls, log_weights, means, covs, active, ids) -> GaussianMixtureMap:
+        """A map from arrays as they are, with no validation: for callers that built the arrays themselves, of the
+        shapes in the class docstring (the filter's hot paths); the shape checks of the constructor are skipped."""
         g = object.__new__(cls)
         object.__setattr__(g, "log_weights", log_weights)
         object.__setattr__(g, "means", means)
@@ -103,7 +105,7 @@ class GaussianMixtureMap:
 
     def take(self, index) -> GaussianMixtureMap:
         """The components selected by an integer index array or a boolean mask (J,)."""
-        return GaussianMixtureMap._trusted(
+        return GaussianMixtureMap.trusted(
             self.log_weights[index], self.means[index], self.covs[index], self.active[index], self.ids[index]
         )
 
@@ -114,7 +116,7 @@ class GaussianMixtureMap:
         maps = [g for g in maps if len(g)] or maps[:1]
         if len(maps) == 1:
             return maps[0]  # arrays are never written in place, so sharing them is safe
-        return GaussianMixtureMap._trusted(
+        return GaussianMixtureMap.trusted(
             np.concatenate([g.log_weights for g in maps]),
             np.concatenate([g.means for g in maps]),
             np.concatenate([g.covs for g in maps]),
@@ -124,64 +126,6 @@ class GaussianMixtureMap:
 
 
 _EMPTY = GaussianMixtureMap.empty()  # shared: maps are never written in place
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Small batched 2x2 helpers (closed forms; cheaper than np.linalg on stacks of tiny matrices).
-
-
-def _det2(A: np.ndarray) -> np.ndarray:
-    return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
-
-
-_ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
-
-
-def _inv2(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse and determinant of a stack of 2x2 matrices (..., 2, 2), by the adjugate."""
-    det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
-    return A[..., ::-1, ::-1] * _ADJ_SIGN / det[..., None, None], det
-
-
-def _sym(A: np.ndarray) -> np.ndarray:
-    return 0.5 * (A + A.swapaxes(-1, -2))
-
-
-def _log0(x: np.ndarray) -> np.ndarray:
-    """log x with log 0 = -inf and no warning (cheaper than an errstate context on these small arrays)."""
-    x = np.asarray(x, dtype=float)
-    return np.log(x, out=np.full(x.shape, -np.inf), where=x > 0.0)
-
-
-def _log1m(p: np.ndarray) -> np.ndarray:
-    """log(1 - p) with log 0 = -inf at p = 1 and no warning."""
-    p = np.asarray(p, dtype=float)
-    return np.log1p(-p, out=np.full(p.shape, -np.inf), where=p < 1.0)
-
-
-def _logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
-    """log sum exp along an axis; -inf where every entry is -inf."""
-    a = np.asarray(a, dtype=float)
-    if a.size == 0:
-        return np.sum(a, axis=axis) - np.inf  # log of an empty sum
-    if axis is None and a.size <= 16:
-        # a few numbers (mixture weights): Python floats, the same max-shifted sum as below
-        v = a.ravel().tolist()
-        top = max(v)
-        if math.isfinite(top):
-            return np.float64(top + math.log(sum(math.exp(x - top) for x in v)))
-    amax = a.max(axis=axis, keepdims=True)
-    amax = np.where(np.isfinite(amax), amax, 0.0)
-    out = _log0(np.exp(a - amax).sum(axis=axis, keepdims=True)) + amax
-    return np.squeeze(out, axis=axis) if axis is not None else out.reshape(())
-
-
-def _quad(nu: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """Quadratic forms ``nu^T A nu`` of 2-vectors nu (..., m, 2) under matrices A (..., 2, 2): (..., m).
-
-    The same sums as ``einsum("...ma,...ab,...mb->...m")``, through one batched matmul (cheaper on small stacks).
-    """
-    return ((nu @ A) * nu).sum(axis=-1)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -223,7 +167,7 @@ def birth_components(
         m, P = _birth_floats(np.asarray(pose, dtype=float), z, np.asarray(R, dtype=float))
         return m, P, np.full(n, float(log_weight))
     m, _, G = inverse_range_bearing(np.asarray(pose, dtype=float), z)
-    P = _sym(G @ R @ G.swapaxes(1, 2))
+    P = symmetrize(G @ R @ G.swapaxes(1, 2))
     return m, P, np.full(n, float(log_weight))
 
 
@@ -285,10 +229,10 @@ def _innovations(pose, means, covs, z, R):
     """
     z_hat, _, H_m = range_bearing(pose, means)
     S = H_m @ covs @ H_m.swapaxes(1, 2) + R  # S_i = H_m P_i H_m^T + R
-    S_inv, S_det = _inv2(S)
+    S_inv, S_det = inv2(S)
     nu = z[None, :, :] - z_hat[:, None, :]
     nu[..., 1] = wrap_angle(nu[..., 1])
-    d = _quad(nu, S_inv)  # eq. (22)
+    d = quad(nu, S_inv)  # eq. (22)
     return z_hat, H_m, S, S_inv, np.log(S_det), nu, d
 
 
@@ -328,10 +272,10 @@ def phd_update(
         passive, act, pd = _EMPTY, gm, p_d
     else:
         passive, act, pd = gm.take(~gm.active), gm.take(a_idx), p_d[a_idx]
-    log_pd = _log0(pd)
-    log_miss = _log1m(pd)
+    log_pd = log0(pd)
+    log_miss = log1m(pd)
 
-    missed = GaussianMixtureMap._trusted(act.log_weights + log_miss, act.means, act.covs, act.active, act.ids)
+    missed = GaussianMixtureMap.trusted(act.log_weights + log_miss, act.means, act.covs, act.active, act.ids)
     if Ja == 0 or n == 0:
         log_assoc = np.full((Ja, n), -np.inf)
         return PhdUpdate(
@@ -358,10 +302,10 @@ def phd_update(
     K = act.covs @ Ht @ S_inv
     Kt = K.swapaxes(1, 2)
     IKH = np.eye(2) - K @ H_m
-    P_upd = _sym(IKH @ act.covs @ IKH.swapaxes(1, 2) + K @ R @ Kt)
+    P_upd = symmetrize(IKH @ act.covs @ IKH.swapaxes(1, 2) + K @ R @ Kt)
 
     ii, jj = np.nonzero(gated)  # component-major, measurements ascending
-    detected = GaussianMixtureMap._trusted(
+    detected = GaussianMixtureMap.trusted(
         log_assoc[ii, jj],
         (act.means[:, None, :] + nu @ Kt)[ii, jj],  # m_i + K_i nu_ij
         P_upd[ii],
@@ -409,9 +353,9 @@ def prune_and_merge(
         act = gm.take(keep.nonzero()[0] if all_active else a_idx[keep])
     K = len(act)
     order = np.argsort(-act.log_weights, kind="stable")
-    P_inv, _ = _inv2(act.covs)
+    P_inv, _ = inv2(act.covs)
     diff = act.means[:, None, :] - act.means[None, :, :]  # diff[i, j] = m_i - m_j
-    dist = _quad(diff, P_inv)  # uses P_i of the candidate i
+    dist = quad(diff, P_inv)  # uses P_i of the candidate i
 
     # Greedy clustering in Python on the few close pairs: near[j] lists every i within the merge distance of j
     # (ascending); a component joins the first (strongest) unclustered leader it is close to.
@@ -443,7 +387,7 @@ def prune_and_merge(
     dm = mean[labels] - act.means
     spread = act.covs + dm[:, :, None] * dm[:, None, :]
     cov = (E @ (w[:, None] * spread.reshape(K, 4))).reshape(C, 2, 2) / W[:, None, None]
-    merged = GaussianMixtureMap._trusted(log_W, mean, _sym(cov), np.ones(C, dtype=bool), act.ids[leaders])
+    merged = GaussianMixtureMap.trusted(log_W, mean, symmetrize(cov), np.ones(C, dtype=bool), act.ids[leaders])
     return GaussianMixtureMap.concatenate(passive, merged)
 
 
@@ -462,7 +406,7 @@ def update_activity(
     """
     inside = in_field_of_view(pose, gm.means, max_range, half_fov)
     keep = inside | (gm.log_weights > delete_log_threshold)
-    return GaussianMixtureMap._trusted(
+    return GaussianMixtureMap.trusted(
         gm.log_weights[keep], gm.means[keep], gm.covs[keep], inside[keep], gm.ids[keep]
     )
 

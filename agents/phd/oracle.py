@@ -34,9 +34,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agents.phd.filter import PhdSettings, _is_pd, predict_pose
-from agents.phd.gmphd import LOG_2PI, _inv2, _sym, birth_components
-from agents.phd.proposal import _cholesky_or_none, gaussian_logpdf, ipl_moments
+from agents.phd._numerics import cholesky_or_none, inv2, is_pd, symmetrize
+from agents.phd.filter import PhdSettings, predict_pose
+from agents.phd.gmphd import LOG_2PI, birth_components
+from agents.phd.proposal import gaussian_logpdf, ipl_moments
 from agents.phd.resampling import effective_sample_size, normalize_log_weights, systematic_resample
 from slam_gym.models import range_bearing, velocity_motion, wrap_angle
 
@@ -183,7 +184,7 @@ class OracleRbpf:
         cols = np.searchsorted(lm.ids, lab_ids[seen])  # rows of the particle's landmarks that were observed
         rows = lab_rows[seen]  # their measurements
         log_inc = 0.0
-        if controls.shape[0] == 0 or not _is_pd(P_pred):
+        if controls.shape[0] == 0 or not is_pd(P_pred):
             x = x_pred.copy()  # first frame: no motion, nothing to sample
         elif cols.size:
             assoc = np.arange(cols.size)[None, :]  # the one known hypothesis over the observed landmarks
@@ -191,7 +192,7 @@ class OracleRbpf:
                 x_pred, P_pred, lm.means[cols], lm.covs[cols], z[rows], assoc, self._R, s.ipl_iterations,
                 s.ipl_tolerance, s.ipl_joint_update,
             )
-            Lc = _cholesky_or_none(Sig[0])
+            Lc = cholesky_or_none(Sig[0])
             x = x_pred.copy() if Lc is None else mu[0] + Lc @ self._rng.standard_normal(3)
             prior = gaussian_logpdf(x, x_pred[None], P_pred[None])[0]
             prop = gaussian_logpdf(x, mu, Sig)[0]
@@ -207,7 +208,7 @@ class OracleRbpf:
             Ht = np.swapaxes(H, 1, 2)
             P = covs[cols]
             S = H @ P @ Ht + self._R  # S_j = H_m P_j H_m^T + R
-            S_inv, S_det = _inv2(S)
+            S_inv, S_det = inv2(S)
             nu = z[rows] - z_hat
             nu[:, 1] = wrap_angle(nu[:, 1])
             d = np.einsum("ka,kab,kb->k", nu, S_inv, nu)
@@ -217,7 +218,7 @@ class OracleRbpf:
             means = means.copy()
             covs = covs.copy()
             means[cols] = means[cols] + np.einsum("kab,kb->ka", K, nu)
-            covs[cols] = _sym(IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ self._R @ np.swapaxes(K, 1, 2))
+            covs[cols] = symmetrize(IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ self._R @ np.swapaxes(K, 1, 2))
         new = ~seen
         if new.any():
             bm, bP, _ = birth_components(x, z[lab_rows[new]], self._R, 0.0)

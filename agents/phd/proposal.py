@@ -25,8 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.phd._numerics import cholesky_or_none, inv2, log0, log1m, logsumexp, quad, symmetrize
 from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3
-from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI, _inv2, _log0, _log1m, _logsumexp, _quad
+from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
 
@@ -59,10 +60,6 @@ def _measure_pairs(poses: np.ndarray, landmarks: np.ndarray):
     return z, H_x, H_m
 
 
-def _sym(A):
-    return 0.5 * (A + A.swapaxes(-1, -2))
-
-
 def _is_pd3(S: np.ndarray) -> np.ndarray:
     """(T,) bool: which symmetric 3x3 matrices (T, 3, 3) are positive definite (Sylvester's criterion), i.e. where a
     Cholesky factorisation succeeds."""
@@ -70,13 +67,6 @@ def _is_pd3(S: np.ndarray) -> np.ndarray:
     m2 = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
     m3 = np.linalg.det(S) if S.shape[0] else np.empty(0)
     return (m1 > 0) & (m2 > 0) & (m3 > 0) & np.all(np.isfinite(S), axis=(1, 2))
-
-
-def _cholesky_or_none(S: np.ndarray) -> np.ndarray | None:
-    try:
-        return np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
-        return None
 
 
 def gaussian_logpdf(x: np.ndarray, mu: np.ndarray, Sigma: np.ndarray) -> np.ndarray:
@@ -88,12 +78,12 @@ def gaussian_logpdf(x: np.ndarray, mu: np.ndarray, Sigma: np.ndarray) -> np.ndar
     Sigma = np.asarray(Sigma).reshape(-1, mu.shape[1], mu.shape[1])
     T, d = mu.shape
     out = np.full(T, -np.inf)
-    Lc = _cholesky_or_none(Sigma)
+    Lc = cholesky_or_none(Sigma)
     idx = np.arange(T)
     if Lc is None:  # some factor failed: take the good ones one by one
         good, Ls = [], []
         for t in range(T):
-            f = _cholesky_or_none(Sigma[t])
+            f = cholesky_or_none(Sigma[t])
             if f is not None:
                 good.append(t)
                 Ls.append(f)
@@ -158,16 +148,16 @@ def association_log_likelihoods(
     if J == 0:
         return L
     p_d = np.asarray(p_d, dtype=float)
-    log_pd, log_miss = _log0(p_d), _log1m(p_d)
+    log_pd, log_miss = log0(p_d), log1m(p_d)
     L.ravel()[n :: n + J + 1] = log_miss + log_weights  # L[i, n + i]: flat index n + i (n + J + 1)
     if n == 0:
         return L
     z_hat, H_x, H_m = range_bearing(np.asarray(pose, dtype=float), means)
     S = H_m @ covs @ H_m.swapaxes(1, 2) + H_x @ pose_cov @ H_x.swapaxes(1, 2) + R
-    S_inv, S_det = _inv2(S)
+    S_inv, S_det = inv2(S)
     nu = z[None, :, :] - z_hat[:, None, :]
     nu[..., 1] = wrap_angle(nu[..., 1])
-    d = _quad(nu, S_inv)
+    d = quad(nu, S_inv)
     gated = (d < gate) & (p_d > 0.0)[:, None]
     row = log_pd + log_weights - math.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det))
     L[:, :n] = np.where(gated, row[:, None] - 0.5 * d, -np.inf)
@@ -471,13 +461,13 @@ def _partitioned_update(mu, Sig, lin, Hx, Rn, nu0, assigned):
     for k in range(Hx.shape[1]):  # partitioned updates, in component order
         H = Hx[:, k]
         PHt = Sig @ HxT[:, k]  # Sigma_xz = Sigma H^T (43d)
-        S_inv, _ = _inv2(H @ PHt + Rn[:, k])  # Sigma_zz = H Sigma H^T + H_m P_i H_m^T + R (43c)
+        S_inv, _ = inv2(H @ PHt + Rn[:, k])  # Sigma_zz = H Sigma H^T + H_m P_i H_m^T + R (43c)
         K = PHt @ S_inv
         if not everywhere[k]:
             K = K * assigned[:, k, None, None]  # an unassigned pair gets no update
         nu = nu0[:, k, :, None] - H @ dlin  # z - mu_z (43b)
         dlin = dlin + K @ nu  # mu += K (z - mu_z), tracked as mu - xbar
-        Sig = _sym(Sig - K @ np.swapaxes(PHt, 1, 2))  # Sigma - K Sigma_zz K^T (Algorithm 1 line 7)
+        Sig = symmetrize(Sig - K @ np.swapaxes(PHt, 1, 2))  # Sigma - K Sigma_zz K^T (Algorithm 1 line 7)
     return lin + dlin[..., 0], Sig
 
 
@@ -498,7 +488,7 @@ def _joint_update(x_pred, P_pred, lin, Hx, Rn, nu0, assigned):
     S = HP @ np.swapaxes(H, 1, 2) + Rb
     X = np.linalg.solve(S, np.concatenate([HP, nu[..., None]], axis=2))  # S^-1 [H P, nu]
     mu = x_pred + np.sum(HP * X[:, :, 3:], axis=1)  # x + P H^T S^-1 nu
-    Sig = _sym(P_pred - np.swapaxes(HP, 1, 2) @ X[:, :, :3])  # P - P H^T S^-1 H P
+    Sig = symmetrize(P_pred - np.swapaxes(HP, 1, 2) @ X[:, :, :3])  # P - P H^T S^-1 H P
     return mu, Sig
 
 
@@ -527,7 +517,7 @@ def mixture_log_weights(
     assoc = np.asarray(assoc, dtype=np.int64)
     T, J = assoc.shape
     p_d = np.asarray(p_d, dtype=float)
-    log_pd, log_miss = _log0(p_d), _log1m(p_d)
+    log_pd, log_miss = log0(p_d), log1m(p_d)
     detected = assoc >= 0
     out = np.where(detected, 0.0, (log_miss + log_weights)[None, :]).sum(axis=1)
     if 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and all(map(_is_symmetric3, Sigma)):
@@ -544,10 +534,10 @@ def mixture_log_weights(
     if tt.size:
         z_hat, Hx, Hm = _measure_pairs(mu[tt], means[ii])
         S = Hx @ Sigma[tt] @ Hx.swapaxes(1, 2) + Hm @ covs[ii] @ Hm.swapaxes(1, 2) + R
-        S_inv, S_det = _inv2(S)
+        S_inv, S_det = inv2(S)
         nu = z[assoc[tt, ii]] - z_hat
         nu[:, 1] = wrap_angle(nu[:, 1])
-        d = _quad(nu[:, None, :], S_inv)[:, 0]
+        d = quad(nu[:, None, :], S_inv)[:, 0]
         term = log_pd[ii] + log_weights[ii] - math.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det) + d)
         out += np.bincount(tt, weights=term, minlength=T)
     return out
@@ -646,13 +636,13 @@ def importance_density(
     mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
     lw = mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
     if append_all_missed or assoc.shape[0] == 0:
-        miss = float((_log1m(p_d) + log_weights).sum())
+        miss = float((log1m(p_d) + log_weights).sum())
         mu = np.concatenate([mu, x_pred[None]])
         Sigma = np.concatenate([Sigma, P_pred[None]])
         lw = np.concatenate([lw, [miss]])
         assoc = np.concatenate([assoc, np.full((1, J), -1, dtype=np.int64)])
         n_iter = np.concatenate([n_iter, [0]])
-    total = float(_logsumexp(lw))
+    total = float(logsumexp(lw))
     if math.isfinite(total):
         lw = lw - total
     else:  # every weight zero (degenerate): fall back to equal weights
@@ -714,13 +704,13 @@ SAMPLE_SCALAR_MAX_COMPONENTS = 64
 
 def _sample_importance_batched(density: ImportanceDensity, rng: np.random.Generator, t: int):
     """The draw after the component choice, with numpy on the (T, 3, 3) stack (many components)."""
-    Lc = _cholesky_or_none(density.Sigma[t])
+    Lc = cholesky_or_none(density.Sigma[t])
     if Lc is None:
         x = density.x_pred.copy()
     else:
         x = density.mu[t] + Lc @ rng.standard_normal(3)
     prior = gaussian_logpdf(x, density.x_pred[None], density.P_pred[None])[0]  # (47)
-    prop = _logsumexp(density.log_weights + gaussian_logpdf(x, density.mu, density.Sigma))  # (48)
+    prop = logsumexp(density.log_weights + gaussian_logpdf(x, density.mu, density.Sigma))  # (48)
     if not (np.isfinite(prior) and np.isfinite(prop)):
         return x, t, 0.0  # degenerate prior (e.g. P_pred = 0 at the first step): proposal = prior point mass
     return x, t, float(prior - prop)

@@ -249,3 +249,12 @@ def test_field_of_view_activity_and_estimate():
 def test_map_shape_validation():
     with pytest.raises(ValueError, match="means"):
         GaussianMixtureMap(np.zeros(2), np.zeros((3, 2)), np.zeros((2, 2, 2)), np.ones(2, bool), np.arange(2))
+
+
+def test_trusted_holds_the_arrays_given_without_the_checks():
+    arrays = (np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2, 2)), np.ones(2, bool), np.arange(2))
+    gm = GaussianMixtureMap.trusted(*arrays)
+    assert len(gm) == 2 and all(getattr(gm, f) is a for f, a in
+                                zip(("log_weights", "means", "covs", "active", "ids"), arrays))
+    # what the constructor refuses, trusted takes as it is (its callers built the arrays themselves)
+    assert len(GaussianMixtureMap.trusted(np.zeros(2), np.zeros((3, 2)), *arrays[2:])) == 2

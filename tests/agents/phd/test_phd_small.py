@@ -11,8 +11,8 @@ from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
 import agents.phd.proposal as proposal
+from agents.phd import _numerics
 from agents.phd._small import cholesky3, det3, is_pd3, kl3, logpdf3, lower3, sym3, wrap
-from agents.phd.gmphd import _logsumexp
 from agents.phd.proposal import (
     association_log_likelihoods,
     gaussian_kl,
@@ -75,9 +75,9 @@ def test_logsumexp_small_and_large_paths(n):
     a = rng.normal(size=n) * 50
     a[::3] = -np.inf
     a[-1] = 3.0
-    assert math.isclose(float(_logsumexp(a)), logsumexp(a), rel_tol=1e-13)
-    assert float(_logsumexp(np.full(n, -np.inf))) == -np.inf
-    assert float(_logsumexp(np.array([np.inf, 1.0]))) == np.inf
+    assert math.isclose(float(_numerics.logsumexp(a)), logsumexp(a), rel_tol=1e-13)
+    assert float(_numerics.logsumexp(np.full(n, -np.inf))) == -np.inf
+    assert float(_numerics.logsumexp(np.array([np.inf, 1.0]))) == np.inf
 
 
 def _hypotheses(seed, count):
