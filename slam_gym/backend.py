@@ -302,7 +302,7 @@ class EkfSlamBackend:
     def _make_problem(self, n, lm_mean, Pmm, z_pose_index, z_pred, innov, S, H_pose, H_lm, d2, p_detect):
         # pz, pframe, lm_ids, lm_confirmed, lm_idx, _controls and _dts are replaced, never written in place, so the
         # problem holds them themselves (made read-only: an in-place write would raise) rather than copies
-        self._problem = AssociationProblem._trusted(dict(
+        self._problem = AssociationProblem.trusted(dict(
             frame=self.frame, time=self.time, z=self.pz, z_frame=self.pframe,
             can_defer=(self.frame - self.pframe) < self.max_deferral if not self.last else np.zeros(n, dtype=bool),
             landmark_ids=self.lm_ids, landmark_confirmed=self.lm_confirmed,

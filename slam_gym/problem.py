@@ -180,10 +180,14 @@ class AssociationProblem:
                                  f"L = {L} landmarks, d = {dim} states), got {d[name].shape}")
 
     @classmethod
-    def _trusted(cls, fields: dict) -> "AssociationProblem":
-        """A problem from the back-end's own freshly built arrays: every field given, arrays of the right types
-        already (they are only marked read-only here), so the dataclass ``__init__`` and the per-field checks of
-        ``__post_init__`` are skipped (they cost more than the step's arithmetic at small sizes)."""
+    def trusted(cls, fields: dict) -> "AssociationProblem":
+        """A problem with no validation: for callers that built the arrays themselves (the back-end, each step).
+
+        ``fields`` holds every field, each array an ``np.ndarray`` of the right shape and dtype already. The arrays
+        are only marked read-only (in place, not copied), and the entries become the problem's attributes as they
+        are: the dataclass ``__init__`` and the per-field checks of ``__post_init__`` are skipped (they cost more
+        than the step's arithmetic at small sizes).
+        """
         for name in _ARRAY_FIELDS:
             fields[name].setflags(write=False)
         fields["_column"] = {}
