@@ -643,8 +643,8 @@ class SlamGymEnv(gym.Env):
         else:
             correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed = \
                 self._score_numpy(origin, d, n_defer)
-        self.metrics._add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
-                                 n_mapped, n_mapped_missed)
+        self.metrics.add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
+                                n_mapped, n_mapped_missed)
         # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
         r = float(n_correct - 0.5 * n_spurious - (k - n_correct - n_spurious))
         reward = r - self.scenario.defer_cost * float(n_defer)

@@ -154,8 +154,16 @@ class EpisodeMetrics:
         self.mapped_total += int(count(m))
         self.mapped_missed += int(count(m & ~correct))
 
-    def _add_counts(self, n_landmark, n_landmark_correct, n_false, n_false_ok, n_mapped, n_mapped_missed):
-        """:meth:`add_decisions` from counts the caller already has."""
+    def add_counts(self, n_landmark, n_landmark_correct, n_false, n_false_ok, n_mapped, n_mapped_missed):
+        """:meth:`add_decisions` from counts the caller already has (the env's scoring counts as it scores).
+
+        Parameters
+        ----------
+        n_landmark, n_landmark_correct : decided measurements from a landmark, and those decided correctly
+        n_false, n_false_ok : decided clutter / moving-object measurements, and those not associated with a map
+            landmark
+        n_mapped, n_mapped_missed : decided measurements of landmarks already in the map, and those decided wrongly
+        """
         self.landmark_total += n_landmark
         self.landmark_correct += n_landmark_correct
         self.false_total += n_false

@@ -57,6 +57,17 @@ def test_confusion_counts():
     assert r["nees"] == pytest.approx((25.01 + 0.0) / 2)
 
 
+def test_add_counts_is_add_decisions_from_counts():
+    rng = np.random.default_rng(3)
+    is_lm, correct, mapped, assoc = (rng.random((4, 50)) < 0.5)
+    by_decisions, by_counts = EpisodeMetrics(), EpisodeMetrics()
+    by_decisions.add_decisions(is_lm, correct, mapped, assoc)
+    n = np.count_nonzero
+    by_counts.add_counts(n(is_lm), n(is_lm & correct), n(~is_lm), n(~(is_lm | assoc)), n(is_lm & mapped),
+                         n(is_lm & mapped & ~correct))
+    assert by_counts == by_decisions and by_counts.landmark_total > 0 and by_counts.mapped_missed > 0
+
+
 @pytest.mark.parametrize("dim", [1, 2, 3])
 def test_small_nees_matches_the_cholesky_solve(dim):
     """The scalar path of nees (pose NEES, dim <= 3) against a dense solve, and NaN where P is not SPD."""
