@@ -498,6 +498,15 @@ class ReferenceAssociations:
         self.labels: list[np.ndarray] = []
         self.poses: list[np.ndarray] = []  # the reference run's pose after each frame's update
 
+    @property
+    def det_start(self) -> np.ndarray:
+        """(F + 1,) the replay's frame boundaries the labels are computed for: frame k's detections are rows
+        ``det_start[k]:det_start[k + 1]``. A replay whose boundaries are a prefix of these can share the labels.
+        A read-only view."""
+        view = self._det_start.view()
+        view.flags.writeable = False
+        return view
+
     def __call__(self, k: int) -> np.ndarray:
         """(n_k,) labels of frame ``k``'s detections (file order)."""
         while len(self.labels) <= k:
@@ -571,8 +580,8 @@ class VictoriaParkSource(RecordedSource):
         detections = det[rows, :2]
         key = None if cache_key is None else (cache_key, _reference_settings(sc), tuple(initial_pose))
         ref = _REFERENCE_CACHE.get(key) if key is not None else None
-        if ref is None or ref._det_start.size < det_start.size or not np.array_equal(
-                ref._det_start[:det_start.size], det_start):
+        if ref is None or ref.det_start.size < det_start.size or not np.array_equal(
+                ref.det_start[:det_start.size], det_start):
             # the cache holds the longest replay seen; a shorter one is its prefix
             ref = ReferenceAssociations(sc, motion, sensor, initial_pose, times, seg_start, controls, dts, det_start,
                                         detections)

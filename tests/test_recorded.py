@@ -247,6 +247,22 @@ def test_victoria_park_frames_truth_and_reference_labels(data_dir):
     assert b.landmarks is None
 
 
+def test_victoria_park_reference_labels_are_shared_by_a_shorter_replay(data_dir, monkeypatch):
+    """The reference cache keeps the longest replay seen; one whose frame boundaries (``det_start``) are a prefix of
+    its own reuses it, a longer one computes its own."""
+    import slam_gym.recorded as recorded
+
+    monkeypatch.setattr(recorded, "_REFERENCE_CACHE", {})
+    data = load_victoria_park(data_dir)
+    short = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=30, cache_key="vp")
+    long = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=60, cache_key="vp")
+    again = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=45, cache_key="vp")
+    assert long.reference is not short.reference and again.reference is long.reference
+    starts = long.reference.det_start
+    assert starts.shape == (61,) and not starts.flags.writeable
+    np.testing.assert_array_equal(short.reference.det_start, starts[:31])
+
+
 def test_victoria_park_clutter_is_known_and_no_map_truth(data_dir):
     env = gym.make("SlamGym/VictoriaPark-v0", episode_steps=200, clutter_rate=5.0)
     row = run_episode(env, agents.make("oracle"), seed=1)
