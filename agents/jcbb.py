@@ -78,7 +78,8 @@ from slam_gym.problem import AssociationProblem
 from ._common import (TENTATIVE_RULES, UNDECIDED, check_problem, finish_decisions, is_int, is_number,
                       joint_thresholds, make_settings, pair_tentative, validate_fields)
 
-__all__ = ["JCBBSettings", "JcbbResult", "JCBBAgent", "jcbb", "jcbb_search"]
+# joint_thresholds: the chi-square thresholds of the joint compatibility test, public here for diagnostics
+__all__ = ["JCBBSettings", "JcbbResult", "JCBBAgent", "jcbb", "jcbb_search", "joint_thresholds"]
 
 
 @dataclass(frozen=True)

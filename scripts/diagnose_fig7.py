@@ -56,8 +56,7 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
 
     import agents
     import slam_gym  # noqa: F401
-    from agents._common import joint_thresholds
-    from agents.jcbb import jcbb_search
+    from agents.jcbb import jcbb_search, joint_thresholds
     from slam_gym.env import oracle_decisions
     from slam_gym.metrics import nees
     from slam_gym.problem import DEFER, Decisions
@@ -250,7 +249,7 @@ def _why_left(p, truth_pairs, result, origin, lm_truth, rejected, jp) -> str:
     hypothesis fails the joint test), ``prefix`` (the true pairings plus JCBB's other ones pass the joint test at
     their size, but a prefix in the tree's order fails its own threshold), ``crowded`` (the true pairings plus
     JCBB's false ones are not jointly compatible, or conflict), ``other`` (a bug, were it ever counted)."""
-    from agents._common import joint_thresholds
+    from agents.jcbb import joint_thresholds
 
     if rejected:
         return "truth_rejected"
