@@ -1,18 +1,28 @@
-"""Running agents through the env: one episode, timed around the agent's own call."""
+"""Running agents through the env: one episode (:func:`run_episode`, timed around the agent's own call), its record
+(:func:`episode_row`), and a few seeded episodes of one agent as a table (:func:`evaluate`)."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import numbers
+import platform
+import sys
 import time
 from dataclasses import dataclass
+from importlib import metadata
 from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 
+from . import registry
+from .env import check_render_mode
 from .metrics import EpisodeMetrics
 from .problem import Decisions
 
-__all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS"]
+__all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "episode_row", "agent_params",
+           "package_versions", "canonical_json", "is_int"]
 
 #: the columns an agent's own estimate replaces (the back-end's values are kept as ``backend_<column>``)
 OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees")
@@ -101,3 +111,134 @@ def run_episode(env: gym.Env, agent, seed: int, on_step: Callable[[StepRecord], 
     if callable(stats):
         row.update({f"agent_{k}": v for k, v in stats().items()})
     return row
+
+def canonical_json(obj) -> str:
+    """JSON with sorted keys and no spaces: the one text of a value (task keys, checksums, table groups)."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
+
+
+def is_int(v) -> bool:
+    """An integer (Python or numpy), not a bool."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def package_versions() -> dict:
+    """The versions of Python and of the packages that make a result, for the record of each episode."""
+    out = {"python": platform.python_version()}
+    for dist in ("slam-gym", "numpy", "scipy", "gymnasium"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def agent_params(agent, kwargs: dict) -> dict:
+    """An agent's settings as plain JSON values: its ``settings`` dataclass where it has one, else ``kwargs``."""
+    settings = getattr(agent, "settings", None)
+    if dataclasses.is_dataclass(settings):
+        return json.loads(canonical_json(dataclasses.asdict(settings)))
+    return json.loads(canonical_json(kwargs))
+
+
+def episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env,
+                 on_step=None) -> dict:
+    """One episode through :func:`run_episode`, as a record: the agent and env with their parameters, the seed,
+    the metric columns and the package versions."""
+    row = run_episode(env, agent, seed, on_step=on_step)
+    return {"agent": agent_name, "agent_params": agent_params(agent, agent_kwargs), "env_id": env_id,
+            "env_params": env_kwargs, "seed": seed, **row, "versions": package_versions()}
+
+
+def _evaluate_seeds(seeds) -> list[int]:
+    """``evaluate``'s seeds: a count (int >= 1, seeds 0..n-1) or a non-empty iterable of ints >= 0."""
+    if is_int(seeds):
+        if seeds >= 1:
+            return list(range(int(seeds)))
+    elif not isinstance(seeds, (str, bytes, dict)):
+        try:
+            out = list(seeds)
+        except TypeError:
+            out = []
+        if out and all(is_int(s) and s >= 0 for s in out):
+            return [int(s) for s in out]
+    raise ValueError(f"seeds must be an int >= 1 or a non-empty iterable of ints >= 0, got {seeds!r}")
+
+
+def _step_bar(bar, n_episodes: int):
+    """``on_step`` callbacks that advance ``bar`` by one per step, episode by episode.
+
+    The total is the steps so far plus this episode's length (when the source knows it) times the episodes left,
+    this one included: exact where the episodes are equally long.
+
+    Parameters
+    ----------
+    bar : a tqdm bar
+    n_episodes : how many episodes the bar spans
+    """
+    def for_episode(k: int):
+        before = bar.n
+
+        def on_step(record) -> None:
+            if record.step == 0 and record.n_steps is not None:
+                bar.total = before + record.n_steps * (n_episodes - k)
+            bar.update(1)
+
+        return on_step
+
+    return for_episode
+
+
+def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, progress: bool = False,
+             allow_import: bool = False, **env_kwargs):
+    """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
+
+    Parameters
+    ----------
+    agent_or_name : an agent object (the :class:`slam_gym.registry.Agent` protocol) or a registered name (a
+        ``module:Class`` reference with ``allow_import=True``, which imports that module)
+    env_id : a registered id, e.g. ``"SlamGym/MdaDense-v0"``
+    seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
+    agent_kwargs : settings when the agent is given by name
+    progress : show a progress bar over the episodes' steps on standard error (the results are the same)
+    env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
+
+    Returns
+    -------
+    pandas.DataFrame with agent, agent_params, env_id, env_params, seed, the metric columns, the agent's statistics
+    (``agent_*``), ``steps``, ``estimator`` and package versions.
+    """
+    import gymnasium as gym
+    import pandas as pd
+
+    import slam_gym
+
+    if env_id not in slam_gym.env_ids():
+        raise ValueError(f"unknown env id {env_id!r}; registered: {slam_gym.env_ids()}")
+    seeds = _evaluate_seeds(seeds)
+    agent_kwargs = dict(agent_kwargs or {})
+    if isinstance(agent_or_name, str):
+        name = agent_or_name
+        agent = registry.make(agent_or_name, allow_import=allow_import, **agent_kwargs)
+    else:
+        agent = agent_or_name
+        name = getattr(agent, "name", type(agent).__name__)
+    check_render_mode(env_kwargs.get("render_mode"))
+    env = gym.make(env_id, **env_kwargs)
+    rows = []
+    if progress:
+        from tqdm import tqdm
+
+        with tqdm(desc=f"{name} on {env_id}", unit="step", file=sys.stderr) as bar:
+            on_step = _step_bar(bar, len(seeds))
+            for k, s in enumerate(seeds):
+                bar.set_postfix_str(f"episode {k + 1}/{len(seeds)}, seed {s}", refresh=False)
+                rows.append(episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env, on_step(k)))
+            bar.total = bar.n  # the steps played, where an episode ended sooner or its length was not known
+    else:
+        rows = [episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
+    env.close()
+    df = pd.DataFrame(rows)
+    for col in ("agent_params", "env_params", "versions"):
+        df[col] = df[col].map(canonical_json)
+    return df

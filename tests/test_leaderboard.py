@@ -466,12 +466,12 @@ def test_out_that_is_a_file_is_refused_and_untouched(tmp_path):
 
 
 def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, monkeypatch):
-    import slam_gym.leaderboard as lb
+    import slam_gym.leaderboard.run as lb
 
     def broken(tasks, workers, on_result, job=()):
         raise RuntimeError("the pool could not start")
 
-    monkeypatch.setattr(lb, "_run_local", broken)
+    monkeypatch.setattr(lb, "run_local", broken)
     keep = tmp_path / "existing"  # a folder that was there before is kept, the ones this run made are not
     keep.mkdir()
     with pytest.raises(RuntimeError, match="could not start"):
@@ -482,7 +482,7 @@ def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, 
     cfg = grid_file(tmp_path, BLOCK + "seeds = 1\nenv_kwargs = {episode_steps = 5}\n")
     run_leaderboard(load_grid(config=cfg), tmp_path / "o", workers=1, progress=False)
     before = (tmp_path / "o" / "results.jsonl").read_bytes()
-    monkeypatch.setattr(lb, "_run_local", broken)
+    monkeypatch.setattr(lb, "run_local", broken)
     cfg2 = grid_file(tmp_path, BLOCK + "seeds = 2\nenv_kwargs = {episode_steps = 5}\n")
     with pytest.raises(RuntimeError, match="could not start"):
         run_leaderboard(load_grid(config=cfg2), tmp_path / "o", workers=1, progress=False)
@@ -493,10 +493,10 @@ def test_a_start_that_fails_before_any_episode_leaves_no_results_file(tmp_path, 
 @pytest.fixture
 def nothing_played(monkeypatch):
     """Records the episodes handed to the local backend (none, where the pre-flight refuses the grid)."""
-    import slam_gym.leaderboard as lb
+    import slam_gym.leaderboard.run as lb
 
     played = []
-    monkeypatch.setattr(lb, "_run_local", lambda tasks, workers, on_result: played.extend(tasks))
+    monkeypatch.setattr(lb, "run_local", lambda tasks, workers, on_result, job=(): played.extend(tasks))
     return played
 
 
@@ -551,9 +551,9 @@ def test_a_resumed_run_checks_only_the_episodes_it_plays(tmp_path, monkeypatch):
     out = tmp_path / "o"
     first = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)
     assert first["timing"]["preflight_s"] > 0
-    import slam_gym.leaderboard as lb
+    import slam_gym.leaderboard.run as lb
 
-    def refuse(tasks):
+    def refuse(tasks, allow_import=False):
         raise AssertionError(f"checked {len(list(tasks))} episodes with none to play")
 
     monkeypatch.setattr(lb, "_preflight", refuse)

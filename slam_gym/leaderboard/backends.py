@@ -1,0 +1,92 @@
+"""Backends that play tasks: a local process pool, or Ray; each task through :func:`run_task`."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import traceback
+
+from .. import registry
+from ..evaluation import episode_row, package_versions
+from ..metrics import METRIC_COLUMNS
+from .grid import Task, resolve_agent
+
+__all__ = ["run_task", "run_local", "run_ray"]
+
+
+def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None = None) -> dict:
+    """Play one task; an exception is recorded in the row (``error``), never raised.
+
+    ``runtime_agents``: agents registered at run time in the parent process (:func:`registry.runtime_entries`),
+    installed here first, so that a worker process knows the names the grid was built with.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import gymnasium as gym
+
+    import slam_gym  # noqa: F401  (registers the env ids in a fresh worker process)
+
+    if runtime_agents:
+        registry.install_runtime_entries(runtime_agents)
+    t0 = time.perf_counter()
+    try:
+        env = gym.make(task.env_id, **task.env_kwargs)
+        agent = resolve_agent(task.agent, allow_import, **task.agent_kwargs)
+        row = episode_row(agent, task.agent, task.agent_kwargs, task.env_id, task.env_kwargs, task.seed, env)
+        env.close()
+        row["error"] = None
+    except Exception as exc:  # an episode that raises is recorded and does not stop the grid
+        row = {"agent": task.agent, "agent_params": task.agent_kwargs, "env_id": task.env_id,
+               "env_params": task.env_kwargs, "seed": task.seed, **{c: float("nan") for c in METRIC_COLUMNS},
+               "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5),
+               "versions": package_versions()}
+    row["key"] = task.key
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def run_local(tasks: list[Task], workers: int, on_result, job: tuple = ()) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing as mp
+
+    old = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    os.environ.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")  # inherited by the spawned workers
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(run_task, t, *job) for t in tasks]
+            for fut in as_completed(futures):
+                on_result(fut.result())
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def run_ray(tasks: list[Task], workers: int, address: str | None, on_result, job: tuple = ()) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("the ray backend needs Ray: pip install 'slam-gym[ray]'") from exc
+    started = False
+    if not ray.is_initialized():
+        env_vars = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        if address:
+            kwargs = {"address": address}  # a cluster's workers import agents from their own environment
+        else:
+            kwargs = {"num_cpus": workers, "include_dashboard": False}
+            # a local Ray's workers see the driver's import path, so module:Class agents load as in the pool
+            env_vars["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p and os.path.isdir(p))
+        ray.init(ignore_reinit_error=True, log_to_driver=False, runtime_env={"env_vars": env_vars}, **kwargs)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_task)
+        pending = [remote.remote(t, *job) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                on_result(ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()

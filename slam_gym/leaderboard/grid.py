@@ -1,0 +1,237 @@
+"""Grids: blocks of agents x an env id x parameter sweeps x seeds, from a preset or a TOML file, as tasks."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+from .. import registry
+from ..evaluation import canonical_json, is_int
+from ..metrics import METRIC_COLUMNS
+
+__all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names"]
+
+
+def agent_names() -> list[str]:
+    """Agent names known to the leaderboard: those of :mod:`slam_gym.registry` (entry points and run-time ones)."""
+    return registry.names()
+
+
+def resolve_agent(name: str, allow_import: bool = False, **kwargs):
+    """A new agent from a registered name (or, with ``allow_import``, a ``module:Class`` reference), with keyword
+    settings; see :func:`slam_gym.registry.make`."""
+    return registry.make(name, allow_import=allow_import, **kwargs)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One episode: an agent with settings on an env with parameters and a seed."""
+
+    env_id: str
+    agent: str
+    seed: int
+    env_kwargs: dict = field(default_factory=dict)
+    agent_kwargs: dict = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        """Stable identity of the episode (used to skip finished ones)."""
+        return hashlib.sha256(canonical_json(dataclasses.asdict(self)).encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Blocks of tasks in a fixed order; ``rank_by`` orders the Markdown tables."""
+
+    tasks: tuple[Task, ...]
+    sweeps: dict  # env id -> names of its swept parameters
+    rank_by: str = "missed_assoc_pct"
+    skipped: dict = field(default_factory=dict)  # agent left out of "*" -> why (a missing optional extra)
+    allow_import: bool = False  # the grid may name agents as module:Class (which imports and runs that module)
+
+
+_SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
+
+#: presets: lists of grid blocks in the TOML file's form
+PRESETS: dict[str, dict] = {
+    # every available agent on the simulated envs, short episodes: a few minutes on a 2-core machine
+    "quick": {
+        "rank_by": "missed_assoc_pct",
+        "grid": [
+            {"env": "SlamGym/MdaCircle-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 300}},
+            {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 200},
+             "sweep": {"clutter_density": [0.005, 0.02, 0.03]}},
+            {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
+            {"env": "SlamGym/PhdSynthetic-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 300}},
+        ],
+    },
+    # the grids of the papers' figures and tables
+    "paper": {
+        "rank_by": "missed_assoc_pct",
+        "grid": [
+            {"env": "SlamGym/MdaDense-v0", "agents": ["nn", "jcbb", "mda"], "seeds": 20,
+             "sweep": {"clutter_density": [0.0025, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03]}},
+            {"env": "SlamGym/MdaDynamic-v0", "agents": ["nn", "jcbb", "mda"], "seeds": 20,
+             "sweep": {"moving_object_density": [0.001, 0.005, 0.01, 0.015]}},
+            {"env": "SlamGym/PhdSynthetic-v0", "agents": ["phd1", "phd2b", "phd3"], "seeds": 100},
+        ],
+    },
+}
+
+#: agents left out of ``"*"`` (the truth-fed ones stay in as references)
+_EXCLUDE_FROM_STAR = ("random",)
+
+
+def _missing_requirement(factory) -> str | None:
+    """Why an agent cannot run here (a module it declares in ``requires`` is not installed), or None."""
+    import importlib.util
+
+    for module, extra in dict(getattr(factory, "requires", {}) or {}).items():
+        if importlib.util.find_spec(module) is None:
+            return f"needs {module}: pip install 'slam-gym[{extra}]'"
+    return None
+
+
+def _available_agents() -> tuple[list[str], dict[str, str]]:
+    """The agents of ``"*"`` (every registered one but the excluded) and those left out for a missing extra."""
+    out, skipped = [], {}
+    for name in registry.names():
+        if name in _EXCLUDE_FROM_STAR:
+            continue
+        try:
+            factory = registry.factory(name)
+        except ImportError as exc:  # an optional extra is missing at import time
+            skipped[name] = f"cannot be imported: {exc}"
+            continue
+        why = _missing_requirement(factory)
+        if why:
+            skipped[name] = why
+            continue
+        out.append(name)
+    return out, skipped
+
+
+def _grid_seeds(seeds, b: int) -> list[int]:
+    """A block's seeds: a count (int >= 0, seeds 0..n-1) or a list of ints >= 0."""
+    if is_int(seeds) and seeds >= 0:
+        return list(range(int(seeds)))
+    if isinstance(seeds, list) and all(is_int(s) and s >= 0 for s in seeds):
+        return [int(s) for s in seeds]
+    raise ValueError(f"grid block {b}: seeds must be a count (an int >= 0) or a list of ints >= 0, got {seeds!r}")
+
+
+def _check_block(b: int, block) -> None:
+    """Refuse a grid block whose keys have the wrong types (one-line ValueError naming the block and key)."""
+    if not isinstance(block, dict):
+        raise ValueError(f"grid block {b}: must be a table ([[grid]] with env, agents, seeds, ...), got {block!r}")
+    extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
+    if extra:
+        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
+                         "env_kwargs, agent_kwargs, sweep")
+    agents = block.get("agents", "*")
+    if agents != "*" and not (isinstance(agents, list) and all(isinstance(a, str) for a in agents)):
+        raise ValueError(f"grid block {b}: agents must be \"*\" or a list of agent names, got {agents!r}")
+    for key in ("env_kwargs", "agent_kwargs", "sweep"):
+        if not isinstance(block.get(key, {}), dict):
+            raise ValueError(f"grid block {b}: {key} must be a table, got {block[key]!r}")
+    for name, values in block.get("sweep", {}).items():
+        if not isinstance(values, list):
+            raise ValueError(f"grid block {b}: sweep.{name} must be a list of values, got {values!r}")
+
+
+def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None,
+              allow_import: bool = False) -> Grid:
+    """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused.
+
+    Agents are registered names (:mod:`slam_gym.registry`). A ``module:Class`` agent imports that module and so runs
+    its code: a grid file is something people share, so that needs ``allow_import=True`` (``--allow-import``).
+    """
+    import slam_gym
+
+    if (preset is None) == (config is None):
+        raise ValueError("give exactly one of a preset or a config file")
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; known: {sorted(PRESETS)}")
+        spec = PRESETS[preset]
+    else:
+        path = Path(config)
+        try:
+            spec = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"cannot read the grid file {path}: {exc}") from exc
+    unknown = set(spec) - {"grid", "rank_by"}
+    if unknown:
+        raise ValueError(f"unknown grid key(s) {sorted(unknown)}; valid: ['grid', 'rank_by']")
+    rank_by = spec.get("rank_by", "missed_assoc_pct")
+    if rank_by not in METRIC_COLUMNS:
+        raise ValueError(f"unknown metric {rank_by!r}; valid: {list(METRIC_COLUMNS)}")
+    known_envs = slam_gym.env_ids()
+    tasks: list[Task] = []
+    sweeps: dict[str, list] = {}
+    skipped: dict[str, str] = {}
+    first_block: dict[str, int] = {}  # task key -> the block it first appears in
+    blocks = spec.get("grid", [])
+    if isinstance(blocks, dict):
+        raise ValueError("grid must be a list of tables: write each block as [[grid]], not [grid]")
+    if not isinstance(blocks, list):
+        raise ValueError(f"grid must be a list of tables ([[grid]] blocks), got {blocks!r}")
+    for b, block in enumerate(blocks):
+        _check_block(b, block)
+        env_id = block.get("env")
+        if env_id not in known_envs:
+            raise ValueError(f"grid block {b}: unknown env id {env_id!r}; registered: {known_envs}")
+        seeds = _grid_seeds(block.get("seeds", 1), b)
+        if env_ids is not None and env_id not in env_ids:
+            continue
+        agents = block.get("agents", "*")
+        left_out: dict[str, str] = {}
+        if agents == "*":
+            agents, left_out = _available_agents()
+            skipped.update(left_out)
+        else:
+            agents = list(agents)
+        known = agent_names()
+        for a in agents:
+            if a in known:
+                continue
+            if ":" not in a:
+                raise ValueError(f"grid block {b}: unknown agent {a!r}; known: {known}")
+            if not allow_import:
+                raise ValueError(f"grid block {b}: agent {a!r} is not a registered name; as 'module:Class' it would "
+                                 "import that module and run its code, which needs an explicit opt-in "
+                                 "(--allow-import, or load_grid(..., allow_import=True))")
+        agent_kwargs = block.get("agent_kwargs", {})
+        for a, settings in agent_kwargs.items():
+            # keyed by an agent of the block (or one "*" left out here for a missing extra), each a table
+            if a not in agents and a not in left_out:
+                raise ValueError(f"grid block {b}: agent_kwargs key {a!r} is not an agent of the block {agents}; "
+                                 "write the settings per agent, e.g. agent_kwargs = {jcbb = {max_nodes = 100}}")
+            if not isinstance(settings, dict):
+                raise ValueError(f"grid block {b}: agent_kwargs.{a} must be a table of settings, got {settings!r}")
+        sweep = block.get("sweep", {})
+        names = sorted(sweep)
+        sweeps.setdefault(env_id, [])
+        sweeps[env_id] = sorted(set(sweeps[env_id]) | set(names))
+        combos = [{}]
+        for n in names:
+            combos = [{**c, n: v} for c in combos for v in sweep[n]]
+        for combo in combos:
+            env_kwargs = {**block.get("env_kwargs", {}), **combo}
+            for a in agents:
+                for s in seeds:
+                    task = Task(env_id, a, s, env_kwargs, dict(agent_kwargs.get(a, {})))
+                    if task.key in first_block:  # a repeated agent or seed, or blocks that overlap
+                        where = "" if first_block[task.key] == b else f" (already in block {first_block[task.key]})"
+                        raise ValueError(f"grid block {b}: duplicate task: agent {a!r}, seed {s} on {env_id}"
+                                         + (f" with {canonical_json(env_kwargs)}" if env_kwargs else "") + f"{where}; "
+                                         "each episode may appear once in a grid")
+                    first_block[task.key] = b
+                    tasks.append(task)
+    if not tasks:
+        raise ValueError("the grid has no episodes")
+    return Grid(tuple(tasks), sweeps, rank_by, skipped, bool(allow_import))
