@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
+from . import paths
+
 __all__ = ["Scenario", "PRESETS", "get_preset", "MDA_FIG7_DENSITIES"]
 
 #: clutter densities [m^-2] of the Fig. 7 sweep of the MDA paper as reproduced here
@@ -36,6 +38,11 @@ class Scenario:
 
     Units: metres, radians, seconds. Field groups: world, path, vehicle and odometry noise, sensor, clutter and
     moving objects, back-end, observation.
+
+    Paths (:mod:`slam_gym.paths`): the circle repeats, so an episode longer than one lap drives lap after lap; a
+    waypoint path is open and ends at the frame that reaches its last waypoint, and an ``episode_steps`` beyond that
+    is refused (the message gives the path's length in frames); the ``"controls"`` path lasts as long as the world
+    file's controls.
     """
 
     name: str
@@ -44,12 +51,13 @@ class Scenario:
     n_landmarks: int = 10
     world_box: tuple[float, float, float, float] = (-25.0, 25.0, -25.0, 25.0)  # xmin, xmax, ymin, ymax [m]
     # ---- path ----------------------------------------------------------------------------------------------
-    path: str = "circle"  # "circle", "waypoints" (pure pursuit) or "controls" (the world file's controls)
+    path: str = "circle"  # "circle" (laps), "waypoints" (pure pursuit, ends at the last) or "controls" (the file's)
     circle_radius: float = 20.0  # [m]
     waypoints: tuple[tuple[float, float], ...] = ()
     speed: float = 2.0  # nominal speed [m/s]
     initial_pose: tuple[float, float, float] = (0.0, -20.0, 0.0)
     dt: float = 0.1  # frame period [s]
+    # the circle laps for as long as an episode asks; a waypoint path ends at its last waypoint, which bounds this
     episode_steps: int = 628  # frames in an episode = env steps (one lap of the circle at 2 m/s)
     # ---- vehicle and odometry ------------------------------------------------------------------------------
     motion: str = "ackermann"  # "ackermann" (control: speed, steering) or "velocity" (control: speed, turn rate)
@@ -138,6 +146,10 @@ class Scenario:
             bad("waypoints", "a waypoint path needs at least two points")
         if self.path == "controls" and self.world != "phd_synthetic":
             bad("path", "'controls' comes with a world file (world='phd_synthetic')")
+        if self.path == "waypoints":  # an open path: it ends at its last waypoint
+            frames = paths.waypoint_frames(self, self.episode_steps)
+            if frames < self.episode_steps:
+                raise ValueError(paths.waypoint_path_ended(self, frames))
 
     # ---- derived quantities -----------------------------------------------------------------------------------
     @property

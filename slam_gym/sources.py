@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 import numpy as np
 
-from . import models
+from . import models, paths
 from .kernels import select as select_kernels
+from .paths import true_trajectory  # public here too (its earlier home)
 from .scenarios import Scenario
 
 __all__ = ["ORIGIN_CLUTTER", "ORIGIN_MOVING", "Frame", "SimulatedSource", "true_trajectory"]
@@ -47,62 +48,6 @@ class Frame:
     detectable: np.ndarray
 
 
-def _motion_model(scenario: Scenario):
-    if scenario.motion == "velocity":
-        return models.VelocityMotion()
-    return models.AckermannMotion(wheelbase=scenario.wheelbase)
-
-
-def true_trajectory(scenario: Scenario, world_controls: np.ndarray | None = None):
-    """Noise-free poses (K + 1, 3) and controls (K, 2) of a scenario's path (the same for every seed)."""
-    return _compute_trajectory(scenario, world_controls)
-
-
-def _compute_trajectory(scenario: Scenario, world_controls):
-    K = scenario.episode_steps - 1  # inputs between the episode's frames
-    motion = _motion_model(scenario)
-    poses = np.empty((K + 1, 3))
-    poses[0] = scenario.initial_pose
-    if scenario.path == "controls":
-        if world_controls is None or world_controls.shape[0] < K:
-            raise ValueError(f"the world file has too few controls for episode_steps={K + 1}")
-        controls = np.asarray(world_controls[:K], dtype=float)
-        for k in range(K):
-            poses[k + 1] = motion.predict(poses[k], controls[k], scenario.dt)[0]
-        return poses, controls
-    controls = np.empty((K, 2))
-    if scenario.path == "circle":
-        if scenario.motion == "ackermann":
-            u = (scenario.speed, np.arctan(scenario.wheelbase / scenario.circle_radius))
-        else:
-            u = (scenario.speed, scenario.speed / scenario.circle_radius)
-        controls[:] = u
-        for k in range(K):
-            poses[k + 1] = motion.predict(poses[k], controls[k], scenario.dt)[0]
-        return poses, controls
-    # waypoints: a pure-pursuit follower around the closed polygon, on the true pose
-    wps = np.asarray(scenario.waypoints, dtype=float)
-    target = 1
-    switch_radius = 3.0  # [m]
-    for k in range(K):
-        p = poses[k]
-        d = wps[target] - p[:2]
-        if np.hypot(*d) < switch_radius:
-            target = (target + 1) % len(wps)
-            d = wps[target] - p[:2]
-        eta = models.wrap_angle(np.arctan2(d[1], d[0]) - p[2])
-        ld = max(np.hypot(*d), 1e-6)
-        if scenario.motion == "ackermann":
-            steer = np.arctan2(2.0 * scenario.wheelbase * np.sin(eta), ld)
-            steer = float(np.clip(steer, -scenario.max_steering, scenario.max_steering))
-            controls[k] = (scenario.speed, steer)
-        else:
-            w = 2.0 * scenario.speed * np.sin(eta) / ld
-            controls[k] = (scenario.speed, w)
-        poses[k + 1] = motion.predict(p, controls[k], scenario.dt)[0]
-    return poses, controls
-
-
 class SimulatedSource:
     """Seeded simulator of a :class:`Scenario`.
 
@@ -122,7 +67,7 @@ class SimulatedSource:
                  world_controls: np.ndarray | None = None, kernels=None):
         self.scenario = scenario
         self.kernels = select_kernels(kernels)  # None (numpy) or the numba kernels: the same frames either way
-        self.motion_model = _motion_model(scenario)
+        self.motion_model = paths.motion_model(scenario)
         self.sensor_model = models.RangeBearingSensor()
         self.initial_pose = np.asarray(scenario.initial_pose, dtype=float)  # known start: it fixes the map frame
         self._world_landmarks = None if world_landmarks is None else np.asarray(world_landmarks, dtype=float)
