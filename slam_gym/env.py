@@ -289,7 +289,9 @@ class SlamGymEnv(gym.Env):
     ``correct`` of the decisions made) for training and evaluation only; ``data_dir``: data directory (default
     ``SLAM_GYM_DATA``); ``kernels``: ``"numpy"`` (the default) or ``"numba"``, the same arithmetic compiled
     (:mod:`slam_gym.kernels`: faster, equal to rounding, needs ``slam-gym[numba]``); any Scenario field as a keyword
-    (unknown names raise ValueError).
+    (unknown names raise ValueError). A setting whose memory estimate (:mod:`slam_gym.resources`) is over
+    ``memory_limit_gb`` (0.5 GB unless given) is refused before anything is built, by a ValueError that names the
+    field and the limit that would admit it.
     ``reset(options={"landmarks": (L, 2) array})`` places the landmarks of a hand-built world.
 
     Version History

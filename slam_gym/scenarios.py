@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
-from . import paths
+from . import paths, resources
 
 __all__ = ["Scenario", "PRESETS", "get_preset", "MDA_FIG7_DENSITIES"]
 
@@ -37,7 +37,7 @@ class Scenario:
     """Everything that defines a simulated episode and the back-end that plays it.
 
     Units: metres, radians, seconds. Field groups: world, path, vehicle and odometry noise, sensor, clutter and
-    moving objects, back-end, observation.
+    moving objects, back-end, observation, resources.
 
     Paths (:mod:`slam_gym.paths`): the circle repeats, so an episode longer than one lap drives lap after lap; a
     waypoint path is open and ends at the frame that reaches its last waypoint, and an ``episode_steps`` beyond that
@@ -90,6 +90,10 @@ class Scenario:
     n_candidates: int = 4  # gated candidate landmarks per slot
     defer_cost: float = 0.1  # reward cost of one deferral
     gospa_truth: str = "observed"  # final-map GOSPA against the landmarks seen at least once, or "all"
+    # ---- resources -----------------------------------------------------------------------------------------
+    # the ceiling of the up-front memory estimates (slam_gym.resources); a setting over it is refused when the
+    # scenario is made, and passing a larger value (gym.make(id, memory_limit_gb=8)) allows it on purpose
+    memory_limit_gb: float = 0.5  # [GB = 1e9 bytes]
 
     def __post_init__(self):
         def bad(name, why):
@@ -102,7 +106,7 @@ class Scenario:
             if getattr(self, name) not in options:
                 bad(name, f"must be one of {options}")
         for name in ("dt", "speed", "wheelbase", "max_range", "half_fov", "range_noise", "bearing_noise",
-                     "circle_radius", "max_steering", "moving_object_radius"):
+                     "circle_radius", "max_steering", "moving_object_radius", "memory_limit_gb"):
             v = getattr(self, name)
             if not (_is_real(v) and np.isfinite(v) and v > 0):
                 bad(name, "must be a finite number > 0")
@@ -146,6 +150,7 @@ class Scenario:
             bad("waypoints", "a waypoint path needs at least two points")
         if self.path == "controls" and self.world != "phd_synthetic":
             bad("path", "'controls' comes with a world file (world='phd_synthetic')")
+        resources.check_memory(self)  # before anything is built that grows with the fields (the path below too)
         if self.path == "waypoints":  # an open path: it ends at its last waypoint
             frames = paths.waypoint_frames(self, self.episode_steps)
             if frames < self.episode_steps:
