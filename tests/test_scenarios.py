@@ -68,9 +68,9 @@ def test_a_world_file_with_too_few_controls_is_refused():
         true_trajectory(get_preset("PhdSynthetic"), np.zeros((100, 2)))
 
 
-# ---- memory guards ----------------------------------------------------------------------------------------------------
-# settings that used to exhaust the machine (24 GB then killed, 15.9 GB and still running, MemoryError, ...), the
-# recorded envs (refused before their log is read) and the view table (two fields that multiply)
+# ---- memory guards ------------------------------------------------------------------------------------------------
+# settings that used to exhaust the machine (24 GB then killed, 15.9 GB and still running, MemoryError, ...), and the
+# recorded envs (refused before their log is read)
 HEAVY = [
     ("SlamGym/MdaCircle-v0", "clutter_rate", 1e9, "per step"),
     ("SlamGym/MdaDense-v0", "clutter_density", 1e3, "per step"),
