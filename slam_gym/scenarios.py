@@ -7,7 +7,7 @@ A scenario fixes the world generator, the path, the sensor, the noise and the ba
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2
