@@ -4,8 +4,10 @@ the CSV log."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import time
 from pathlib import Path
+from typing import Callable, ClassVar, Iterable
 
 import gymnasium as gym
 import numpy as np
@@ -14,8 +16,9 @@ import torch
 from .features import RivalFeatureWrapper
 from .network import AssociationNet, obs_to_torch
 
-__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "EVAL_SEED_BASE", "TRAIN_SEED_LIMIT",
-           "TEST_SEEDS"]
+__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "Hyperparameters", "positive_int",
+           "positive_number", "unit_interval", "EVAL_SEED_BASE",
+           "TRAIN_SEED_LIMIT", "TEST_SEEDS"]
 
 #: training episodes use seeds below this
 TRAIN_SEED_LIMIT = 10_000
@@ -23,6 +26,40 @@ TRAIN_SEED_LIMIT = 10_000
 TEST_SEEDS = range(10_000, 10_050)
 #: the evaluations logged during training use seeds from here (validation; no checkpoint is chosen by them)
 EVAL_SEED_BASE = 20_000
+
+
+class Hyperparameters:
+    """What the training configs (frozen dataclasses) share: :meth:`from_dict`, which refuses unknown keys, and
+    :meth:`require`, the field checks of their ``__post_init__`` (a ValueError naming the field)."""
+
+    algo: ClassVar[str]  #: the algorithm's name in messages
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        valid = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - valid)
+        if unknown:
+            raise ValueError(f"unknown {cls.algo} hyperparameter(s) {unknown}; valid: {sorted(valid)}")
+        return cls(**d)
+
+    def require(self, names: Iterable[str], ok: Callable[[object], bool], what: str) -> None:
+        """Refuse the first of ``names`` whose value fails ``ok``: ``<Class>.<name>: must be <what>, got <v>``."""
+        for name in names:
+            v = getattr(self, name)
+            if not ok(v):
+                raise ValueError(f"{type(self).__name__}.{name}: must be {what}, got {v!r}")
+
+
+def positive_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+
+def positive_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+
+
+def unit_interval(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v <= 1.0
 
 
 def make_env(env_id: str, env_kwargs: dict | None = None, expose_truth: bool = False) -> gym.Env:

@@ -12,22 +12,23 @@ after each iteration ``grad_steps`` minibatch steps of masked cross-entropy are 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from .common import EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, act_batch, evaluate_net, make_env, stack_obs, trim
+from .common import (EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, Hyperparameters, act_batch, evaluate_net, make_env,
+                     positive_int, positive_number, stack_obs, trim, unit_interval)
 from .network import AssociationNet, NetConfig, load_checkpoint, obs_to_torch, save_checkpoint
 
 __all__ = ["ImitationConfig", "train_imitation", "expert_codes", "BIRTH_RULES"]
 
 
 @dataclass(frozen=True)
-class ImitationConfig:
+class ImitationConfig(Hyperparameters):
     """Hyperparameters of :func:`train_imitation` (the YAML keys of ``baselines/hyperparams/imitation.yml``).
 
     Attributes
@@ -51,6 +52,7 @@ class ImitationConfig:
     env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, ...)
     """
 
+    algo: ClassVar[str] = "imitation"
     total_steps: int = 20000
     n_envs: int = 4
     rollout_steps: int = 100
@@ -69,31 +71,12 @@ class ImitationConfig:
     env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        for name in ("total_steps", "n_envs", "rollout_steps", "grad_steps", "batch_size", "buffer_size",
-                     "eval_episodes"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"ImitationConfig.{name}: must be an integer >= 1, got {v!r}")
-        if not (isinstance(self.eval_every, int) and self.eval_every >= 0):
-            raise ValueError(f"ImitationConfig.eval_every: must be an integer >= 0, got {self.eval_every!r}")
-        for name in ("beta_start", "beta_end", "beta_decay_frac"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise ValueError(f"ImitationConfig.{name}: must be in [0, 1], got {v!r}")
-        if self.birth_rule not in BIRTH_RULES:
-            raise ValueError(f"ImitationConfig.birth_rule: must be one of {BIRTH_RULES}, got {self.birth_rule!r}")
-        for name in ("lr", "assoc_weight"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"ImitationConfig.{name}: must be a number > 0, got {v!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ImitationConfig":
-        valid = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - valid)
-        if unknown:
-            raise ValueError(f"unknown imitation hyperparameter(s) {unknown}; valid: {sorted(valid)}")
-        return cls(**d)
+        self.require(("total_steps", "n_envs", "rollout_steps", "grad_steps", "batch_size", "buffer_size",
+                      "eval_episodes"), positive_int, "an integer >= 1")
+        self.require(("eval_every",), lambda v: isinstance(v, int) and v >= 0, "an integer >= 0")
+        self.require(("beta_start", "beta_end", "beta_decay_frac"), unit_interval, "in [0, 1]")
+        self.require(("birth_rule",), lambda v: v in BIRTH_RULES, f"one of {BIRTH_RULES}")
+        self.require(("lr", "assoc_weight"), positive_number, "a number > 0")
 
 
 BIRTH_RULES = ("ungated_new", "truth")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -20,7 +21,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from .common import EVAL_SEED_BASE, CsvLog, evaluate_net
+from .common import EVAL_SEED_BASE, CsvLog, Hyperparameters, evaluate_net, positive_int, positive_number, unit_interval
 from .features import RivalFeatureWrapper
 from .network import MASKED_LOGIT, AssociationNet, NetConfig, load_checkpoint, save_checkpoint
 
@@ -104,7 +105,7 @@ class MaskableAssociationPolicy(MaskableActorCriticPolicy):
 
 
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(Hyperparameters):
     """Hyperparameters of :func:`train_ppo` (the YAML keys of ``baselines/hyperparams/ppo.yml``).
 
     Attributes
@@ -119,6 +120,7 @@ class PPOConfig:
     env_kwargs : scenario parameters of the training envs
     """
 
+    algo: ClassVar[str] = "ppo"
     total_timesteps: int = 10000
     n_envs: int = 4
     n_steps: int = 64
@@ -138,26 +140,10 @@ class PPOConfig:
     env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"PPOConfig.{name}: must be an integer >= 1, got {v!r}")
-        for name in ("learning_rate", "clip_range"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"PPOConfig.{name}: must be a number > 0, got {v!r}")
-        for name in ("gamma", "gae_lambda"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0 <= v <= 1):
-                raise ValueError(f"PPOConfig.{name}: must be in [0, 1], got {v!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PPOConfig":
-        valid = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - valid)
-        if unknown:
-            raise ValueError(f"unknown ppo hyperparameter(s) {unknown}; valid: {sorted(valid)}")
-        return cls(**d)
+        self.require(("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "eval_episodes"), positive_int,
+                     "an integer >= 1")
+        self.require(("learning_rate", "clip_range"), positive_number, "a number > 0")
+        self.require(("gamma", "gae_lambda"), unit_interval, "in [0, 1]")
 
 
 def make_vec_env(env_id: str, n_envs: int, env_kwargs: dict | None = None, seed: int = 0,
