@@ -112,6 +112,7 @@ def run_episode(env: gym.Env, agent, seed: int, on_step: Callable[[StepRecord], 
         row.update({f"agent_{k}": v for k, v in stats().items()})
     return row
 
+
 def canonical_json(obj) -> str:
     """JSON with sorted keys and no spaces: the one text of a value (task keys, checksums, table groups)."""
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
