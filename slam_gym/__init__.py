@@ -2,8 +2,7 @@
 
 Importing the package registers the env ids (``SlamGym/...-v0``, :mod:`slam_gym.registration`). ``import slam_gym``
 imports the env package's problem types and the registrations only: neither ``agents``, nor ``baselines``, nor the
-harness. ``slam_gym.evaluate`` is the leaderboard's :func:`~slam_gym.leaderboard.evaluate`, imported when it is
-first used.
+harness. ``slam_gym.evaluate`` is :func:`slam_gym.evaluation.evaluate`, imported when it is first used.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ _LAZY = ("evaluate",)  # names of the harness, imported on first use (PEP 562)
 
 def __getattr__(name: str):
     if name == "evaluate":
-        from .leaderboard import evaluate
+        from .evaluation import evaluate
 
         globals()["evaluate"] = evaluate  # later look-ups find it without this hook
         return evaluate

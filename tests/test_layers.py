@@ -4,7 +4,9 @@ neither ``agents``, nor ``baselines``, nor the harness, and no private name that
 The import graph holds every ``import`` and ``from ... import`` of the installed packages (slam_gym, agents,
 baselines), at any depth in a file (inside functions too: a lazy import is still a dependency), relative imports
 resolved. ``from pkg import name`` is an edge to ``pkg.name`` where that is a module, else to ``pkg``; the implicit
-import of a parent package (``import a.b.c`` also runs ``a`` and ``a.b``) is not an edge.
+import of a parent package (``import a.b.c`` also runs ``a`` and ``a.b``) is not an edge. An import under
+``if TYPE_CHECKING:`` is an edge for the layers (an env module names no agent type either) but not for the cycles:
+it never runs, and it is how a module annotates with the type of a module that imports it.
 
 The env package is every ``slam_gym`` module outside :data:`HARNESS` and other than the package root (which holds
 the lazy ``slam_gym.evaluate``). A new harness module joins :data:`HARNESS`; a new env module needs nothing.
@@ -64,13 +66,25 @@ def _is_package(path: Path) -> bool:
     return path.name == "__init__.py"
 
 
-def imported_names(module: str, path: Path) -> list[tuple[int, str, str | None]]:
-    """Every import of a file as ``(line, module, name)``, at any depth, relative imports resolved: ``import a.b``
-    gives ``(line, "a.b", None)``, ``from a import b`` ``(line, "a", "b")`` (``b`` a name or a module of ``a``)."""
+def _typing_only(tree: ast.AST) -> set[int]:
+    """ids of the import nodes inside ``if TYPE_CHECKING:`` (or ``typing.TYPE_CHECKING``) blocks."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and ast.unparse(node.test) in ("TYPE_CHECKING", "typing.TYPE_CHECKING"):
+            out |= {id(n) for stmt in node.body for n in ast.walk(stmt) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    return out
+
+
+def imported_names(module: str, path: Path) -> list[tuple[int, str, str | None, bool]]:
+    """Every import of a file as ``(line, module, name, typing_only)``, at any depth, relative imports resolved:
+    ``import a.b`` gives ``(line, "a.b", None, ...)``, ``from a import b`` ``(line, "a", "b", ...)`` (``b`` a name or
+    a module of ``a``); ``typing_only``: under ``if TYPE_CHECKING:``."""
+    tree = ast.parse(path.read_text(), str(path))
+    typing_only = _typing_only(tree)
     out = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            out += [(node.lineno, alias.name, None) for alias in node.names]
+            out += [(node.lineno, alias.name, None, id(node) in typing_only) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = module.split(".") if _is_package(path) else module.split(".")[:-1]
@@ -78,7 +92,7 @@ def imported_names(module: str, path: Path) -> list[tuple[int, str, str | None]]
                 source = ".".join(base + ([node.module] if node.module else []))
             else:
                 source = node.module
-            out += [(node.lineno, source, alias.name) for alias in node.names]
+            out += [(node.lineno, source, alias.name, id(node) in typing_only) for alias in node.names]
     return sorted(out)
 
 
@@ -89,12 +103,15 @@ def import_target(source: str, name: str | None, known) -> str:
     return source
 
 
-def import_graph(files: dict[str, Path]) -> dict[str, set[str]]:
+def import_graph(files: dict[str, Path], typing: bool = True) -> dict[str, set[str]]:
     """{module: the modules of ``files`` it imports}; an import of something below a module (a name the module
-    file does not define as a submodule) is an edge to that module; imports of other packages are left out."""
+    file does not define as a submodule) is an edge to that module; imports of other packages are left out.
+    ``typing=False``: without the imports under ``if TYPE_CHECKING:`` (the graph of what runs)."""
     graph = {m: set() for m in files}
     for module, path in files.items():
-        for _, source, name in imported_names(module, path):
+        for _, source, name, typing_only in imported_names(module, path):
+            if typing_only and not typing:
+                continue
             target = import_target(source, name, files)
             while target not in files and "." in target:
                 target = target.rsplit(".", 1)[0]
@@ -103,9 +120,10 @@ def import_graph(files: dict[str, Path]) -> dict[str, set[str]]:
     return graph
 
 
-def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """One cycle per strongly connected component of more than one module (Tarjan), as a chain of module names
-    that starts and ends at the component's first module in sorted order: ``[a, b, c, a]``."""
+def find_cycles(graph: dict[str, set[str]]) -> list[tuple[list[str], list[str]]]:
+    """One cycle per strongly connected component of more than one module (Tarjan): ``(chain, others)``, the chain
+    of module names that starts and ends at the component's first module in sorted order (``[a, b, c, a]``, the
+    shortest such cycle) and the component's modules that chain leaves out."""
     index, low, stack, on_stack, components = {}, {}, [], set(), []
 
     def visit(v):
@@ -132,7 +150,11 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     for v in sorted(graph):
         if v not in index:
             visit(v)
-    return sorted(_cycle_through(min(comp), comp, graph) for comp in components)
+    out = []
+    for comp in components:
+        chain = _cycle_through(min(comp), comp, graph)
+        out.append((chain, sorted(comp - set(chain))))
+    return sorted(out)
 
 
 def _cycle_through(start: str, comp: set[str], graph: dict[str, set[str]]) -> list[str]:
@@ -185,7 +207,9 @@ def layer_violations(graph: dict[str, set[str]]) -> list[str]:
 
 
 def chains(cycles) -> list[str]:
-    return [" -> ".join(c) for c in cycles]
+    """The cycles of :func:`find_cycles` as text: ``"a -> b -> a"``, plus ``" (in one cycle group with c, d)"``."""
+    return [" -> ".join(chain) + (f" (in one cycle group with {', '.join(others)})" if others else "")
+            for chain, others in cycles]
 
 
 # ---- private names ---------------------------------------------------------------------------------------------
@@ -209,7 +233,7 @@ def private_crossings(files: dict[str, Path], known=None) -> list[str]:
     for module, path in sorted(files.items()):
         where = path.relative_to(REPO) if path.is_relative_to(REPO) else path
         found = []
-        for line, source, name in imported_names(module, path):
+        for line, source, name, _ in imported_names(module, path):
             target = import_target(source, name, known)
             if name is not None and _private(name) and target == source:
                 found.append((line, f"from {source} import {name} (a private name of another module)"))
@@ -250,10 +274,15 @@ def graph(files) -> dict[str, set[str]]:
     return import_graph(files)
 
 
-def _pending_edge(module: str, target: str) -> bool:
-    """The leaderboard's ``import slam_gym`` (for ``env_ids``), which closes the cycle through the lazy
-    ``slam_gym.evaluate``; the leaderboard's split into a package moves it to :mod:`slam_gym.registration`."""
-    return _within(module, ["slam_gym.leaderboard"]) and target == ENV_ROOT
+@pytest.fixture(scope="module")
+def runtime_graph(files) -> dict[str, set[str]]:
+    return import_graph(files, typing=False)
+
+
+#: ``import slam_gym`` in slam_gym.evaluation's ``evaluate`` (for ``env_ids``), which closes the cycle through the
+#: lazy ``slam_gym.evaluate``; the leaderboard split (which moved ``evaluate`` there) is to switch the harness's
+#: ``import slam_gym`` uses to :mod:`slam_gym.registration`
+PENDING_EDGE = ("slam_gym.evaluation", ENV_ROOT)
 
 
 def test_the_graph_is_read_from_the_installed_packages(files, graph):
@@ -265,21 +294,22 @@ def test_the_graph_is_read_from_the_installed_packages(files, graph):
     # edges the code is known to hold: a relative import, an absolute one, one inside a function
     assert "slam_gym.backend" in graph["slam_gym.env"]
     assert "slam_gym.problem" in graph["agents.nn"]
-    assert "slam_gym.leaderboard" in graph["slam_gym"]  # the lazy evaluate
+    assert "slam_gym.evaluation" in graph["slam_gym"]  # the lazy evaluate
 
 
-def test_no_import_cycle(graph):
-    pruned = {m: {t for t in ts if not _pending_edge(m, t)} for m, ts in graph.items()}
+def test_no_import_cycle(runtime_graph):
+    module, target = PENDING_EDGE
+    pruned = {m: ts - {target} if m == module else ts for m, ts in runtime_graph.items()}
     assert chains(find_cycles(pruned)) == []
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="leaderboard split pending: slam_gym.leaderboard imports slam_gym (env_ids), the package "
-                          "root imports it back for the lazy evaluate")
-def test_no_import_cycle_through_the_leaderboard(graph):
-    """Turns green when the leaderboard imports its env ids from slam_gym.registration; then drop the xfail, and
-    ``_pending_edge`` with it."""
-    assert chains(find_cycles(graph)) == []
+                   reason="switch to slam_gym.registration pending (leaderboard split): slam_gym.evaluation imports "
+                          "slam_gym (env_ids), the package root imports it back for the lazy evaluate")
+def test_no_import_cycle_through_the_evaluation(runtime_graph):
+    """Turns green when the harness reads its env ids from slam_gym.registration; then drop the xfail, and
+    ``PENDING_EDGE`` with it."""
+    assert chains(find_cycles(runtime_graph)) == []
 
 
 def test_the_env_package_imports_no_agent_and_no_harness(graph):
@@ -353,7 +383,16 @@ def planted(tmp_path) -> dict[str, Path]:
             """,
         "slam_gym/registry_free.py": "from slam_gym.a import x\n",
         "slam_gym/a.py": "from . import b\nx = 1\n",
-        "slam_gym/b.py": "from .c import y\n",
+        "slam_gym/b.py": "from .c import y\nfrom . import d\n",
+        "slam_gym/d.py": "from .a import x\n",
+        "slam_gym/sc.py": "from . import helpers\n",
+        "slam_gym/helpers.py": """
+            from typing import TYPE_CHECKING
+
+            if TYPE_CHECKING:  # annotations only: a layer edge, not a run-time one
+                from agents.nn import Agent
+                from .sc import Sc
+            """,
         "slam_gym/c.py": "import slam_gym.registry_free\ny = 2\n",
         "slam_gym/metrics.py": "from slam_gym import NEW\nfrom slam_gym.cli import main\n",
         "slam_gym/cli.py": "import agents\nfrom .registry_free import x\n\ndef main():\n    pass\n",
@@ -390,19 +429,27 @@ def test_the_graph_resolves_relative_lazy_and_from_imports(planted):
 
 
 def test_a_planted_cycle_is_reported_as_a_chain(planted):
-    g = import_graph(planted)
+    g = import_graph(planted, typing=False)
+    # the shortest chain of each group, and the group's other modules
     assert chains(find_cycles(g)) == [
         "agents.nn -> slam_gym.env -> agents.nn",
-        "slam_gym.a -> slam_gym.b -> slam_gym.c -> slam_gym.registry_free -> slam_gym.a",
+        "slam_gym.a -> slam_gym.b -> slam_gym.d -> slam_gym.a (in one cycle group with slam_gym.c, "
+        "slam_gym.registry_free)",
     ]
     g["slam_gym.env"].discard("agents.nn")
+    g["slam_gym.b"].discard("slam_gym.d")
+    assert chains(find_cycles(g)) == [
+        "slam_gym.a -> slam_gym.b -> slam_gym.c -> slam_gym.registry_free -> slam_gym.a"]
     g["slam_gym.registry_free"].discard("slam_gym.a")
     assert find_cycles(g) == []
+    # with the imports under TYPE_CHECKING, the annotation-only cycle shows
+    assert "slam_gym.helpers -> slam_gym.sc -> slam_gym.helpers" in chains(find_cycles(import_graph(planted)))
 
 
 def test_planted_layer_violations_are_found(planted):
     assert layer_violations(import_graph(planted)) == [
         "slam_gym.env imports agents.nn",
+        "slam_gym.helpers imports agents.nn",  # for annotations only: still a layer edge
         "slam_gym.metrics imports slam_gym",
         "slam_gym.metrics imports slam_gym.cli",
     ]  # the harness (cli) may import agents
