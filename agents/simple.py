@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam_gym.env import oracle_decisions
+from slam_gym.oracle import oracle_decisions
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 
 
 class OracleAgent:
     """Associates by ground truth; the one agent the harness hands truth to (``uses_truth``).
 
-    See :func:`slam_gym.env.oracle_decisions` for the rule. It never defers.
+    See :func:`slam_gym.oracle.oracle_decisions` for the rule. It never defers.
     """
 
     name = "oracle"

@@ -1,9 +1,9 @@
 """Learned association agents: a shipped checkpoint of :class:`baselines.network.AssociationNet`, played on CPU.
 
 They follow the agent protocol (``reset``, ``act(problem)``) and see only the association problem: each call
-builds the observation with :func:`slam_gym.env.encode_observation` (plus the rival feature), takes the best allowed
-option of every pending measurement and maps the codes back to decisions through the candidate columns. Loading
-needs torch only (the checkpoints are plain state dicts; SB3 is not imported).
+builds the observation with :func:`slam_gym.observation.encode_observation` (plus the rival feature), takes the best
+allowed option of every pending measurement and maps the codes back to decisions through the candidate columns.
+Loading needs torch only (the checkpoints are plain state dicts; SB3 is not imported).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from slam_gym.env import encode_observation
+from slam_gym.observation import encode_observation
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 
 from .features import RIVAL_KEY, rival_features

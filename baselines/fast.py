@@ -24,7 +24,7 @@ rearranged, exactly in algebra, into fewer and smaller operations with long inne
   halved; the measurement attention's values carry a ones column, so one product also gives the softmax's sums.
 
 :meth:`NumpyPolicy.problem_inputs` builds the inputs straight from an association problem's gated pairs, with the
-values :func:`slam_gym.env.encode_observation` and :func:`baselines.features.rival_features` give (pinned in the
+values :func:`slam_gym.observation.encode_observation` and :func:`baselines.features.rival_features` give (pinned in the
 tests); :meth:`NumpyPolicy.features` builds them from an observation dict.
 """
 
@@ -303,7 +303,7 @@ class NumpyPolicy:
         (n, K) landmark column of each candidate slot (-1 where empty), for its first n = min(n_measurements, M)
         measurements.
 
-        The same values as :func:`slam_gym.env.encode_observation` + :func:`baselines.features.rival_features` +
+        The same values as :func:`slam_gym.observation.encode_observation` + :func:`baselines.features.rival_features` +
         :meth:`features` (pinned in tests/baselines/test_fast.py), built from the gated pairs only: at clutter 0.03 a
         measurement has 0.24 gated landmarks on average, so the (n, L) work is one comparison and a ``nonzero``.
         ``big`` is the observation's clipping bound. Candidates are a measurement's K nearest gated landmarks,

@@ -4,7 +4,7 @@ The env's observation names no landmark, so a measurement cannot see that anothe
 the same landmark. The *rival* feature says so without naming landmarks (it is unchanged by any relabelling or
 reordering of the map): for candidate k of measurement i, how many other measurements of the same frame have that
 same landmark among their candidates, and how many of those are closer to it (smaller d2). It is computed from the
-``cand_cols`` that :func:`slam_gym.env.encode_observation` returns next to the observation.
+``cand_cols`` that :func:`slam_gym.observation.encode_observation` returns next to the observation.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from slam_gym.env import encode_observation
+from slam_gym.observation import encode_observation
 
 __all__ = ["rival_features", "RivalFeatureWrapper", "RIVAL_KEY", "CLAMP"]
 
@@ -26,7 +26,7 @@ def rival_features(obs: dict, cand_cols: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    obs : the observation dict of :func:`slam_gym.env.encode_observation` (uses ``meas`` age and ``cand_d2``)
+    obs : the observation dict of :func:`slam_gym.observation.encode_observation` (uses ``meas`` age and ``cand_d2``)
     cand_cols : (M, K) landmark column of each candidate slot, -1 where empty
     """
     M, K = cand_cols.shape

@@ -57,7 +57,7 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
     import agents
     import slam_gym  # noqa: F401
     from agents.jcbb import jcbb_search, joint_thresholds
-    from slam_gym.env import oracle_decisions
+    from slam_gym.oracle import oracle_decisions
     from slam_gym.metrics import nees
     from slam_gym.problem import DEFER, Decisions
 

@@ -1,8 +1,11 @@
-"""The Gymnasium environment: SLAM data association as a decision problem."""
+"""The Gymnasium environment: SLAM data association as a decision problem.
+
+The observation's space and encoder live in :mod:`slam_gym.observation`, the truth oracle in :mod:`slam_gym.oracle`;
+``encode_observation`` and ``oracle_decisions`` are importable from here as well.
+"""
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -11,8 +14,9 @@ from gymnasium import spaces
 
 from .backend import EkfSlamBackend
 from .kernels import load as load_kernels
-from .kernels import select as select_kernels
 from .metrics import EpisodeMetrics
+from .observation import encode_observation, observation_space
+from .oracle import oracle_decisions
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions, SensorGeometry
 from .scenarios import Scenario, get_preset
 from .sources import ORIGIN_CLUTTER, SimulatedSource
@@ -22,7 +26,6 @@ __all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation", "check_render
 _RESET_OPTIONS = ("landmarks",)
 _NO_ORIGIN = np.zeros(0, dtype=np.int64)
 _NO_ORIGIN.flags.writeable = False
-_BIG = 1e6  # bound of the observation's unbounded quantities (values are clipped to it)
 
 
 def check_render_mode(mode) -> None:
@@ -56,50 +59,6 @@ def check_render_mode(mode) -> None:
                      + ("" if human else " (and 'human' where pygame is installed)"))
 
 
-def oracle_decisions(problem: AssociationProblem, origin: np.ndarray, landmark_truth: np.ndarray) -> np.ndarray:
-    """What an agent that knows the truth decides (the ``oracle`` agent and the training labels).
-
-    A clutter or moving-object return is CLUTTER. A landmark return goes to the gated map landmark started from
-    that same landmark (smallest d2 if there are several), to NEW when the map holds none, and to CLUTTER when the
-    map holds one but it is outside the gate (an outlier the filter could not digest).
-
-    Parameters
-    ----------
-    problem : the association problem
-    origin : (n,) truth of each pending measurement (landmark index, or < 0 for false returns)
-    landmark_truth : (L,) truth of each map landmark column (the origin of the measurement that started it)
-    """
-    n = problem.n_measurements
-    out = np.empty(n, dtype=np.int64)
-    out.fill(CLUTTER)
-    origin = np.asarray(origin)
-    real = origin >= 0
-    if not np.count_nonzero(real):
-        return out
-    if problem.n_landmarks == 0:
-        out[real] = NEW
-        return out
-    same = (origin[:, None] == np.asarray(landmark_truth)[None, :]) & real[:, None]  # (n, L) started from the same one
-    ok = same & (problem.d2 <= problem.gate)
-    # the first column of smallest d2 among the gated ones (as a loop over the columns in order would pick)
-    best = np.argmin(np.where(ok, problem.d2, np.inf), axis=1)
-    any_ = np.logical_or.reduce  # ndarray.any(axis=1) without its Python-level wrappers
-    out[real & ~any_(same, axis=1)] = NEW
-    has = any_(ok, axis=1)
-    # with a finite gate the smallest masked d2 of a row with a gated pair is finite, so argmin found a gated one
-    if not np.isfinite(problem.gate):
-        for i in np.flatnonzero(has & ~ok[np.arange(n), best]):  # only with an infinite gate: d2 = inf inside it
-            cols = np.flatnonzero(ok[i])
-            best[i] = cols[np.argmin(problem.d2[i, cols])]
-    out[has] = problem.landmark_ids[best[has]]
-    return out
-
-
-_MEAS_LOW = np.array([-_BIG, -np.pi, -_BIG], np.float32)  # meas clip bounds: range, bearing, age
-_MEAS_HIGH = np.array([_BIG, np.pi, _BIG], np.float32)
-_S_FLAT = np.array([0, 1, 3])  # S11, S12, S22 in a flattened 2x2
-
-
 _ROW_INDEX = np.zeros((0, 1), dtype=np.int64)
 
 
@@ -113,7 +72,6 @@ def _row_index(n: int) -> np.ndarray:
     return _ROW_INDEX[:n]
 
 
-_EMPTY_SLOTS: dict = {}
 _SPECIAL_CODES: dict = {}
 
 
@@ -127,115 +85,6 @@ def _special_codes(K: int) -> np.ndarray:
         t.flags.writeable = False
         t = _SPECIAL_CODES[K] = t
     return t
-
-
-def _empty_slots(M: int, K: int):
-    """Read-only templates of an empty observation's candidate columns (-1) and action mask (CLUTTER only)."""
-    t = _EMPTY_SLOTS.get((M, K))
-    if t is None:
-        cols = np.full((M, K), -1, dtype=np.int64)
-        amask = np.zeros((M, K + 3), dtype=np.int8)
-        amask[:, K + 1] = 1
-        cols.flags.writeable = amask.flags.writeable = False
-        t = _EMPTY_SLOTS[(M, K)] = (cols, amask)
-    return t
-
-
-def encode_observation(problem: AssociationProblem, max_measurements: int, n_candidates: int, kernels=None):
-    """The fixed-shape observation of a problem, and the landmark column behind each candidate slot.
-
-    ``kernels``: None or ``"numpy"``, or ``"numba"`` (:mod:`slam_gym.kernels`); the same values either way.
-
-    Returns
-    -------
-    obs : dict of arrays (see :class:`SlamGymEnv`)
-    cand_cols : (M, K) int, the landmark column of each candidate (-1 where empty)
-    """
-    M, K = max_measurements, n_candidates
-    if kernels is not None and (kernels := select_kernels(kernels)) is not None:
-        return _encode_compiled(problem, M, K, kernels)
-    n = min(problem.n_measurements, M)
-    L = problem.n_landmarks
-    meas = np.zeros((M, 3), dtype=np.float32)
-    meas_mask = np.zeros(M, dtype=np.int8)
-    cols_empty, amask_empty = _empty_slots(M, K)
-    cand_cols = cols_empty.copy()
-    innov = np.zeros((M, K, 2), dtype=np.float32)
-    Sflat = np.zeros((M, K, 3), dtype=np.float32)
-    d2 = np.zeros((M, K), dtype=np.float32)
-    conf = np.zeros((M, K), dtype=np.int8)
-    cmask = np.zeros((M, K), dtype=np.int8)
-    amask = amask_empty.copy()  # CLUTTER is always allowed (and the only choice of an empty slot)
-    if n:
-        m = meas[:n]
-        m[:, :2] = problem.z[:n]
-        m[:, 2] = problem.z_age[:n]
-        np.maximum(m, _MEAS_LOW, out=m)  # np.clip without its Python-level wrappers (same values, NaN kept)
-        np.minimum(m, _MEAS_HIGH, out=m)
-        meas_mask[:n] = 1
-        amask[:n, K] = 1
-        amask[:n, K + 2] = problem.can_defer[:n]
-        if L:
-            # the gated pairs, by row and then by d2 (ties: lower column first); the first K of each row are kept
-            dd = problem.d2[:n]
-            inside = dd <= problem.gate
-            if not np.isfinite(problem.gate):
-                inside &= np.isfinite(dd)
-            rows, cols = np.nonzero(inside)
-            if rows.size:
-                dv = dd[rows, cols]
-                if K < 1 or rows.size > 1 and np.count_nonzero(rows[1:] == rows[:-1]):  # a row with several gated pairs
-                    order = np.lexsort((dv, rows))
-                    rows, cols, dv = rows[order], cols[order], dv[order]
-                    rank = np.arange(rows.size) - np.searchsorted(rows, rows)
-                    keep = rank < K
-                    if np.count_nonzero(keep) != keep.size:
-                        rows, cols, dv, rank = rows[keep], cols[keep], dv[keep], rank[keep]
-                else:  # one gated pair per row at most (the common case): already in order, every rank 0
-                    rank = np.zeros(rows.size, dtype=np.int64)
-                vals = np.empty((rows.size, 6))
-                vals[:, :2] = problem.innovation[rows, cols]
-                vals[:, 2:5] = problem.S[rows, cols].reshape(-1, 4)[:, _S_FLAT]
-                vals[:, 5] = dv
-                np.maximum(vals, -_BIG, out=vals)
-                np.minimum(vals, _BIG, out=vals)
-                cand_cols[rows, rank] = cols
-                innov[rows, rank] = vals[:, :2]
-                Sflat[rows, rank] = vals[:, 2:5]
-                d2[rows, rank] = vals[:, 5]
-                conf[rows, rank] = problem.landmark_confirmed[cols]
-                cmask[rows, rank] = 1
-                amask[rows, rank] = 1
-    return _observation(problem, meas, meas_mask, innov, Sflat, d2, conf, cmask, amask), cand_cols
-
-
-def _encode_compiled(problem: AssociationProblem, M: int, K: int, kernels):
-    """:func:`encode_observation` through the compiled kernel."""
-    meas, meas_mask, cand_cols, innov, Sflat, d2, conf, cmask, amask = kernels.pairs.encode(
-        problem.z, problem.z_age, problem.can_defer, problem.d2, float(problem.gate), problem.innovation, problem.S,
-        problem.landmark_confirmed, M, K, _BIG)
-    return _observation(problem, meas, meas_mask, innov, Sflat, d2, conf, cmask, amask), cand_cols
-
-
-def _observation(problem, meas, meas_mask, innov, Sflat, d2, conf, cmask, amask) -> dict:
-    """The observation dict from its per-slot arrays, with the pose's standard deviations and the map's size."""
-    # pose_std in scalar arithmetic: min(sqrt(max(var, 0)), _BIG), NaN kept (as the numpy form)
-    var = problem.state_cov.diagonal()[problem.pose_index].tolist()
-    pose_std = np.array([min(math.sqrt(v), _BIG) if v > 0.0 else (0.0 if v <= 0.0 else v) for v in var], np.float32)
-    n_conf = int(np.count_nonzero(problem.landmark_confirmed))
-    L = problem.n_landmarks
-    return {
-        "meas": meas,
-        "meas_mask": meas_mask,
-        "cand_innov": innov,
-        "cand_S": Sflat,
-        "cand_d2": d2,
-        "cand_confirmed": conf,
-        "cand_mask": cmask,
-        "action_mask": amask,
-        "pose_std": pose_std,
-        "map_size": np.array([n_conf, L - n_conf], np.float32),
-    }
 
 
 def _validated_columns(problem: AssociationProblem, decisions):
@@ -347,22 +196,7 @@ class SlamGymEnv(gym.Env):
         M, K = sc.max_measurements, sc.n_candidates
         self.M, self.K = M, K
         self.sensor = SensorGeometry(max_range=sc.max_range, half_fov=sc.half_fov)
-        f32 = np.float32
-        big = _BIG
-        meas_low = np.tile(np.array([0.0, -np.pi, 0.0], f32), (M, 1))
-        meas_high = np.tile(np.array([_BIG, np.pi, sc.max_deferral], f32), (M, 1))
-        self.observation_space = spaces.Dict({
-            "meas": spaces.Box(meas_low, meas_high, (M, 3), f32),
-            "meas_mask": spaces.Box(0, 1, (M,), np.int8),
-            "cand_innov": spaces.Box(-big, big, (M, K, 2), f32),
-            "cand_S": spaces.Box(-big, big, (M, K, 3), f32),
-            "cand_d2": spaces.Box(0.0, big, (M, K), f32),
-            "cand_confirmed": spaces.Box(0, 1, (M, K), np.int8),
-            "cand_mask": spaces.Box(0, 1, (M, K), np.int8),
-            "action_mask": spaces.Box(0, 1, (M, K + 3), np.int8),
-            "pose_std": spaces.Box(0.0, big, (3,), f32),
-            "map_size": spaces.Box(0.0, big, (2,), f32),
-        })
+        self.observation_space = observation_space(M, K, sc.max_deferral)
         self.action_space = spaces.MultiDiscrete(np.full(M, K + 3, dtype=np.int64))
         self.backend = EkfSlamBackend(
             motion_model=self.source.motion_model, sensor_model=self.source.sensor_model, R=sc.R, Q=sc.Q,

@@ -289,7 +289,8 @@ def _loop_oracle(p, origin, lm_truth):
 def test_vectorised_observation_and_oracle_match_per_measurement_loops(n_candidates):
     """Candidate slots (the K nearest gated landmarks, nearest first) and oracle decisions against plain loops,
     along a rollout in the dense world (many candidates per measurement)."""
-    from slam_gym.env import encode_observation, oracle_decisions
+    from slam_gym.observation import encode_observation
+    from slam_gym.oracle import oracle_decisions
 
     env = gym.make("SlamGym/MdaDense-v0", episode_steps=80, n_candidates=n_candidates, max_range=40.0,
                    max_measurements=128).unwrapped
@@ -434,9 +435,23 @@ def test_missing_numba_says_what_to_install(monkeypatch):
     gym.make("SlamGym/MdaCircle-v0")  # the default needs no numba
 
 
+def test_the_encoder_and_the_oracle_are_still_importable_from_env():
+    """They moved to slam_gym.observation and slam_gym.oracle; users' ``from slam_gym.env import ...`` keeps working."""
+    import slam_gym.env
+    import slam_gym.observation
+    import slam_gym.oracle
+
+    assert slam_gym.env.encode_observation is slam_gym.observation.encode_observation
+    assert slam_gym.env.oracle_decisions is slam_gym.oracle.oracle_decisions
+    assert {"encode_observation", "oracle_decisions"} <= set(slam_gym.env.__all__)
+    env = gym.make("SlamGym/MdaCircle-v0", max_measurements=7, n_candidates=3, max_deferral=2).unwrapped
+    assert env.observation_space == slam_gym.observation.observation_space(7, 3, 2)
+    assert env.observation_space["action_mask"].shape == (7, 6) and env.observation_space["meas"].high[0, 2] == 2
+
+
 def test_kernels_arguments_of_the_lower_level_pieces():
     from slam_gym.backend import EkfSlamBackend
-    from slam_gym.env import encode_observation
+    from slam_gym.observation import encode_observation
     from slam_gym.scenarios import get_preset
     from slam_gym.sources import SimulatedSource
 

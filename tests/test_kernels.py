@@ -16,7 +16,8 @@ import agents
 import slam_gym  # noqa: F401
 import slam_gym.kernels
 from slam_gym import Decisions
-from slam_gym.env import encode_observation, oracle_decisions
+from slam_gym.observation import encode_observation
+from slam_gym.oracle import oracle_decisions
 
 numba = pytest.importorskip("numba")
 KERN = slam_gym.kernels.load("numba")

@@ -23,7 +23,7 @@ frame, in the hypothesis the agent's heaviest particle used (``PhdSlam.step``'s 
 - a pending measurement of an earlier frame (never produced by these agents, which do not defer) -> ``CLUTTER``.
 
 The oracle RBPF is the one PHD-family agent handed truth (``uses_truth``): its filter associates by the true origin of
-each measurement, and its env decisions are those of :func:`slam_gym.env.oracle_decisions`.
+each measurement, and its env decisions are those of :func:`slam_gym.oracle.oracle_decisions`.
 
 Settings
 --------
@@ -50,7 +50,7 @@ import numpy as np
 
 from agents.phd.filter import PhdSettings, PhdSlam
 from agents.phd.oracle import OracleRbpf
-from slam_gym.env import oracle_decisions
+from slam_gym.oracle import oracle_decisions
 from slam_gym.models import RangeBearingSensor, VelocityMotion
 from slam_gym.problem import CLUTTER, NEW, AssociationProblem
 
@@ -303,7 +303,7 @@ class Phd3Agent(PhdAgent):
 class OracleRbpfAgent(_FilterAgent):
     """The paper's oracle RBPF: FastSLAM 2.0 with the true associations and the IPL proposal
     (:class:`~agents.phd.oracle.OracleRbpf`). Handed truth by the harness (``uses_truth``); its env decisions are
-    those of :func:`slam_gym.env.oracle_decisions`. Settings as the PHD agents (only particles, noise, IPL and
+    those of :func:`slam_gym.oracle.oracle_decisions`. Settings as the PHD agents (only particles, noise, IPL and
     resampling fields matter)."""
 
     name = "oracle-rbpf"

@@ -74,8 +74,8 @@ def load(kernels: str) -> SimpleNamespace | None:
 
 def select(kernels) -> SimpleNamespace | None:
     """The kernels object for the ``kernels`` argument of the lower-level pieces (the back-end, the simulator,
-    :func:`slam_gym.env.encode_observation`): None or ``"numpy"`` -> None, ``"numba"`` -> :func:`load` ``("numba")``,
-    and that object itself; anything else raises ValueError."""
+    :func:`slam_gym.observation.encode_observation`): None or ``"numpy"`` -> None, ``"numba"`` -> :func:`load`
+    ``("numba")``, and that object itself; anything else raises ValueError."""
     if kernels is None or isinstance(kernels, _Kernels):
         return kernels
     if isinstance(kernels, str):

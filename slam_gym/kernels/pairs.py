@@ -2,7 +2,7 @@
 
 :func:`pairs_current` is :meth:`slam_gym.backend.EkfSlamBackend.problem` for its common case: every pending
 measurement taken from the current pose, the range-bearing sensor at the pose origin (:func:`slam_gym.models.
-range_bearing`, eq. 50). :func:`encode` is :func:`slam_gym.env.encode_observation` without its last two entries.
+range_bearing`, eq. 50). :func:`encode` is :func:`slam_gym.observation.encode_observation` without its last two entries.
 Both compute what the numpy code computes, element by element; see :mod:`slam_gym.kernels` for how far the two
 agree.
 """
@@ -123,7 +123,7 @@ def _clip(v, lo, hi):
 
 @njit(cache=True, error_model="numpy")
 def encode(z, z_age, can_defer, d2, gate, innovation, S, confirmed, M, K, big):
-    """The padded arrays of :func:`slam_gym.env.encode_observation`: per slot (the first M pending measurements)
+    """The padded arrays of :func:`slam_gym.observation.encode_observation`: per slot (the first M pending measurements)
     the gated landmarks by increasing d2 (ties: lower column first), the first K kept.
 
     Returns meas, meas_mask, cand_cols, cand_innov, cand_S, cand_d2, cand_confirmed, cand_mask, action_mask.

@@ -59,7 +59,7 @@ def test_problem_inputs_equal_the_observation_path(real_problems):
     """The agents' inputs straight from the problem's gated pairs are the observation's (encode_observation +
     rival_features), value for value."""
     from baselines.features import RIVAL_KEY, rival_features
-    from slam_gym.env import encode_observation
+    from slam_gym.observation import encode_observation
 
     pol = NumpyPolicy(NetConfig(max_measurements=64, n_candidates=4, d_model=16, n_heads=2, n_blocks=1),
                       AssociationNet(NetConfig(max_measurements=64, n_candidates=4, d_model=16, n_heads=2,
