@@ -43,6 +43,8 @@ __all__ = [
     "DatasetInfo",
     "DATASETS",
     "MRCLAM_DATASETS",
+    "MRCLAM_NUMBERS",
+    "mrclam_info",
     "MRCLAM_ROBOTS",
     "data_dir",
     "require",
@@ -95,7 +97,8 @@ class DatasetInfo:
     name : str, registry key (``"victoria_park"``)
     folder : str, the data set's folder relative to the data directory (POSIX separators)
     files : tuple of str, the data files, relative to ``folder``
-    sha256 : mapping file -> lowercase hex SHA-256 digest, one entry per file of ``files``
+    sha256 : mapping file -> lowercase hex SHA-256 digest, one entry per file of ``files``; empty for a data set whose
+        files are not pinned (read only with ``allow_unpinned``, see :func:`require`)
     url : str, where to download the files from
     citation : str, the reference to cite when using the data
     source : str, where in ``url`` the files are, and any note a downloader needs
@@ -123,9 +126,9 @@ class DatasetInfo:
         for f in files:
             _relative_posix(f, f"DatasetInfo.files entry of {self.name!r}")
         sha = dict(self.sha256)
-        if set(sha) != set(files):
+        if sha and set(sha) != set(files):
             raise ValueError(
-                f"DatasetInfo.sha256 of {self.name!r} must have exactly one digest per file; "
+                f"DatasetInfo.sha256 of {self.name!r} must have exactly one digest per file (or none: unpinned); "
                 f"missing {sorted(set(files) - set(sha))}, extra {sorted(set(sha) - set(files))}"
             )
         for f, digest in sha.items():
@@ -151,9 +154,14 @@ class DatasetInfo:
 
     def file_in(self, root: str | os.PathLike, file: str) -> Path:
         """Full path of one of ``files`` inside the data directory ``root``."""
-        if file not in self.sha256:
+        if file not in self.files:
             raise ValueError(f"{file!r} is not a file of data set {self.name!r}; its files are {list(self.files)}")
         return self.folder_in(root).joinpath(*PurePosixPath(file).parts)
+
+    @property
+    def pinned(self) -> bool:
+        """Whether the files have registered digests (an unpinned data set is read only on request)."""
+        return bool(self.sha256)
 
     def where(self) -> str:
         """Download location for messages: the URL and, when given, where in it the files are."""
@@ -253,8 +261,28 @@ DATASETS: dict[str, DatasetInfo] = {
     )
 }
 
-MRCLAM_DATASETS: dict[int, str] = {7: "mrclam7"}  #: MRCLAM data set number -> registry name
+MRCLAM_DATASETS: dict[int, str] = {7: "mrclam7"}  #: MRCLAM data sets with pinned files: number -> registry name
+MRCLAM_NUMBERS = range(1, 10)  #: the MRCLAM data sets (1..9); those not in MRCLAM_DATASETS are read unpinned
 MRCLAM_ROBOTS = range(1, 6)  #: robot numbers of an MRCLAM data set
+
+
+def mrclam_info(dataset: int) -> DatasetInfo:
+    """The data set entry of MRCLAM data set ``dataset`` (1..9), in the layout of data set 7
+    (``mrclam/MRCLAM_Dataset<n>/``, the same file names).
+
+    Data set 7 is registered with pinned digests and row counts; the others are unpinned: their files are read only
+    with ``allow_unpinned=True`` (:func:`require`), and without the row-count check.
+    """
+    if isinstance(dataset, bool) or not isinstance(dataset, (int, np.integer)) or dataset not in MRCLAM_NUMBERS:
+        raise ValueError(f"MRCLAM data set must be an integer in {MRCLAM_NUMBERS.start}..{MRCLAM_NUMBERS.stop - 1}, "
+                         f"got {dataset!r} (pinned: {sorted(MRCLAM_DATASETS)})")
+    dataset = int(dataset)
+    if dataset in MRCLAM_DATASETS:
+        return DATASETS[MRCLAM_DATASETS[dataset]]
+    seven = DATASETS[MRCLAM_DATASETS[7]]
+    return DatasetInfo(name=f"mrclam{dataset}", folder=f"mrclam/MRCLAM_Dataset{dataset}", files=seven.files,
+                       sha256={}, url=seven.url, citation=seven.citation,
+                       source=f"'MRCLAM_Dataset{dataset}' archive; its .dat files unmodified (digests not pinned here)")
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -316,20 +344,22 @@ _LOADERS = {"phd_synthetic": "load_phd_synthetic", "victoria_park": "load_victor
 
 
 def require(
-    name: str,
+    name: str | DatasetInfo,
     path: str | os.PathLike | None = None,
     verify: bool = True,
     *,
     files: tuple[str, ...] | None = None,
+    allow_unpinned: bool = False,
 ) -> Path:
-    """Check that a registered data set is in the data directory (and intact) and return its folder.
+    """Check that a data set is in the data directory (and intact) and return its folder.
 
     Parameters
     ----------
-    name : str, a key of :data:`DATASETS`
+    name : str, a key of :data:`DATASETS`, or a :class:`DatasetInfo` (e.g. from :func:`mrclam_info`)
     path : the data directory (default: ``SLAM_GYM_DATA``), see :func:`data_dir`
     verify : bool, compare each file's SHA-256 with the registry (cached per path, size and mtime)
     files : optional subset of the data set's files to check (default: all of them)
+    allow_unpinned : read a data set without registered digests (its files cannot be verified); refused otherwise
 
     Returns
     -------
@@ -338,16 +368,22 @@ def require(
     Raises
     ------
     ValueError
-        ``name`` is not registered, or ``files`` names a file that is not in the data set.
+        ``name`` is not registered, ``files`` names a file that is not in the data set, or the data set is not
+        pinned and ``allow_unpinned`` is False.
     DataNotFoundError
         The data directory or any of the files is missing; the message lists every missing file with its expected
         full path and the URL to download it from.
     DataCorruptError
         A file's digest differs; the message names each such file with the expected and actual digest.
     """
-    info = _info(name)
+    info = name if isinstance(name, DatasetInfo) else _info(name)
+    name = info.name
+    if not info.pinned and not allow_unpinned:
+        raise ValueError(f"data set {name!r} has no pinned digests in slam-gym, so its files cannot be verified: "
+                         "read it only on purpose, with allow_unpinned=True (gym.make / --env-kwarg "
+                         "allow_unpinned=true; the results record the setting)")
     wanted = info.files if files is None else tuple(files)
-    unknown = [f for f in wanted if f not in info.sha256]
+    unknown = [f for f in wanted if f not in info.files]
     if unknown:
         raise ValueError(f"{unknown} are not files of data set {name!r}; its files are {list(info.files)}")
     root = data_dir(path)
@@ -359,7 +395,7 @@ def require(
             f"data set {name!r}: {len(missing)} missing file(s): {listing}. "
             f"Download them from {info.where()} and place them in {folder}"
         )
-    if verify:
+    if verify and info.pinned:
         bad = []
         for f in wanted:
             p = info.file_in(root, f)
@@ -818,31 +854,31 @@ class MrclamRobot:
 
 
 def load_mrclam(
-    robot: int, dataset: int = 7, path: str | os.PathLike | None = None, *, verify: bool = True
+    robot: int, dataset: int = 7, path: str | os.PathLike | None = None, *, verify: bool = True,
+    allow_unpinned: bool = False,
 ) -> MrclamRobot:
     """Read one robot of an MRCLAM data set from ``<data dir>/mrclam/MRCLAM_Dataset<dataset>/``.
 
     Parameters
     ----------
     robot : int, robot number, 1..5
-    dataset : int, MRCLAM data set number; registered: see :data:`MRCLAM_DATASETS`
+    dataset : int, MRCLAM data set number 1..9 (:func:`mrclam_info`); 7 has pinned digests (:data:`MRCLAM_DATASETS`)
     path : the data directory (default: ``SLAM_GYM_DATA``)
     verify : bool, check the SHA-256 of the files read (the barcode table, the landmarks and this robot's three files)
+    allow_unpinned : read a data set other than 7, whose files have no pinned digests (they are read unverified)
 
     Raises
     ------
     ValueError
-        ``robot`` not in 1..5, or ``dataset`` not registered.
+        ``robot`` not in 1..5, ``dataset`` not in 1..9, or an unpinned data set without ``allow_unpinned``.
     DataNotFoundError, DataCorruptError
         Missing file; wrong checksum, malformed row (file and line named), truncated file, time going backwards,
         non-integer barcode or subject.
     """
     if isinstance(robot, bool) or not isinstance(robot, (int, np.integer)) or robot not in MRCLAM_ROBOTS:
         raise ValueError(f"robot must be an integer in {MRCLAM_ROBOTS.start}..{MRCLAM_ROBOTS.stop - 1}, got {robot!r}")
-    if isinstance(dataset, bool) or not isinstance(dataset, (int, np.integer)) or dataset not in MRCLAM_DATASETS:
-        raise ValueError(f"MRCLAM data set {dataset!r} is not registered; registered: {sorted(MRCLAM_DATASETS)}")
+    info = mrclam_info(dataset)
     robot, dataset = int(robot), int(dataset)
-    info = DATASETS[MRCLAM_DATASETS[dataset]]
     names = {
         "barcodes": "Barcodes.dat",
         "landmarks": "Landmark_Groundtruth.dat",
@@ -850,7 +886,7 @@ def load_mrclam(
         "meas": f"Robot{robot}_Measurement.dat",
         "gt": f"Robot{robot}_Groundtruth.dat",
     }
-    folder = require(info.name, path, verify, files=tuple(names.values()))
+    folder = require(info, path, verify, files=tuple(names.values()), allow_unpinned=allow_unpinned)
     files = {key: folder / name for key, name in names.items()}
     ncols = {"barcodes": 2, "landmarks": 5, "odometry": 3, "meas": 4, "gt": 4}
     tables = {key: _read_table(files[key], ncols[key], info.rows.get(names[key])) for key in names}

@@ -633,7 +633,9 @@ class MrclamEnv(SlamGymEnv):
 
     Arguments
     ---------
-    ``dataset`` (7, the only one registered), ``robot`` (1..5, default 1), ``data_dir`` (default ``SLAM_GYM_DATA``),
+    ``dataset`` (1..9 in the layout of data set 7, default 7; only data set 7's files have pinned digests, any other
+    is read unverified and only with ``allow_unpinned=True``, which the episode's metrics record as
+    ``data_pinned`` = 0), ``robot`` (1..5, default 1), ``data_dir`` (default ``SLAM_GYM_DATA``),
     ``episode_steps`` (default: the whole log), ``gospa_c`` (final-map GOSPA cut-off, default 1 m), ``render_mode``,
     ``expose_truth``, ``kernels`` (as :class:`~slam_gym.env.SlamGymEnv`), and any
     :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example ``clutter_rate``: added
@@ -654,14 +656,18 @@ class MrclamEnv(SlamGymEnv):
     """
 
     def __init__(self, dataset: int = 7, robot: int = 1, render_mode: str | None = None, expose_truth: bool = False,
-                 data_dir=None, gospa_c: float = 1.0, kernels: str = "numpy", **overrides):
+                 data_dir=None, gospa_c: float = 1.0, kernels: str = "numpy", allow_unpinned: bool = False,
+                 **overrides):
         load_kernels(kernels)  # a bad value fails before the log is read
         max_frames, overrides = _split_overrides(overrides)
         if isinstance(gospa_c, bool) or not (isinstance(gospa_c, (int, float, np.integer, np.floating))
                                              and np.isfinite(gospa_c) and gospa_c > 0):
             raise ValueError(f"gospa_c must be a finite number > 0 [m], got {gospa_c!r}")
         sc = MRCLAM_SCENARIO.replace(**overrides) if overrides else MRCLAM_SCENARIO
-        data = datasets.load_mrclam(robot, dataset, data_dir)
+        if not isinstance(allow_unpinned, bool):
+            raise ValueError(f"allow_unpinned must be a bool, got {allow_unpinned!r}")
+        data = datasets.load_mrclam(robot, dataset, data_dir, allow_unpinned=allow_unpinned)
+        self.data_pinned = datasets.mrclam_info(dataset).pinned
         source = MrclamSource(data, sc, max_frames)
         source.scenario = sc = sc.replace(episode_steps=source.n_frames)
         super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source, kernels=kernels)
@@ -675,6 +681,7 @@ class MrclamEnv(SlamGymEnv):
         out = super().episode_metrics()
         est = self.backend.landmark_means[self.backend.lm_confirmed]
         out["gospa"] = gospa(self.map_truth(), est, c=self.gospa_c)["gospa"]
+        out["data_pinned"] = int(self.data_pinned)  # 0: the log's files were read unverified (allow_unpinned)
         return out
 
 

@@ -11,6 +11,7 @@ import os
 import shutil
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -313,9 +314,46 @@ def test_mrclam_bad_robot(data_dir, robot):
         load_mrclam(robot, path=data_dir)
 
 
-def test_mrclam_unregistered_dataset(data_dir):
-    with pytest.raises(ValueError, match=r"registered: \[7\]"):
-        load_mrclam(1, dataset=6, path=data_dir)
+@pytest.mark.parametrize("dataset", [0, 10, 7.0, True, "7", [7]])
+def test_mrclam_dataset_number_out_of_range(data_dir, dataset):
+    with pytest.raises(ValueError, match=r"MRCLAM data set must be an integer in 1\.\.9"):
+        load_mrclam(1, dataset=dataset, path=data_dir)
+
+
+def _mrclam_copy_under(number: int, data_dir: Path, root: Path, robot: int = 1) -> Path:
+    """Data set 7's files of one robot (and the shared tables) laid out as MRCLAM data set ``number``."""
+    folder = root / "mrclam" / f"MRCLAM_Dataset{number}"
+    folder.mkdir(parents=True)
+    for name in ("Barcodes.dat", "Landmark_Groundtruth.dat",
+                 *(f"Robot{robot}_{kind}.dat" for kind in ("Groundtruth", "Measurement", "Odometry"))):
+        shutil.copyfile(DATASETS["mrclam7"].file_in(data_dir, name), folder / name)
+    return folder
+
+
+def test_mrclam_other_dataset_loads_by_number_only_with_the_unpinned_opt_in(data_dir, tmp_path):
+    """A data set other than 7 in the standard layout loads by number; its files have no pinned digests, so only
+    with allow_unpinned (a clear error without it, naming the opt-in), and the env's metrics record it."""
+    root = tmp_path / "data"
+    _mrclam_copy_under(3, data_dir, root)
+    with pytest.raises(ValueError, match=r"'mrclam3' has no pinned digests .*allow_unpinned=True"):
+        load_mrclam(1, dataset=3, path=root)
+    with pytest.raises(ValueError, match="allow_unpinned=True"):
+        gym.make("SlamGym/Mrclam-v0", dataset=3, robot=1, data_dir=root)
+    three = load_mrclam(1, dataset=3, path=root, allow_unpinned=True)
+    seven = load_mrclam(1, path=data_dir)
+    assert three.dataset == 3 and seven.dataset == 7
+    np.testing.assert_array_equal(three.meas, seven.meas)
+    np.testing.assert_array_equal(three.gt_poses, seven.gt_poses)
+    with pytest.raises(DataNotFoundError, match="Robot2_Odometry.dat"):  # only robot 1's files were laid out
+        load_mrclam(2, dataset=3, path=root, allow_unpinned=True)
+    env = gym.make("SlamGym/Mrclam-v0", dataset=3, robot=1, data_dir=root, allow_unpinned=True, episode_steps=20)
+    env.reset(seed=0)
+    assert env.unwrapped.episode_metrics()["data_pinned"] == 0
+    pinned = gym.make("SlamGym/Mrclam-v0", robot=1, data_dir=data_dir, episode_steps=20)
+    pinned.reset(seed=0)
+    assert pinned.unwrapped.episode_metrics()["data_pinned"] == 1
+    # the opt-in changes nothing for the pinned data set: it is verified all the same
+    assert load_mrclam(1, path=data_dir, allow_unpinned=True).meas.shape == seven.meas.shape
 
 
 def test_mrclam_checks_only_its_files(copy_dataset):

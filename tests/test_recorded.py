@@ -175,7 +175,7 @@ def test_mrclam_truth_comes_from_the_barcodes_and_never_reaches_the_agent(data_d
     whole = gym.make("SlamGym/Mrclam-v0", robot=3).unwrapped
     one = gym.make("SlamGym/Mrclam-v0", robot=3, episode_steps=1).unwrapped
     assert one.backend.clutter_rate == whole.backend.clutter_rate == p.clutter_rate
-    with pytest.raises(ValueError, match="not registered"):
+    with pytest.raises(ValueError, match=r"MRCLAM data set must be an integer in 1\.\.9"):
         gym.make("SlamGym/Mrclam-v0", dataset=[7])
     assert gym.make("SlamGym/Mrclam-v0", robot=3, gospa_c=np.float32(1.0), **SHORT).unwrapped.gospa_c == 1.0
 
