@@ -27,6 +27,7 @@ References
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,7 @@ __all__ = [
     "interpolate_poses",
     "RecordedSource",
     "MrclamSource",
+    "TruthCoverageWarning",
     "VictoriaParkSource",
     "ReferenceAssociations",
     "known_map_localisation",
@@ -255,6 +257,10 @@ class RecordedSource:
         )
 
 
+class TruthCoverageWarning(UserWarning):
+    """A recorded log's truth covers less than the log: the frames it does not cover are dropped (and counted)."""
+
+
 def _frames_from_detections(times: np.ndarray, keep: np.ndarray, max_frames: int | None):
     """Group detection rows by equal time into frames, keeping rows ``keep`` and frames with a kept row.
 
@@ -342,8 +348,21 @@ class MrclamSource(RecordedSource):
     def __init__(self, data: datasets.MrclamRobot, scenario: Scenario, max_frames: int | None = None,
                  command_delay: float = MRCLAM_COMMAND_DELAY):
         sc = scenario
-        keep = _in_view(data.meas, sc.max_range, sc.half_fov) & (data.meas_times >= data.gt_times[0]) \
-            & (data.meas_times <= data.gt_times[-1])
+        in_view = _in_view(data.meas, sc.max_range, sc.half_fov)
+        inside = (data.meas_times >= data.gt_times[0]) & (data.meas_times <= data.gt_times[-1])
+        keep = in_view & inside
+        # detections outside the Vicon record have no pose truth to score against: dropped, and said so
+        dropped = in_view & ~inside
+        #: frames and detections of the log dropped because the truth (Vicon) does not cover them
+        self.truth_dropped_frames = int(np.unique(data.meas_times[dropped]).size)
+        self.truth_dropped_detections = int(np.count_nonzero(dropped))
+        if self.truth_dropped_detections:
+            warnings.warn(f"MRCLAM robot {data.robot} (data set {data.dataset}): the Vicon record covers "
+                          f"t = {data.gt_times[0]:.2f}..{data.gt_times[-1]:.2f} s and the camera log "
+                          f"t = {data.meas_times[0]:.2f}..{data.meas_times[-1]:.2f} s, so "
+                          f"{self.truth_dropped_frames} frame(s) with {self.truth_dropped_detections} detection(s) "
+                          "in view are dropped (counted in the episode's metrics as truth_dropped_*)",
+                          TruthCoverageWarning, stacklevel=3)
         rows, times, det_start = _frames_from_detections(data.meas_times, keep, max_frames)
         if times.size == 0:
             raise ValueError(f"MRCLAM robot {data.robot}: no detection inside the field of view and the Vicon record")
@@ -629,7 +648,10 @@ class MrclamEnv(SlamGymEnv):
 
     Episode End
     -----------
-    ``terminated`` after the robot's last image inside the Vicon record, or after ``episode_steps`` steps.
+    ``terminated`` after the robot's last image inside the Vicon record, or after ``episode_steps`` steps. Images
+    outside the Vicon record (truth that starts after or ends before the camera log) are dropped with a
+    :class:`TruthCoverageWarning`, and counted in ``info`` at reset and in the episode's metrics
+    (``truth_dropped_frames``, ``truth_dropped_detections``; 0 on data set 7).
 
     Arguments
     ---------
@@ -682,7 +704,17 @@ class MrclamEnv(SlamGymEnv):
         est = self.backend.landmark_means[self.backend.lm_confirmed]
         out["gospa"] = gospa(self.map_truth(), est, c=self.gospa_c)["gospa"]
         out["data_pinned"] = int(self.data_pinned)  # 0: the log's files were read unverified (allow_unpinned)
+        out.update(self._coverage())
         return out
+
+    def _coverage(self) -> dict:
+        return {"truth_dropped_frames": self.source.truth_dropped_frames,
+                "truth_dropped_detections": self.source.truth_dropped_detections}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        info.update(self._coverage())  # what the truth does not cover, dropped from the log
+        return obs, info
 
 
 class VictoriaParkEnv(SlamGymEnv):

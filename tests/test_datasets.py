@@ -559,3 +559,33 @@ def test_dataclasses_validate_shapes():
         )
     with pytest.raises(ValueError, match="wheelbase"):
         ds.VictoriaParkVehicle(wheelbase=0.0)
+
+
+def test_mrclam_truth_shorter_than_the_log_is_reported(data_dir, tmp_path):
+    """Vicon cut at t0 + 400 s: the images after it are dropped with a warning, and counted in the reset info and
+    the episode metrics (the counts checked against the files)."""
+    from slam_gym.recorded import TruthCoverageWarning
+
+    root = tmp_path / "data"
+    folder = _mrclam_copy_under(4, data_dir, root)
+    gt = folder / "Robot1_Groundtruth.dat"
+    lines = gt.read_text().splitlines(keepends=True)
+    header = [ln for ln in lines if ln.startswith("#")]
+    rows = [ln for ln in lines if not ln.startswith("#")]
+    t0 = float(rows[0].split()[0])
+    kept = [ln for ln in rows if float(ln.split()[0]) <= t0 + 400.0]
+    gt.write_text("".join(header + kept))
+    t_end = float(kept[-1].split()[0])
+    whole = load_mrclam(1, path=data_dir)
+    from slam_gym.recorded import MRCLAM_SCENARIO as sc, _in_view  # the test counts for itself
+
+    after = _in_view(whole.meas, sc.max_range, sc.half_fov) & (whole.meas_times > t_end)
+    assert after.sum() > 500  # the cut drops a large part of the log
+    with pytest.warns(TruthCoverageWarning, match=rf"{np.unique(whole.meas_times[after]).size} frame\(s\) with "
+                                                    rf"{after.sum()} detection\(s\)"):
+        env = gym.make("SlamGym/Mrclam-v0", dataset=4, robot=1, data_dir=root, allow_unpinned=True)
+    _, info = env.reset(seed=0)
+    assert info["truth_dropped_detections"] == after.sum()
+    assert info["truth_dropped_frames"] == np.unique(whole.meas_times[after]).size
+    metrics = env.unwrapped.episode_metrics()
+    assert metrics["truth_dropped_detections"] == after.sum() and metrics["truth_dropped_frames"] > 0
