@@ -20,6 +20,7 @@ from . import registry
 from .env import check_render_mode
 from .metrics import EpisodeMetrics
 from .problem import Decisions
+from .registration import env_ids
 
 __all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "episode_row", "agent_params",
            "package_versions", "canonical_json", "is_int"]
@@ -212,10 +213,8 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     import gymnasium as gym
     import pandas as pd
 
-    import slam_gym
-
-    if env_id not in slam_gym.env_ids():
-        raise ValueError(f"unknown env id {env_id!r}; registered: {slam_gym.env_ids()}")
+    if env_id not in env_ids():
+        raise ValueError(f"unknown env id {env_id!r}; registered: {env_ids()}")
     seeds = _evaluate_seeds(seeds)
     agent_kwargs = dict(agent_kwargs or {})
     if isinstance(agent_or_name, str):

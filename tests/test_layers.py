@@ -279,12 +279,6 @@ def runtime_graph(files) -> dict[str, set[str]]:
     return import_graph(files, typing=False)
 
 
-#: ``import slam_gym`` in slam_gym.evaluation's ``evaluate`` (for ``env_ids``), which closes the cycle through the
-#: lazy ``slam_gym.evaluate``; the leaderboard split (which moved ``evaluate`` there) is to switch the harness's
-#: ``import slam_gym`` uses to :mod:`slam_gym.registration`
-PENDING_EDGE = ("slam_gym.evaluation", ENV_ROOT)
-
-
 def test_the_graph_is_read_from_the_installed_packages(files, graph):
     import agents
     import slam_gym
@@ -298,17 +292,6 @@ def test_the_graph_is_read_from_the_installed_packages(files, graph):
 
 
 def test_no_import_cycle(runtime_graph):
-    module, target = PENDING_EDGE
-    pruned = {m: ts - {target} if m == module else ts for m, ts in runtime_graph.items()}
-    assert chains(find_cycles(pruned)) == []
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="switch to slam_gym.registration pending (leaderboard split): slam_gym.evaluation imports "
-                          "slam_gym (env_ids), the package root imports it back for the lazy evaluate")
-def test_no_import_cycle_through_the_evaluation(runtime_graph):
-    """Turns green when the harness reads its env ids from slam_gym.registration; then drop the xfail, and
-    ``PENDING_EDGE`` with it."""
     assert chains(find_cycles(runtime_graph)) == []
 
 

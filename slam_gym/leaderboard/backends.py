@@ -24,7 +24,7 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import gymnasium as gym
 
-    import slam_gym  # noqa: F401  (registers the env ids in a fresh worker process)
+    import slam_gym.registration  # noqa: F401  (registers the env ids in a fresh worker process)
 
     if runtime_agents:
         registry.install_runtime_entries(runtime_agents)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
-from .. import registry
+from .. import registration, registry
 from ..evaluation import canonical_json, is_int
 from ..metrics import METRIC_COLUMNS
 
@@ -150,8 +150,6 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     Agents are registered names (:mod:`slam_gym.registry`). A ``module:Class`` agent imports that module and so runs
     its code: a grid file is something people share, so that needs ``allow_import=True`` (``--allow-import``).
     """
-    import slam_gym
-
     if (preset is None) == (config is None):
         raise ValueError("give exactly one of a preset or a config file")
     if preset is not None:
@@ -170,7 +168,7 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     rank_by = spec.get("rank_by", "missed_assoc_pct")
     if rank_by not in METRIC_COLUMNS:
         raise ValueError(f"unknown metric {rank_by!r}; valid: {list(METRIC_COLUMNS)}")
-    known_envs = slam_gym.env_ids()
+    known_envs = registration.env_ids()
     tasks: list[Task] = []
     sweeps: dict[str, list] = {}
     skipped: dict[str, str] = {}
