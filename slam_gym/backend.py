@@ -87,6 +87,14 @@ class EkfSlamBackend:
     p_detect : float, the detection probability everywhere inside the field of view, or a callable, (L,) predicted
         ranges [m] -> (L,) detection probabilities inside the field of view
     clutter_density, clutter_rate, dt : model facts passed through to the association problem
+
+    Attributes
+    ----------
+    record_decided_poses : bool, default False. When True, :meth:`apply` records in ``decided_poses`` (frame ->
+        (3,) pose, kept until the next :meth:`reset`) the posterior pose of each frame once all its measurements are
+        decided: for a frame that deferred some, its pose clone just before the clone is marginalised out; for a
+        frame that defers nothing, the current pose right after the update. (What a deferring agent's estimate of
+        a frame is once it has decided it, e.g. the MDA paper's Fig. 9.) Off, it costs nothing.
     """
 
     def __init__(self, motion_model, sensor_model, R, Q, pose_noise, gate, max_deferral, confirm_after,
@@ -112,6 +120,8 @@ class EkfSlamBackend:
         self.clutter_density = float(clutter_density)
         self.clutter_rate = float(clutter_rate)
         self.dt = float(dt)
+        self.record_decided_poses = False
+        self.decided_poses: dict[int, np.ndarray] = {}
 
     # ---- life cycle ------------------------------------------------------------------------------------------
     def reset(self, pose, cov=None, *, frame: int = 0, time: float = 0.0, z=None, last: bool = False):
@@ -129,6 +139,7 @@ class EkfSlamBackend:
         self.lm_born = np.zeros(0, dtype=np.int64)  # frame of the measurement that started each landmark
         self._frame_hits: dict[int, set] = {}  # landmark ids hit so far by each frame that still has pending rows
         self.clones: dict[int, np.ndarray] = {}
+        self.decided_poses = {}
         self.next_id = 0
         self.pz = np.zeros((0, 2))
         self.pframe = np.zeros(0, dtype=np.int64)
@@ -392,8 +403,13 @@ class EkfSlamBackend:
             waiting = set(self.pframe.tolist())
             stale = [f for f in self.clones if f not in waiting]
             if stale:
+                if self.record_decided_poses:  # each of those frames is decided: its clone's posterior
+                    for f in stale:
+                        self.decided_poses[int(f)] = self.x[self.clones[f]].copy()
                 self._remove_indices(np.concatenate([self.clones[f] for f in stale]))  # also forgets those clones
         self._problem = None
+        if self.record_decided_poses and not np.count_nonzero(self.pframe == self.frame):
+            self.decided_poses[int(self.frame)] = self.x[:3].copy()  # the current frame defers nothing: decided
         return {"created": created, "new_rows": new_rows, "deleted": deleted_ids, "confirmed": confirmed_ids}
 
     # ---- filter mechanics --------------------------------------------------------------------------------------
