@@ -283,6 +283,12 @@ class IPAgent:
     """
 
     name = "ip"
+    # the linear-Gaussian kernel, reachable from the agent object (the harness has agents by name only): the
+    # reproduction of the paper's 1-D examples evaluates them outside any association problem
+    ip_direction = staticmethod(ip_direction)
+    ip_select = staticmethod(ip_select)
+    ip_bound = staticmethod(ip_bound)
+    nis_bound = staticmethod(nis_bound)
 
     def __init__(self, **settings):
         self.settings = make_settings(IPSettings, "ip", settings)

@@ -311,3 +311,12 @@ class JCBBAgent:
     def stats(self) -> dict:
         return {"steps": self._steps, "nodes": self._nodes, "max_nodes_step": self._max_nodes,
                 "truncated_steps": self._truncated}
+
+    def search(self, problem: AssociationProblem) -> JcbbResult:
+        """The hypothesis this agent's tree finds for a problem (before the NEW / CLUTTER rule), without counting it
+        in the statistics: what a diagnosis compares with the truth."""
+        return _search(problem, self.settings)
+
+    def joint_thresholds(self, problem: AssociationProblem, k_max: int) -> np.ndarray:
+        """(k_max + 1,) thresholds of this agent's joint chi-square test on k = 0 .. k_max pairings (index k)."""
+        return joint_thresholds(problem, k_max, self.settings.joint_probability)
