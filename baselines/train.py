@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args, argv_for_record: list[str] | None = None, prog: str = "slam-gym train") -> int:
     import torch
 
-    from slam_gym.cli import parse_kv
+    from slam_gym.reproduce.common import parse_kv
 
     torch.set_num_threads(args.threads)
     hp = load_hyperparams(args.algo, args.env, args.hyperparams)

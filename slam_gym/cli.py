@@ -1,4 +1,4 @@
-"""The ``slam-gym`` command line: ``list``, ``run`` and ``leaderboard``.
+"""The ``slam-gym`` command line: ``list``, ``run``, ``leaderboard``, ``reproduce`` and ``bench``.
 
 Subcommands that live outside the env package (``train``) join through the ``slam_gym.commands`` entry-point group,
 ``name = "module:function"`` with ``function(argv: list[str], prog: str) -> int``: every argument after the name
@@ -16,24 +16,11 @@ from importlib import metadata
 from . import registry
 from .env import check_render_mode
 from .metrics import METRIC_COLUMNS
+from .reproduce.common import parse_kv
 
 COMMANDS_GROUP = "slam_gym.commands"
 _ALLOW_IMPORT_HELP = ("accept agents given as module:Class, which imports that module and runs its code (off by "
                       "default: only registered names)")
-
-
-def parse_kv(items: list[str], what: str) -> dict:
-    """``KEY=VALUE`` pairs; values parsed as JSON where they parse (numbers, lists, true/false), else strings."""
-    out = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"slam-gym: {what} must look like KEY=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
 
 
 def cmd_list(args) -> int:
@@ -136,6 +123,14 @@ def cmd_leaderboard(args) -> int:
     return 0
 
 
+def cmd_entry(args) -> int:
+    """``reproduce`` and ``bench``: the entry's own parser reads the options after its name
+    (:mod:`slam_gym.reproduce`)."""
+    from . import reproduce
+
+    return reproduce.main(args.command, args.name, list(args.options), list_only=args.list)
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
@@ -173,6 +168,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--allow-import", action="store_true", help=_ALLOW_IMPORT_HELP)
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_leaderboard)
+    for kind, what in (("reproduce", "a paper's table or figure"), ("bench", "a benchmark")):
+        sp = sub.add_parser(kind, help=f"run {what}: CSV, Markdown and PNG in --out (slam-gym {kind} --list)",
+                            description=f"slam-gym {kind} NAME [--quick] [--out DIR] [options]: run {what}; "
+                            f"`slam-gym {kind} NAME --help` gives its options")
+        sp.add_argument("--list", action="store_true", help="list the names, each with what it does")
+        sp.add_argument("name", nargs="?", help="which one (see --list)")
+        sp.add_argument("options", nargs=argparse.REMAINDER, help="--quick, --out DIR and the entry's own options")
+        sp.set_defaults(func=cmd_entry)
     for ep in sorted(metadata.entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
         if ep.name in sub.choices:
             continue  # a built-in command keeps its name

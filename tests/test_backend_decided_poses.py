@@ -9,7 +9,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import slam_gym  # noqa: F401  (registers the env ids)
 from slam_gym import registry
 from slam_gym.evaluation import run_episode
 

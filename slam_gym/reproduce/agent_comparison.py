@@ -1,0 +1,159 @@
+"""Score agents on the same held-out episodes: one CSV row per (agent, seed) plus a summary (the learned policies'
+comparison with nn and jcbb, baselines/README.md).
+
+Episodes are interleaved, seed by seed and every agent in turn, so that the agents' ms_per_step see the same load.
+Writes ``comparison.csv`` (one row per episode; a rerun with other ``--agents`` and the same env, parameters and
+seeds keeps the other agents' rows, and refuses a file of another comparison), ``comparison_summary.csv`` (mean,
+standard error and median per agent) and ``comparison.md``. The defaults are the published comparison: MdaDense-v0
+at clutter 0.03, 300 steps, held-out seeds 10000-10049 (training uses seeds < 10000).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from . import Entry
+from .common import FlattenLists, agents_arg, markdown_table, parse_kv, seeds_arg, write_markdown
+
+__all__ = ["ENTRY", "run", "FULL", "QUICK"]
+
+#: (env id, env parameters, agents) of the full run and of --quick
+FULL = ("SlamGym/MdaDense-v0", ["clutter_density=0.03", "episode_steps=300"],
+        ["nn", "jcbb", "learned-imitation", "learned-ppo"])
+QUICK = ("SlamGym/MdaCircle-v0", ["episode_steps=10"], ["nn", "jcbb"])
+COLUMNS = ["missed_assoc_pct", "assoc_tpr", "assoc_tnr", "pos_rmse", "ms_per_step"]
+
+
+def _mismatch(old, env_id: str, env_kwargs: dict, seeds: list[int]) -> str | None:
+    """Why the rows ``old`` (of a --out file) are not of this comparison (env id, env parameters, seeds); None if
+    they are."""
+    missing = [c for c in ("agent", "env_id", "env_params", "seed") if c not in old.columns]
+    if missing:
+        return f"it has no {missing} column(s)"
+    if old.empty:  # every agent of the file is rerun: nothing old is kept, so nothing can mix
+        return None
+    if set(old.env_id) != {env_id}:
+        return f"its rows are of env {sorted(map(str, set(old.env_id)))}, this run is of {env_id!r}"
+    want = json.loads(json.dumps(env_kwargs))
+    for params in set(old.env_params):
+        try:
+            got = json.loads(params)
+        except (TypeError, ValueError):
+            return f"its env_params {params!r} are not JSON"
+        if got != want:
+            return f"its rows have env parameters {params}, this run has {json.dumps(want, sort_keys=True)}"
+    for name, g in old.groupby("agent"):
+        if sorted(g.seed.tolist()) != sorted(seeds):
+            return f"its {name} rows have other seeds than this run's"
+    return None
+
+
+def _resolve(quick: bool, env, agents, env_kwarg) -> tuple[str, dict, list[str]]:
+    size = QUICK if quick else FULL
+    if env is None:
+        env, env_kwarg = size[0], size[1] if env_kwarg is None else env_kwarg
+    return env, parse_kv(env_kwarg or [], "--env-kwarg"), list(agents or size[2])
+
+
+def _kept_rows(out: Path, env: str, env_kwargs: dict, seeds, names):
+    """The rows of ``out`` that a run of ``names`` keeps (other agents' rows of the same comparison), None without
+    a file; ValueError when ``out`` is not a comparison CSV or holds another comparison."""
+    import pandas as pd
+
+    if not out.exists():
+        return None
+    try:
+        old = pd.read_csv(out)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, IsADirectoryError) as exc:
+        raise ValueError(f"--out: {out} exists and is not a comparison CSV ({type(exc).__name__}); use another "
+                         "--out") from exc
+    why = _mismatch(old[~old.agent.isin(names)] if "agent" in old.columns else old, env, env_kwargs, seeds)
+    if why:
+        raise ValueError(f"--out: {out} holds another comparison ({why}); use another --out, so that its rows are "
+                         "not mixed with this run's")
+    return old
+
+
+def check(out_dir: Path, quick: bool, *, env, agents, seeds, env_kwarg, agent_kwarg) -> None:
+    """Refuses, before anything runs, an --out whose comparison.csv is of another comparison."""
+    env, env_kwargs, names = _resolve(quick, env, agents, env_kwarg)
+    _kept_rows(Path(out_dir) / "comparison.csv", env, env_kwargs, seeds, names)
+    for item in agent_kwarg:
+        name, dot, _ = item.partition(".")
+        if not dot or name not in names:
+            raise ValueError(f"--agent-kwarg must look like AGENT.KEY=VALUE with AGENT in --agents, got {item!r}")
+
+
+def add_options(p) -> None:
+    p.add_argument("--env", default=None, help=f"env id (default: {FULL[0]}; with --quick: {QUICK[0]})")
+    p.add_argument("--agents", type=agents_arg, nargs="+", action=FlattenLists, default=None,
+                   help=f"agent names (default: {' '.join(FULL[2])}; with --quick: {' '.join(QUICK[2])})")
+    p.add_argument("--seeds", type=seeds_arg, default=None, help="A:B or a,b,c (held-out: training uses seeds < 10000)")
+    p.add_argument("--env-kwarg", action="append", default=None, metavar="KEY=VALUE",
+                   help="scenario parameter (default with the default env: its published ones; with --env: none)")
+    p.add_argument("--agent-kwarg", action="append", default=[], metavar="AGENT.KEY=VALUE",
+                   help="setting of one agent, e.g. learned-ppo.checkpoint=MdaDynamic")
+
+
+def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, seeds, env_kwarg, agent_kwarg) -> dict:
+    import pandas as pd
+
+    import slam_gym
+    from .. import registry
+
+    env, env_kwargs, names = _resolve(quick, env, agents, env_kwarg)
+    out_dir = Path(out_dir)
+    out = out_dir / "comparison.csv"
+    old = _kept_rows(out, env, env_kwargs, seeds, names)
+    settings: dict[str, dict] = {name: {} for name in names}
+    for item in agent_kwarg:
+        name, dot, rest = item.partition(".")
+        if not dot or name not in settings:
+            raise ValueError(f"--agent-kwarg must look like AGENT.KEY=VALUE with AGENT in --agents, got {item!r}")
+        settings[name].update(parse_kv([rest], "--agent-kwarg"))
+    built = {name: registry.make(name, **settings[name]) for name in names}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from tqdm import tqdm
+
+    frames = []
+    for seed in tqdm(seeds, desc="seeds", file=sys.stderr):
+        for name, agent in built.items():
+            df = slam_gym.evaluate(agent, env, [seed], **env_kwargs)
+            df["agent"] = name
+            frames.append(df)
+    rows = pd.concat(frames, ignore_index=True)
+    for name in names:
+        df = rows[rows.agent == name]
+        print(f"{name}: missed_assoc_pct {df.missed_assoc_pct.mean():.3f}  ms_per_step {df.ms_per_step.mean():.3f}",
+              file=sys.stderr, flush=True)
+    if old is not None:  # append other agents' rows of the same comparison (checked above)
+        old = old[~old.agent.isin(names)]
+        rows = pd.concat([old, rows], ignore_index=True)
+    rows.to_csv(out, index=False)
+    summary = rows.groupby("agent")[COLUMNS].agg(["mean", "sem", "median"])
+    summary.columns = [f"{a}_{b}" for a, b in summary.columns]
+    summary["episodes"] = rows.groupby("agent").size()
+    summary.to_csv(out_dir / "comparison_summary.csv")
+    body = markdown(summary, env, env_kwargs, seeds, settings)
+    write_markdown(out_dir / "comparison.md", body, command or "")
+    print(body)
+    return {"rows": rows, "summary": summary}
+
+
+def markdown(summary, env: str, env_kwargs: dict, seeds, settings: dict) -> str:
+    table = markdown_table(["agent", "episodes"] + [f"{c} mean (sem)" for c in COLUMNS] + ["ms_per_step median"], [
+        [name, int(r["episodes"])] + [f"{r[c + '_mean']:.4g} ({r[c + '_sem']:.2g})" for c in COLUMNS]
+        + [f"{r['ms_per_step_median']:.3g}"] for name, r in summary.iterrows()])
+    contiguous = list(seeds) == list(range(seeds[0], seeds[-1] + 1))
+    span = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
+    return (f"# Agents on the same episodes: {env}\n\nParameters {json.dumps(env_kwargs, sort_keys=True)}, seeds "
+            f"{span}, agent settings {json.dumps({k: v for k, v in settings.items() if v}, sort_keys=True)} "
+            f"(comparison.csv: one row per episode).\n\n{table}\n")
+
+
+ENTRY = Entry(name="agent-comparison", kind="reproduce", run=run, add_options=add_options, check=check,
+              has_plot=False,
+              description="agents on the same held-out episodes (the learned policies against nn and jcbb)",
+              sizes={"seeds": (list(range(10000, 10050)), [0, 1])})

@@ -1,0 +1,87 @@
+"""Decision time of agents on identical problems: the first agent plays seeded episodes through
+:func:`slam_gym.evaluation.run_episode`, and after each of its steps every other agent decides the same problem in
+turn (its decisions are timed and dropped), so that machine load hits all agents alike. Writes the mean, median and
+90th percentile of the per-call time [ms] to ``bench_agents.csv`` and ``bench_agents.md``. The defaults are the
+published timing of the learned policies (baselines/README.md).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import Entry
+from .common import FlattenLists, agents_arg, markdown_table, one_blas_thread, parse_kv, seeds_arg, write_markdown
+
+__all__ = ["ENTRY", "run", "FULL", "QUICK"]
+
+#: (env id, env parameters, agents) of the full run and of --quick
+FULL = ("SlamGym/MdaDense-v0", ["clutter_density=0.03", "episode_steps=300"],
+        ["nn", "jcbb", "learned-imitation", "learned-ppo"])
+QUICK = ("SlamGym/MdaCircle-v0", ["episode_steps=20"], ["nn", "jcbb"])
+
+
+def add_options(p) -> None:
+    p.add_argument("--env", default=None, help=f"env id (default: {FULL[0]}; with --quick: {QUICK[0]})")
+    p.add_argument("--agents", type=agents_arg, nargs="+", action=FlattenLists, default=None,
+                   help=f"agent names, the first plays (default: {' '.join(FULL[2])}; with --quick: "
+                        f"{' '.join(QUICK[2])})")
+    p.add_argument("--seeds", type=seeds_arg, default=None, help="A:B or a,b,c")
+    p.add_argument("--env-kwarg", action="append", default=None, metavar="KEY=VALUE",
+                   help="scenario parameter (default with the default env: its published ones; with --env: none)")
+
+
+def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, seeds, env_kwarg) -> dict:
+    import gymnasium as gym
+    import pandas as pd
+
+    from .. import registry
+    from ..evaluation import run_episode
+
+    size = QUICK if quick else FULL
+    if env is None:
+        env, env_kwarg = size[0], size[1] if env_kwarg is None else env_kwarg
+    env_kwargs = parse_kv(env_kwarg or [], "--env-kwarg")
+    names = list(dict.fromkeys(agents or size[2]))
+    the_env = gym.make(env, **env_kwargs)
+    built = {n: registry.make(n) for n in names}
+    first, others = built[names[0]], {n: a for n, a in built.items() if n != names[0]}
+    times: dict[str, list[float]] = {n: [] for n in names}
+
+    def others_decide(rec) -> None:
+        times[names[0]].append(1000.0 * rec.agent_s)
+        for name, a in others.items():
+            t0 = time.perf_counter()
+            if getattr(a, "uses_truth", False):
+                a.act(rec.problem, truth=rec.truth)
+            else:
+                a.act(rec.problem)
+            times[name].append(1000.0 * (time.perf_counter() - t0))
+
+    with one_blas_thread():
+        for seed in seeds:
+            for a in others.values():
+                a.reset(seed=seed)
+            run_episode(the_env, first, seed, on_step=others_decide)
+    the_env.close()
+    df = pd.DataFrame([{"agent": n, "calls": len(t), "mean_ms": np.mean(t), "median_ms": np.median(t),
+                        "p90_ms": np.percentile(t, 90)} for n, t in times.items()])
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "bench_agents.csv", index=False)
+    table = markdown_table(["agent", "calls", "median [ms]", "mean [ms]", "p90 [ms]"],
+                           [[r.agent, r.calls, f"{r.median_ms:.3g}", f"{r.mean_ms:.3g}", f"{r.p90_ms:.3g}"]
+                            for r in df.itertuples()])
+    body = (f"# Decision time on identical problems: {env}\n\nParameters {env_kwargs}, seeds {seeds[0]}-{seeds[-1]} "
+            f"({len(seeds)}), {names[0]} playing, the agents in the order {', '.join(names)} on every problem; one "
+            f"BLAS thread (bench_agents.csv).\n\n{table}\n")
+    write_markdown(out / "bench_agents.md", body, command or "")
+    print(body)
+    return {"table": df}
+
+
+ENTRY = Entry(name="agents", kind="bench", run=run, add_options=add_options, has_plot=False,
+              description="agents' decision time on identical problems (replayed to each in turn)",
+              sizes={"seeds": (list(range(10000, 10005)), [0])})

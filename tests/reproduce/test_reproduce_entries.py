@@ -1,0 +1,251 @@
+"""``slam-gym reproduce`` and ``slam-gym bench``: the list, every entry's quick run (its CSV, its stamped Markdown
+page and its PNG), and bad arguments refused with an argparse error (exit 2, one line naming the option) before
+anything runs or is written."""
+
+import ast
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from slam_gym import reproduce
+from slam_gym.cli import main
+
+PACKAGE = Path(reproduce.__file__).parent
+REQUIRED = {"reproduce": {"mda-fig7", "mda-fig9", "mda-fig10", "ip-examples", "phd-table2", "real-data"},
+            "bench": {"env", "agents", "phd", "leaderboard"}}
+#: entries whose quick run reads a data set (the PHD world, MRCLAM)
+NEEDS_DATA = {("reproduce", "phd-table2"), ("reproduce", "real-data"), ("bench", "phd"),
+              ("bench", "phd-equivalence")}
+ALL = [(kind, name) for kind in reproduce.KINDS for name in reproduce.names(kind)]
+
+
+def _argparse_error(capsys, call, *fragments):
+    with pytest.raises(SystemExit) as exc:
+        call()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert ": error: " in err and "Traceback" not in err
+    for f in fragments:
+        assert f in err, err
+    return err
+
+
+@pytest.mark.parametrize("kind", reproduce.KINDS)
+def test_list_names_every_entry(capsys, kind):
+    assert main([kind, "--list"]) == 0
+    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert listed == reproduce.names(kind)
+    assert REQUIRED[kind] <= set(listed)
+    modules = {p.stem for p in PACKAGE.glob("*.py")} - {"__init__", "common", "association"}
+    assert len(ALL) == len(modules)  # every module is an entry of one kind
+
+
+def test_unknown_name_lists_the_valid_ones():
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "mda-fig8"])
+    msg = str(exc.value)
+    assert "unknown reproduction 'mda-fig8'" in msg and all(n in msg for n in REQUIRED["reproduce"])
+    with pytest.raises(SystemExit, match="give a benchmark name, or --list"):
+        main(["bench"])
+
+
+def test_python_api_refuses_unknown_options(tmp_path):
+    with pytest.raises(TypeError, match=r"unknown option\(s\) \['run'\]"):
+        reproduce.run("reproduce", "ip-examples", tmp_path, quick=True, run=3)
+    with pytest.raises(ValueError, match="unknown benchmark 'nope'"):
+        reproduce.get("bench", "nope")
+
+
+def test_the_harness_imports_no_agents_and_no_baselines():
+    """Agents are reached by name through slam_gym.registry only, anywhere in the package."""
+    for path in PACKAGE.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                mods = [node.module or ""]
+            else:
+                continue
+            assert not any(m.split(".")[0] in ("agents", "baselines") for m in mods), (path.name, mods)
+
+
+@pytest.mark.parametrize("kind, name", ALL, ids=[f"{k}-{n}" for k, n in ALL])
+def test_quick_run_writes_csv_markdown_and_png(request, tmp_path, kind, name):
+    if (kind, name) in NEEDS_DATA:
+        request.getfixturevalue("data_dir")
+    if name == "kernels":
+        pytest.importorskip("numba")
+    out = tmp_path / "out"
+    argv = [kind, name, "--quick", "--out", str(out)]
+    if name == "phd-equivalence":
+        argv += ["--record", str(tmp_path / "ref.npz")]
+    assert main(argv) == 0
+    assert list(out.glob("*.csv")), "no CSV"
+    pages = list(out.glob("*.md"))
+    assert len(pages) == 1
+    lines = pages[0].read_text().splitlines()
+    assert lines[0] == f"Command: `slam-gym {kind} {name} --quick --out {out}" + (
+        f" --record {tmp_path / 'ref.npz'}`  " if name == "phd-equivalence" else "`  ")
+    assert lines[1].startswith("Commit: ") and lines[2].startswith("Date: ") and lines[3].startswith("Versions: ")
+    assert lines[5].startswith("# ")  # the page itself, after a blank line
+    assert bool(list(out.glob("*.png"))) == reproduce.get(kind, name).has_plot
+
+
+# ---- what the old scripts' tests checked -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--runs", "0"], "--runs"),
+    (["--steps", "0"], "--steps"),
+    (["--densities", "abc"], "--densities"),
+    (["--densities", "0.01,-1"], "--densities"),
+    (["--agents", "nn,foo"], "unknown agent(s) ['foo']"),
+])
+def test_mda_fig7_bad_arguments_write_nothing(capsys, tmp_path, argv, fragment):
+    out = tmp_path / "f7"
+    _argparse_error(capsys, lambda: main(["reproduce", "mda-fig7", "--out", str(out), "--runs", "1", "--steps", "5",
+                                          "--densities", "0.01", *argv]), fragment)
+    assert not out.exists()
+
+
+def test_mda_fig7_paired_differences():
+    """The paired table takes a - b over the seeds both agents ran, in the paper's order (MDA < JCBB < NN), and
+    says 'below' only when a is under b by more than two standard errors."""
+    from slam_gym.reproduce.mda_fig7 import paired_differences
+
+    missed = {"nn": [2.0, 2.2, 2.1, 1.9], "jcbb": [1.5, 1.9, 1.5, 1.7], "mda": [1.6, 1.8, 1.6, 1.8]}
+    rows = [dict(param=0.03, label=a, seed=s, missed_assoc_pct=v) for a, vs in missed.items()
+            for s, v in enumerate(vs)]
+    rows.append(dict(param=0.03, label="nn", seed=9, missed_assoc_pct=50.0))  # no partner: must not count
+    out = paired_differences(pd.DataFrame(rows), ["nn", "jcbb", "mda"])
+    assert [(r.a, r.b) for r in out.itertuples()] == [("mda", "jcbb"), ("mda", "nn"), ("jcbb", "nn")]
+    for r in out.itertuples():
+        d = np.subtract(missed[r.a], missed[r.b])
+        assert r.seeds == 4
+        assert r.a_minus_b_mean == pytest.approx(d.mean())
+        assert r.a_minus_b_se == pytest.approx(d.std(ddof=1) / 2.0)
+    below = {(r.a, r.b): r.below for r in out.itertuples()}
+    # jcbb - nn = -0.40 (se 0.091) and mda - nn = -0.35 (se 0.087): below; mda - jcbb = +0.05: not below
+    assert below == {("mda", "jcbb"): False, ("mda", "nn"): True, ("jcbb", "nn"): True}
+    assert paired_differences(pd.DataFrame(rows[:1]), ["nn"]).empty
+
+
+@pytest.mark.parametrize("seeds", ["5:2", "abc", "1:2:3"])
+def test_agent_comparison_bad_seeds(capsys, tmp_path, seeds):
+    out = tmp_path / "cmp"
+    _argparse_error(capsys, lambda: main(["reproduce", "agent-comparison", "--env", "SlamGym/MdaCircle-v0",
+                                          "--agents", "nn", "--seeds", seeds, "--env-kwarg", "episode_steps=3",
+                                          "--out", str(out)]), "--seeds")
+    assert not out.exists()
+
+
+def test_bench_agents_bad_seeds(capsys):
+    _argparse_error(capsys, lambda: main(["bench", "agents", "--env", "SlamGym/MdaCircle-v0", "--agents", "nn",
+                                          "--seeds", "3:3", "--env-kwarg", "episode_steps=3"]), "--seeds",
+                    "0 <= A < B")
+
+
+def test_agent_comparison_keeps_rows_of_the_same_comparison_only(capsys, tmp_path):
+    out = tmp_path / "cmp"
+    csv = out / "comparison.csv"
+
+    def run(*agents_and_extra, env="SlamGym/MdaCircle-v0", seeds="0:2"):
+        return main(["reproduce", "agent-comparison", "--env", env, "--seeds", seeds, "--env-kwarg",
+                     "episode_steps=3", *agents_and_extra[1:], "--out", str(out), "--agents",
+                     *agents_and_extra[0].split()])
+
+    assert run("nn") == 0
+    first = csv.read_bytes()
+    # another env, other seeds, other env parameters: refused before anything runs, the file untouched
+    _argparse_error(capsys, lambda: run("jcbb", env="SlamGym/MdaDense-v0"), "--out", "another comparison",
+                    "SlamGym/MdaDense-v0", "use another --out")
+    _argparse_error(capsys, lambda: run("jcbb", seeds="5:8"), "another comparison", "seeds")
+    _argparse_error(capsys, lambda: run("jcbb", "--env-kwarg", "clutter_density=0.02"), "another comparison",
+                    "env parameters")
+    assert csv.read_bytes() == first
+    # the same comparison: the other agent's rows are kept, as before
+    assert run("jcbb") == 0
+    rows = pd.read_csv(csv)
+    assert sorted(set(zip(rows.agent, rows.seed))) == [("jcbb", 0), ("jcbb", 1), ("nn", 0), ("nn", 1)]
+    assert set(rows.env_id) == {"SlamGym/MdaCircle-v0"}
+    summary = pd.read_csv(out / "comparison_summary.csv")
+    assert sorted(summary.agent) == ["jcbb", "nn"] and list(summary.episodes) == [2, 2]
+    # rerunning every agent of the file on another env keeps nothing old, so nothing mixes: allowed, as before
+    assert run("nn jcbb", env="SlamGym/MdaDense-v0") == 0
+    assert set(pd.read_csv(csv).env_id) == {"SlamGym/MdaDense-v0"}
+
+
+def test_agent_comparison_out_that_is_not_a_csv(capsys, tmp_path):
+    out = tmp_path / "cmp"
+    out.mkdir()
+    (out / "comparison.csv").write_text("")
+    _argparse_error(capsys, lambda: main(["reproduce", "agent-comparison", "--env", "SlamGym/MdaCircle-v0",
+                                          "--agents", "nn", "--seeds", "0:1", "--out", str(out)]),
+                    "--out", "not a comparison CSV")
+    assert (out / "comparison.csv").read_text() == ""
+
+
+def test_real_data_robot_out_of_range(capsys, tmp_path):
+    out = tmp_path / "rd"
+    _argparse_error(capsys, lambda: main(["reproduce", "real-data", "mrclam", "--robots", "9", "--agents", "nn",
+                                          "--out", str(out)]), "--robots", "9")
+    _argparse_error(capsys, lambda: main(["reproduce", "real-data", "kitti", "--out", str(out)]), "kitti")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, fragment", [(["--episodes", "0"], "--episodes"), (["--steps", "1"], "--steps"),
+                                            (["--agents", "nn", "nope"], "nope")])
+def test_bench_kernels_bad_arguments(capsys, argv, fragment):
+    _argparse_error(capsys, lambda: main(["bench", "kernels", *argv]), fragment)
+
+
+def test_bench_kernels_counts_identical_episodes(tmp_path):
+    pytest.importorskip("numba")
+    assert main(["bench", "kernels", "--episodes", "1", "--steps", "6", "--agents", "nn", "oracle", "--out",
+                 str(tmp_path)]) == 0
+    rows = pd.read_csv(tmp_path / "kernel_agreement.csv")
+    assert [(r.env, r.agent, r.identical, r.episodes) for r in rows.itertuples()] == [
+        (env, a, 1, 1) for env in ("MdaCircle", "MdaDense", "MdaDynamic") for a in ("nn", "oracle")]
+    assert (rows.max_dx < 1e-9).all()  # the oracle gets truth by uses_truth, not by its name
+
+
+@pytest.mark.parametrize("argv, fragment", [(["--episodes", "0"], "--episodes"), (["--kernels", "cuda"], "--kernels")])
+def test_bench_env_bad_arguments(capsys, argv, fragment):
+    _argparse_error(capsys, lambda: main(["bench", "env", *argv]), fragment)
+
+
+@pytest.mark.parametrize("argv, fragment", [(["--plan", "phd3:1:maybe"], "--plan"), (["--plan", "phd9:1:on"], "phd9"),
+                                            (["--filters", "phd3,nope"], "nope")])
+def test_phd_table2_bad_arguments_write_nothing(capsys, tmp_path, argv, fragment):
+    out = tmp_path / "phd"
+    _argparse_error(capsys, lambda: main(["reproduce", "phd-table2", "--out", str(out), *argv]), fragment)
+    assert not out.exists()
+
+
+# ---- the figures themselves ------------------------------------------------------------------------------------
+
+
+def test_ip_examples_give_the_papers_bounds(tmp_path):
+    """The quick run's Monte Carlo P(CA) is near the paper's, and the bounds do not depend on the samples."""
+    result = reproduce.run("reproduce", "ip-examples", tmp_path, quick=True)
+    two, three = result["rows"]
+    assert two["mc_ip"] == pytest.approx(0.87, abs=0.01) and three["mc_ip"] == pytest.approx(0.882, abs=0.01)
+    assert two["same_choices"] and three["same_choices"]
+    assert two["ip_bound_eq17"] == pytest.approx(0.870, abs=1e-3) and two["nis_bound"] == pytest.approx(0.263, abs=1e-3)
+    assert three["ip_bound_eq17"] == pytest.approx(0.874, abs=1e-3) and three["nis_bound"] == pytest.approx(0.345,
+                                                                                                         abs=1e-3)
+    page = (tmp_path / "ip_examples.md").read_text()
+    assert re.search(r"\| two landmarks \| \d\d\.\d % \| 87\.0 % \| 26\.3 % \| 87 / 86\.9 / 26 \|", page)
+
+
+def test_mda_fig9_reports_the_decided_pose_error(tmp_path):
+    """x_err_decided differs from x_err for mda (which decides a frame one frame later) and not for nn."""
+    result = reproduce.run("reproduce", "mda-fig9", tmp_path, quick=True, agents=["nn", "mda"], densities=[0.01],
+                           runs=1, steps=20)
+    t = result["time"]
+    nn, mda = (t[t.agent == a] for a in ("nn", "mda"))
+    np.testing.assert_array_equal(nn.x_rms, nn.x_rms_decided)
+    assert (mda.x_rms != mda.x_rms_decided).any()
