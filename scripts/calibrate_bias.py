@@ -1,65 +1,8 @@
-"""Sweep a learned agent's ``assoc_bias`` on validation seeds and store the chosen value in the checkpoint.
+"""Sweep a learned agent's ``assoc_bias`` on validation seeds (the same as ``python -m baselines.calibrate``)."""
 
-The bias is added to the candidate-landmark logits before the argmax (a cost-sensitive decision rule: the policy is
-trained on a balanced cross-entropy, but a missed association of a mapped landmark and a clutter return taken for a
-landmark cost differently). Validation seeds (20000+) are disjoint from the training seeds (< 10000) and from the
-test seeds of the reported comparison (10000-10049). Example::
-
-    python scripts/calibrate_bias.py --checkpoint baselines/checkpoints/imitation_MdaDense.pt \
-        --env SlamGym/MdaDense-v0 --env-kwarg clutter_density=0.03 --env-kwarg episode_steps=300 \
-        --seeds 20000:20006 --biases 0,1,2,3 --reference nn jcbb --set 2.0
-"""
-
-from __future__ import annotations
-
-import argparse
-import os
 import sys
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--env", required=True)
-    p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--seeds", default="20000:20006")
-    p.add_argument("--biases", default="0,1,2,3")
-    p.add_argument("--reference", nargs="*", default=[], help="agents to show on the same seeds (e.g. nn jcbb)")
-    p.add_argument("--set", type=float, default=None, help="store this bias in the checkpoint's metadata")
-    args = p.parse_args(argv)
-
-    import torch
-
-    import slam_gym
-    from baselines.agent import LearnedAgent
-    from slam_gym.cli import parse_kv
-
-    sys.path.insert(0, os.path.dirname(__file__))
-    from compare_agents import parse_seeds
-
-    env_kwargs = parse_kv(args.env_kwarg, "--env-kwarg")
-    seeds = parse_seeds(args.seeds)
-    sweep = {}
-    for name in args.reference:
-        df = slam_gym.evaluate(name, args.env, seeds, **env_kwargs)
-        print(f"{name:>12}: missed_assoc_pct {df.missed_assoc_pct.mean():.3f}  assoc_tnr {df.assoc_tnr.mean():.4f}",
-              flush=True)
-    for b in [float(x) for x in args.biases.split(",")]:
-        df = slam_gym.evaluate(LearnedAgent(checkpoint=args.checkpoint, assoc_bias=b), args.env, seeds, **env_kwargs)
-        sweep[b] = (float(df.missed_assoc_pct.mean()), float(df.assoc_tnr.mean()))
-        print(f"  bias {b:>5.2f}: missed_assoc_pct {sweep[b][0]:.3f}  assoc_tnr {sweep[b][1]:.4f}", flush=True)
-    if args.set is not None:
-        ck = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
-        ck.setdefault("meta", {})
-        ck["meta"]["assoc_bias"] = float(args.set)
-        ck["meta"]["assoc_bias_sweep"] = (f"validation seeds {args.seeds}, {env_kwargs}: "
-                                          + "; ".join(f"{b:g}: missed {m:.3f} tnr {t:.4f}" for b, (m, t) in sweep.items()))
-        torch.save(ck, args.checkpoint)
-        print(f"stored assoc_bias={args.set} in {args.checkpoint}")
-    return 0
-
+from baselines.calibrate import main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="python scripts/calibrate_bias.py"))
