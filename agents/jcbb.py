@@ -37,7 +37,7 @@ tree runs over the *confirmed* landmarks only (the map the pose is estimated fro
 touches that landmark alone), and the measurements it leaves unpaired then go to gated tentative landmarks, nearest
 first (:func:`agents._common.pair_tentative`; nn has the same setting).
 
-Measured on ``SlamGym/MdaDense-v0`` (``scripts/diagnose_fig7.py``, 8 runs x 300 steps, seeds 0-7, 99 % gate) at
+Measured on MdaDense-v0 (``slam-gym reproduce mda-fig7-diagnosis``, 8 runs x 300 steps, seeds 0-7, 99 % gate) at
 clutter density 0.03 m^-2 with ``"together"``: 53 % of JCBB's pairings with tentative landmarks were with clutter
 returns (950 of 1787), against 0.5 % with confirmed ones (43 of 9108); JCBB chose a hypothesis with more pairings
 than the true one in 108 of 300 frames per run. Those pairings cost true ones in two ways. (1) A tentative landmark
@@ -51,7 +51,7 @@ hypothesis with as many or more pairings holding the false ones won). Missed ass
 nn / jcbb with "together" and with "after": 0.0025: 1.19 / 1.30 and 1.20 / 1.39; 0.03: 1.72 / 1.86 and 1.45 / 1.47;
 0.1: 3.12 / 4.06 and 2.78 / 2.78. The rule helps nn as much as JCBB, so it is no reason for JCBB to beat nn: at 0.03
 over 32 runs (seeds 0-31) the paired difference JCBB - nn is +0.13 (standard error 0.05) with "together" for both
-and +0.08 (0.03) with "after" for both (``scripts/reproduce_mda_fig7.py --densities 0.03 --runs 32 [--tentative
+and +0.08 (0.03) with "after" for both (``slam-gym reproduce mda-fig7 --densities 0.03 --runs 32 [--tentative
 after]``); over 64 runs with "together", +0.15 (0.03) on 300 steps and +0.10 (0.04) on the whole 900-step path.
 
 Why JCBB does not beat nn here: clutter seldom lands in a confirmed landmark's gate (expected clutter returns per

@@ -69,8 +69,8 @@ mapped one), cost -5.81, and the mapped one a clutter return, -0.04: together -5
 for the mapped landmark's own sequence and two misses of the tentative one. Confirmed after three frames, the
 duplicate kept taking landmark 40's returns (2.3 percentage points of that run's missed associations; the run's
 total 3.6 % against nn's 1.1 %). Such runs make MDA's spread over runs the largest of the three agents
-(``scripts/diagnose_fig7.py``; Fig. 7 reproduction at 0.03, 300 steps: sd 0.72 against 0.49 for nn over 32 runs,
-0.57 against 0.42 over 64).
+(``slam-gym reproduce mda-fig7-diagnosis``; Fig. 7 reproduction at 0.03, 300 steps: sd 0.72 against 0.49 for nn
+over 32 runs, 0.57 against 0.42 over 64).
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ What to expect from the switch:
 - The filter agrees with the numpy code to rounding (the tests compare single steps to 1e-12 and whole episodes
   to 1e-8), not bit for bit: the kernels sum in their own order, where numpy hands small products to BLAS. A
   difference in the last bits could in principle tip a gate or a tie somewhere in a long episode, after which the
-  episodes would go their own ways; ``scripts/compare_kernels.py`` counts how often (none in 120 episodes when it
+  episodes would go their own ways; ``slam-gym bench kernels`` counts how often (none in 120 episodes when it
   was written). Figures meant to be compared with published ones (the leaderboard, the reproductions) use the
   default.
 - The first call in a process compiles the kernels (a few seconds; numba caches the result on disk, so later
