@@ -54,7 +54,7 @@ def trace(f, frames, start) -> dict[str, np.ndarray]:
 
 
 def add_options(p) -> None:
-    which = p.add_mutually_exclusive_group(required=True)
+    which = p.add_mutually_exclusive_group()  # one of them: see check
     which.add_argument("--record", type=Path, metavar="FILE", help="write the traces to this .npz")
     which.add_argument("--compare", type=Path, metavar="FILE", help="compare the traces with this recording")
     p.add_argument("--steps", type=positive_int, default=None, help="frames per run")
@@ -92,6 +92,14 @@ def _compare(traces: dict, ref) -> tuple[list[dict], float, float, bool]:
     return rows, worst, worst_rel, all_exact
 
 
+def check(out_dir: Path, quick: bool, *, record, compare, **_) -> None:
+    """One of --record and --compare, and a recording that exists."""
+    if (record is None) == (compare is None):
+        raise ValueError("give --record FILE or --compare FILE")
+    if compare is not None and not Path(compare).is_file():
+        raise ValueError(f"--compare: no recording at {compare}")
+
+
 def run(out_dir: Path, quick: bool, *, command: str | None = None, record, compare, steps: int,
         clutter_rate) -> dict:
     env_kwargs = {} if clutter_rate is None else {"clutter_rate": clutter_rate}
@@ -123,6 +131,6 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, record, compa
     return result
 
 
-ENTRY = Entry(name="phd-equivalence", kind="bench", run=run, add_options=add_options, has_plot=False,
+ENTRY = Entry(name="phd-equivalence", kind="bench", run=run, add_options=add_options, check=check, has_plot=False,
               description="record / compare every number a PHD-SLAM filter computes (a check for speed work)",
               sizes={"steps": (300, 20)})

@@ -217,6 +217,16 @@ def test_bench_env_bad_arguments(capsys, argv, fragment):
     _argparse_error(capsys, lambda: main(["bench", "env", *argv]), fragment)
 
 
+def test_phd_equivalence_needs_a_mode_and_compares_a_recording_to_zero(capsys, tmp_path, data_dir):
+    _argparse_error(capsys, lambda: main(["bench", "phd-equivalence", "--out", str(tmp_path)]), "--record", "--compare")
+    _argparse_error(capsys, lambda: main(["bench", "phd-equivalence", "--compare", str(tmp_path / "none.npz")]),
+                    "no recording")
+    ref = tmp_path / "ref.npz"
+    reproduce.run("bench", "phd-equivalence", tmp_path / "a", quick=True, record=ref)
+    same = reproduce.run("bench", "phd-equivalence", tmp_path / "b", quick=True, compare=ref)
+    assert same == {"max_abs_diff": 0.0, "max_rel_diff": 0.0, "discrete_identical": True}
+
+
 @pytest.mark.parametrize("argv, fragment", [(["--plan", "phd3:1:maybe"], "--plan"), (["--plan", "phd9:1:on"], "phd9"),
                                             (["--filters", "phd3,nope"], "nope")])
 def test_phd_table2_bad_arguments_write_nothing(capsys, tmp_path, argv, fragment):
