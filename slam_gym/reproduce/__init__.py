@@ -121,7 +121,7 @@ def run(kind: str, name: str, out_dir: str | Path | None = None, quick: bool = F
     """Run one entry from Python with keyword options (the command line's, with ``-`` as ``_``).
 
     Unknown options are refused (TypeError naming them, with the valid ones). ``command`` is what the Markdown stamp
-    names (default: the equivalent ``slam-gym`` command line).
+    names (default: this call, written out).
     """
     entry = get(kind, name)
     parser = entry.parser()
@@ -132,11 +132,9 @@ def run(kind: str, name: str, out_dir: str | Path | None = None, quick: bool = F
         raise TypeError(f"{kind} {name}: unknown option(s) {unknown}; valid: {valid} (out_dir and quick are "
                         "arguments of their own)")
     out = Path(out_dir) if out_dir is not None else Path("results") / name
-    if command is None:
-        argv = [kind, name] + (["--quick"] if quick else []) + ["--out", str(out)]
-        for k, v in options.items():
-            argv += [f"--{k.replace('_', '-')}", *(map(str, v) if isinstance(v, (list, tuple)) else [str(v)])]
-        command = "slam-gym " + shlex.join(argv)
+    if command is None:  # the call itself is the command
+        args = [repr(kind), repr(name), repr(str(out))] + (["quick=True"] if quick else [])
+        command = f"python: slam_gym.reproduce.run({', '.join(args + [f'{k}={v!r}' for k, v in options.items()])})"
     opts = entry.resolve({**{k: v for k, v in defaults.items() if k not in ("quick", "out")}, **options}, quick)
     if entry.check is not None:
         entry.check(out, quick, **opts)

@@ -248,6 +248,8 @@ def test_ip_examples_give_the_papers_bounds(tmp_path):
     assert three["ip_bound_eq17"] == pytest.approx(0.874, abs=1e-3) and three["nis_bound"] == pytest.approx(0.345,
                                                                                                          abs=1e-3)
     page = (tmp_path / "ip_examples.md").read_text()
+    assert page.startswith(f"Command: `python: slam_gym.reproduce.run('reproduce', 'ip-examples', '{tmp_path}', "
+                           "quick=True)`")
     assert re.search(r"\| two landmarks \| \d\d\.\d % \| 87\.0 % \| 26\.3 % \| 87 / 86\.9 / 26 \|", page)
 
 
