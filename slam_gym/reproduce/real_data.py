@@ -1,6 +1,6 @@
 """Every registered agent on the recorded data sets: UTIAS MRCLAM 7 (all five robots) and Victoria Park.
 
-Writes, in ``--out`` (default ``results/real_data``):
+``slam-gym reproduce real-data [mrclam] [victoria_park]`` (no data set named: both). Writes, in ``--out``:
 
 - ``results.csv``: one row per (data set, robot, agent): pose RMSE (MRCLAM against Vicon, Victoria Park against the
   GPS fixes within 25 ms of a scan, position only), association TPR / TNR / missed (MRCLAM: against the barcodes;
@@ -9,15 +9,12 @@ Writes, in ``--out`` (default ``results/real_data``):
   the agent's own ms per step and the whole step's wall time (Victoria Park: the first agent's also computes the
   reference identities);
 - ``mrclam_paths.png`` and ``victoria_park_paths.png``: the estimated paths over the truth (``paths.npz``: the
-  paths themselves, keyed ``"<data set>|<robot>|<agent>"``).
+  paths themselves, keyed ``"<data set>|<robot>|<agent>"``);
+- ``real_data.md``: the pose RMSE table, agents by data set and robot.
 
 Two rows per data set are not agents but checks of the models and conventions: ``dead-reckoning`` (the inputs alone,
 through the env's motion model and zero-order hold) and, on MRCLAM, ``known-map-ekf`` (EKF localisation against the
 Vicon landmark map with the barcode associations: what the motion and sensor models reach when the map is known).
-
-Usage::
-
-    python scripts/evaluate_real_data.py [--agents oracle nn ...] [--episode-steps N] [--out DIR] [--data-dir DIR]
 
 Without ``--agents``: every registered agent but ``random``. An agent that fails is reported in the ``error`` column
 and the run goes on.
@@ -25,46 +22,24 @@ and the run goes on.
 
 from __future__ import annotations
 
-import argparse
-import csv
 import math
 import sys
 import time
 import traceback
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
-import agents
-import slam_gym  # noqa: F401  (registers the env ids)
-from slam_gym import datasets
-from slam_gym.evaluation import run_episode
-from slam_gym.models import wrap_angle
-from slam_gym.recorded import known_map_localisation
+from ..models import wrap_angle
+from . import Entry
+from .common import (FlattenLists, agents_arg, markdown_table, positive_int, pyplot, save_figure, write_csv,
+                     write_markdown)
+
+__all__ = ["ENTRY", "run", "evaluate", "dead_reckoning", "COLUMNS", "DATASETS"]
 
 COLUMNS = ("dataset", "robot", "agent", "seed", "steps", "pos_rmse", "heading_rmse", "assoc_tpr", "assoc_tnr",
            "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "note", "error")
-
-
-class _Recorder:
-    """Forwards to an agent and records the poses of its own estimate (agents with ``estimate()``)."""
-
-    def __init__(self, agent):
-        self._agent = agent
-        self.poses: list[np.ndarray] = []
-
-    def __getattr__(self, name):
-        return getattr(self._agent, name)
-
-    def estimate(self):
-        pose, landmarks = self._agent.estimate()
-        self.poses.append(np.asarray(pose, dtype=float).copy())
-        return pose, landmarks
-
-
-def _wrap_agent(agent):
-    return _Recorder(agent) if callable(getattr(agent, "estimate", None)) else agent
+DATASETS = ("mrclam", "victoria_park")
 
 
 def _rmse(est: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -88,7 +63,7 @@ def dead_reckoning(source) -> np.ndarray:
 
 
 def _check_rows(dataset, robot, env) -> list[dict]:
-    src, sc = env.source, env.scenario
+    src = env.source
     truth = src.true_poses
     rows = []
     t0 = time.perf_counter()
@@ -97,6 +72,8 @@ def _check_rows(dataset, robot, env) -> list[dict]:
                      heading_rmse=head, wall_ms_per_step=1000 * (time.perf_counter() - t0) / src.n_frames))
     if src.landmarks is not None:
         t0 = time.perf_counter()
+        from ..recorded import known_map_localisation
+
         poses, rej = known_map_localisation(src)
         pos, head = _rmse(poses, truth)
         rows.append(dict(dataset=dataset, robot=robot, agent="known-map-ekf", steps=src.n_frames, pos_rmse=pos,
@@ -105,7 +82,14 @@ def _check_rows(dataset, robot, env) -> list[dict]:
     return rows, {"dead-reckoning": dead_reckoning(src)}
 
 
-def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, writer, paths):
+def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, writer, paths) -> None:
+    """The check rows and one row per agent on one recorded env; each row goes to ``writer``, the paths to
+    ``paths[(dataset, robot)]`` (an agent with its own estimate: its poses, else the back-end's)."""
+    import gymnasium as gym
+
+    from .. import registry
+    from ..evaluation import run_episode
+
     env = gym.make(env_id, **env_kwargs)
     base = env.unwrapped
     rows, extra = _check_rows(dataset, robot, base)
@@ -116,14 +100,18 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
         row = dict(dataset=dataset, robot=robot, agent=name, seed=seed)
         t0 = time.perf_counter()
         try:
-            agent = _wrap_agent(agents.make(name))
-            result = run_episode(env, agent, seed)
+            agent = registry.make(name)
+            own = callable(getattr(agent, "estimate", None))
+            poses: list[np.ndarray] = []
+
+            def record(rec, agent=agent, poses=poses):  # the agent's own pose after each of its decisions
+                poses.append(np.asarray(agent.estimate()[0], dtype=float).copy())
+
+            result = run_episode(env, agent, seed, on_step=record if own else None)
             wall = time.perf_counter() - t0
             row.update({k: result.get(k) for k in COLUMNS if k in result})
             row["wall_ms_per_step"] = 1000 * wall / max(result["steps"], 1)
-            own = isinstance(agent, _Recorder) and agent.poses
-            path = np.array(agent.poses) if own else np.array(base.est_path)
-            paths[(dataset, robot)][name] = path
+            paths[(dataset, robot)][name] = np.array(poses) if own and poses else np.array(base.est_path)
         except Exception as exc:  # an agent in progress elsewhere must not stop the evaluation
             row["error"] = f"{type(exc).__name__}: {exc}"
             traceback.print_exc(file=sys.stderr)
@@ -132,10 +120,7 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
 
 
 def _plot(paths, out: Path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     def draw(ax, entry, title, limits=None):
         truth = entry["truth"]
@@ -168,63 +153,109 @@ def _plot(paths, out: Path):
         for ax, key in zip(axes[0], mr):
             draw(ax, paths[key], f"MRCLAM 7, robot {key[1]}", limits=((-2.5, 6.5), (-6.5, 6.5)))
         axes[0][-1].legend(fontsize=6, loc="lower right")
-        fig.tight_layout()
-        fig.savefig(out / "mrclam_paths.png", dpi=130)
-        plt.close(fig)
+        save_figure(fig, out / "mrclam_paths.png", dpi=130)
     if ("victoria_park", "") in paths:
         fig, ax = plt.subplots(figsize=(8, 8))
         draw(ax, paths[("victoria_park", "")], "Victoria Park: estimated laser paths over GPS")
         ax.legend(fontsize=7, loc="upper left")
-        fig.tight_layout()
-        fig.savefig(out / "victoria_park_paths.png", dpi=130)
-        plt.close(fig)
+        save_figure(fig, out / "victoria_park_paths.png", dpi=130)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="*", default=None, help="agent names (default: all registered but random)")
-    parser.add_argument("--robots", nargs="*", type=int, default=list(datasets.MRCLAM_ROBOTS),
-                        choices=list(datasets.MRCLAM_ROBOTS), metavar="ROBOT",
-                        help=f"MRCLAM robots, {datasets.MRCLAM_ROBOTS.start}..{datasets.MRCLAM_ROBOTS.stop - 1}")
-    parser.add_argument("--datasets", nargs="*", default=["mrclam", "victoria_park"],
-                        choices=["mrclam", "victoria_park"])
-    parser.add_argument("--episode-steps", type=int, default=None, help="limit each episode (default: whole logs)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--data-dir", default=None, help="data directory (default: SLAM_GYM_DATA)")
-    parser.add_argument("--out", default="results/real_data")
-    args = parser.parse_args(argv)
-    names = args.agents if args.agents is not None else [n for n in agents.names() if n != "random"]
-    out = Path(args.out)
+def add_options(p) -> None:
+    p.add_argument("datasets", nargs="*", type=_dataset, default=None, metavar="DATASET",
+                   help=f"the data sets, of {', '.join(DATASETS)} (default: both; with --quick: mrclam)")
+    p.add_argument("--agents", type=agents_arg, nargs="+", action=FlattenLists, default=None,
+                   help="agent names (default: all registered but random; with --quick: nn, oracle)")
+    p.add_argument("--robots", type=_robot, nargs="+", default=None, metavar="ROBOT",
+                   help="MRCLAM robots, 1..5 (default: all; with --quick: 1)")
+    p.add_argument("--episode-steps", type=positive_int, default=None,
+                   help="limit each episode (default: whole logs; with --quick: 40)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data-dir", default=None, help="data directory (default: SLAM_GYM_DATA)")
+
+
+def _dataset(text: str) -> str:
+    import argparse
+
+    if text not in DATASETS:
+        raise argparse.ArgumentTypeError(f"the data sets are {', '.join(DATASETS)}, got {text!r}")
+    return text
+
+
+def _robot(text: str) -> int:
+    import argparse
+
+    from ..datasets import MRCLAM_ROBOTS
+
+    if not text.isdigit() or int(text) not in MRCLAM_ROBOTS:
+        raise argparse.ArgumentTypeError(f"MRCLAM robots are {MRCLAM_ROBOTS.start}..{MRCLAM_ROBOTS.stop - 1}, "
+                                         f"got {text!r}")
+    return int(text)
+
+
+def run(out_dir: Path, quick: bool, *, command: str | None = None, datasets, agents, robots, episode_steps, seed: int,
+        data_dir) -> dict:
+    from .. import registry
+    from ..datasets import MRCLAM_ROBOTS
+
+    # --quick: one robot, two agents, 40 steps; anything named explicitly is kept
+    datasets = list(datasets or (["mrclam"] if quick else DATASETS))
+    names = list(agents) if agents else (["nn", "oracle"] if quick else [n for n in registry.names() if n != "random"])
+    robots = list(robots) if robots else ([1] if quick else list(MRCLAM_ROBOTS))
+    if episode_steps is None and quick:
+        episode_steps = 40
+    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    common = {"data_dir": args.data_dir}
-    if args.episode_steps is not None:
-        common["episode_steps"] = args.episode_steps
+    common = {"data_dir": data_dir}
+    if episode_steps is not None:
+        common["episode_steps"] = episode_steps
     rows: list[dict] = []
     csv_path = out / "results.csv"
 
     def write(row):
         full = {c: row.get(c, "") for c in COLUMNS}
         rows.append(full)
-        with open(csv_path, "w", newline="") as f:  # rewritten after every row: a crash keeps what is done
-            w = csv.DictWriter(f, fieldnames=COLUMNS)
-            w.writeheader()
-            w.writerows(rows)
+        write_csv(csv_path, rows, COLUMNS)  # rewritten after every row: a crash keeps what is done
         shown = {k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in full.items() if v not in ("", None)}
-        print(shown, flush=True)
+        print(shown, file=sys.stderr, flush=True)
 
     paths: dict = {}
-    if "mrclam" in args.datasets:
-        for robot in args.robots:
-            evaluate("SlamGym/Mrclam-v0", "mrclam7", robot, names, args.seed, dict(common, robot=robot), write, paths)
-    if "victoria_park" in args.datasets:
-        evaluate("SlamGym/VictoriaPark-v0", "victoria_park", "", names, args.seed, common, write, paths)
+    if "mrclam" in datasets:
+        for robot in robots:
+            evaluate("SlamGym/Mrclam-v0", "mrclam7", robot, names, seed, dict(common, robot=robot), write, paths)
+    if "victoria_park" in datasets:
+        evaluate("SlamGym/VictoriaPark-v0", "victoria_park", "", names, seed, common, write, paths)
     np.savez_compressed(out / "paths.npz", **{f"{d}|{r}|{name}": np.asarray(v, dtype=float)
                                               for (d, r), entry in paths.items() for name, v in entry.items()
                                               if v is not None})
     _plot(paths, out)
-    print(f"wrote {csv_path}, paths.npz and the path figures in {out}")
-    return 0
+    body = markdown(rows, episode_steps, seed)
+    write_markdown(out / "real_data.md", body, command or "")
+    print(body)
+    return {"rows": rows}
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def markdown(rows: list[dict], episode_steps, seed: int) -> str:
+    """Pose RMSE [m], one row per agent (the checks first), one column per data set and robot."""
+    cols = list(dict.fromkeys((r["dataset"], r["robot"]) for r in rows))
+    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    cell = {(r["dataset"], r["robot"], r["agent"]): r for r in rows}
+
+    def fmt(r):
+        if r is None:
+            return "-"
+        if r.get("error"):
+            return "failed"
+        v = r.get("pos_rmse")
+        return "-" if v in ("", None) or (isinstance(v, float) and math.isnan(v)) else f"{v:.3g}"
+
+    head = ["agent"] + [("MRCLAM r" + str(rb)) if d == "mrclam7" else "Victoria Park" for d, rb in cols]
+    table = markdown_table(head, [[a] + [fmt(cell.get((d, rb, a))) for d, rb in cols] for a in agents])
+    length = "whole logs" if episode_steps is None else f"the first {episode_steps} steps"
+    return (f"# Recorded data: pose RMSE [m]\n\nMRCLAM against Vicon, Victoria Park against the GPS fixes within "
+            f"25 ms of a scan (the laser's position); {length}, seed {seed}. Every column of every row: "
+            "results.csv; the paths: mrclam_paths.png, victoria_park_paths.png.\n\n" + table + "\n")
+
+
+ENTRY = Entry(name="real-data", kind="reproduce", run=run, add_options=add_options,
+              description="every agent on the recorded data sets, MRCLAM 7 (robots 1-5) and Victoria Park")

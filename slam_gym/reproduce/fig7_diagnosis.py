@@ -1,10 +1,13 @@
 """Why the Fig. 7 ordering comes out as it does: per-episode diagnostics of NN / JCBB / MDA / oracle on MdaDense.
 
-    python scripts/diagnose_fig7.py --out results/fig7_diag [--densities 0.0025,0.03] [--runs 4] [--steps 300]
+    slam-gym reproduce mda-fig7-diagnosis [--densities 0.0025,0.03,0.1] [--runs 8] [--steps 300]
         [--agents 'nn,jcbb,mda,oracle,jcbb+tentative="after"'] [--env-kwarg dt=0.3 ...]
 
-Per episode (seeds 0 .. runs-1, the same worlds for every agent) it plays the agent through the env and, at every
-step, compares its decisions with the truth (the harness's ``oracle_view``; nothing of it reaches the agent):
+Per episode (seeds 0 .. runs-1, the same worlds for every agent) it plays the agent through the env with
+:func:`slam_gym.evaluation.run_episode` and, after every step, compares its decisions with the truth the runner
+hands the harness (``StepRecord.truth``; nothing of it reaches the agent). The instruments are agents too, by name:
+the ``oracle`` gives the true decisions, a ``jcbb`` (with the agent's joint probability and node budget) the joint
+test's thresholds and JCBB's own hypothesis (``search``):
 
 - missed associations (the ``missed_assoc_pct`` of slam_gym.metrics: a decided return of a landmark already in the
   map that is not associated with it) split by cause: ``gated_out`` (the true map landmark is outside the
@@ -25,50 +28,43 @@ step, compares its decisions with the truth (the harness's ``oracle_view``; noth
 - every pairing an agent made, by landmark status (confirmed / tentative) and kind (``true``: the right landmark,
   ``false``: a clutter return, ``wrong``: a landmark return with another landmark) (``pairs_*``).
 
-Writes ``diag_runs.csv`` (one row per episode) and ``diag.csv`` (mean and sd over runs per agent and density).
+Writes ``diag_runs.csv`` (one row per episode), ``diag.csv`` (mean and sd over runs per agent and density) and
+``diag.md``.
 """
 
 from __future__ import annotations
 
-import _assoc_runs  # noqa: F401  (sets one BLAS thread before numpy loads)
-
-import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 from scipy.stats import chi2
 
+from . import Entry
+from .common import markdown_table, numbers_arg, parse_kv, pool_map, positive_int, write_markdown
 
-def _parse_kv(items):
-    out = {}
-    for it in items or []:
-        k, v = it.split("=", 1)
-        out[k] = json.loads(v)
-    return out
+__all__ = ["ENTRY", "run", "episode"]
 
 
-def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict, agent_kwargs: dict) -> dict:
+def episode(job: tuple) -> dict:
+    """One episode's row: ``job`` = (label, density, seed, steps, env_kwargs, agent_kwargs)."""
     import gymnasium as gym
 
-    import agents
-    import slam_gym  # noqa: F401
-    from agents.jcbb import jcbb_search, joint_thresholds
-    from slam_gym.oracle import oracle_decisions
-    from slam_gym.metrics import nees
-    from slam_gym.problem import DEFER, Decisions
+    from .. import registry
+    from ..evaluation import run_episode
+    from ..metrics import nees
+    from ..problem import DEFER
 
+    label, density, seed, steps, env_kwargs, agent_kwargs = job
     env = gym.make("SlamGym/MdaDense-v0", clutter_density=density, episode_steps=steps, **env_kwargs)
     base = env.unwrapped
     agent_name = label.split("+")[0]
-    agent = agents.make(agent_name, **agent_kwargs)
-    agent.reset(seed=seed)
-    env.reset(seed=seed)
-    true_lm = base.source.landmarks
-    jp = agent_kwargs.get("joint_probability")
+    agent = registry.make(agent_name, **agent_kwargs)
+    truth_agent = registry.make("oracle")
+    # JCBB's joint test and tree, with this agent's joint probability and node budget (no time budget)
+    judge = registry.make("jcbb", **{k: agent_kwargs[k] for k in ("joint_probability", "max_nodes")
+                                     if k in agent_kwargs})
     c = dict(mapped=0, missed=0, gated_out=0, to_other=0, left=0, gates=0, exp_clutter=0.0, clutter=0,
              clutter_in_gate=0, lm_in_view=0, frames=0, truth_frames=0, truth_rejected_nis=0, truth_pairs=0,
              truth_nis_sum=0.0, truth_dof_sum=0, j_diff=0, j_truth_rejected=0, j_more=0, j_smaller=0, j_fewer=0,
@@ -81,16 +77,12 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             c[f"pairs_{a}_{b}"] = 0
     pose_nees, lm_nees, lm_out = [], [], []
     q99 = chi2.ppf(0.99, 2)
-    terminated = False
-    while not terminated:
-        p = base.problem
-        origin, lm_truth = base.oracle_view()
-        t0 = time.perf_counter()
-        if getattr(agent, "uses_truth", False):
-            d = agent.act(p, truth=(origin, lm_truth))
-        else:
-            d = agent.act(p)
-        d = np.asarray(d, dtype=np.int64)
+
+    def on_step(rec) -> None:
+        p = rec.problem
+        origin, lm_truth = rec.truth
+        d = np.asarray(rec.decisions, dtype=np.int64)
+        true_lm = base.source.landmarks
         c["frames"] += 1
         cur = np.flatnonzero(p.z_frame == p.frame)
         # ---- gate occupancy (current frame, every map landmark predicted in view) --------------------------
@@ -108,7 +100,7 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             c["clutter_in_gate"] += int(p.gated[cl].any(axis=1).sum())
         c["lm_in_view"] += int(inview.size)
         # ---- missed associations by cause -------------------------------------------------------------------
-        oracle = oracle_decisions(p, origin, lm_truth)
+        oracle = truth_agent.act(p, truth=(origin, lm_truth))
         ids = p.landmark_ids
         truth_of = dict(zip(ids.tolist(), lm_truth.tolist()))
         decided = np.flatnonzero(d != DEFER)
@@ -128,9 +120,9 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
         if tp_all:
             nu, Sj = p.joint_innovation(tp_all)
             y = np.linalg.solve(np.linalg.cholesky(Sj), nu)
-            rej_frame = float(y @ y) > joint_thresholds(p, len(tp_all), jp)[len(tp_all)]
+            rej_frame = float(y @ y) > judge.joint_thresholds(p, len(tp_all))[len(tp_all)]
         is_tree_all = agent_name == "jcbb" and agent_kwargs.get("tentative", "together") == "together"
-        r_j = jcbb_search(p, jp, agent_kwargs.get("max_nodes"), None) if is_tree_all and tp_all else None
+        r_j = judge.search(p) if is_tree_all and tp_all else None
         for i in decided:
             t = origin[i]
             if t < 0 or not np.any(lm_truth == t):
@@ -153,7 +145,7 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             if thief is None:
                 c["m_free"] += 1
                 if di < 0 and r_j is not None and p.z_frame[i] == p.frame:
-                    c["lf_" + _why_left(p, tp_all, r_j, origin, lm_truth, rej_frame, jp)] += 1
+                    c["lf_" + _why_left(p, tp_all, r_j, rej_frame, judge)] += 1
                     c["lf_with_clutter_tentative"] += int(any(
                         origin[a] < 0 and lm_truth[b] < 0 and not p.landmark_confirmed[b] for a, b in r_j.pairs))
             elif origin[thief] < 0:
@@ -171,7 +163,7 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
             except np.linalg.LinAlgError:
                 nis_t = np.inf
             k = len(tp)
-            thr = joint_thresholds(p, k, jp)
+            thr = judge.joint_thresholds(p, k)
             c["truth_frames"] += 1
             c["truth_pairs"] += k
             c["truth_nis_sum"] += nis_t
@@ -194,10 +186,11 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
                         key = "fewer"
                     c[f"j_{key}"] += 1
         # ---- consistency of the back-end ---------------------------------------------------------------------
-        tpose = base.true_pose()
-        e = base.backend.pose - tpose
+        # the back-end's pose and covariance this step's decisions were made on (the problem's snapshot of them)
+        tpose = base.true_path[rec.step]
+        e = p.state_mean[p.pose_index] - tpose
         e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
-        pose_nees.append(nees(e, base.backend.pose_cov))
+        pose_nees.append(nees(e, p.state_cov[np.ix_(p.pose_index, p.pose_index)]))
         conf = np.flatnonzero(p.landmark_confirmed & (lm_truth >= 0))
         if conf.size:
             err = p.landmark_mean[conf] - true_lm[lm_truth[conf]]
@@ -207,8 +200,10 @@ def episode(label: str, density: float, seed: int, steps: int, env_kwargs: dict,
                  + Pl[:, 0, 0] * err[:, 1] ** 2) / det
             lm_nees.append(float(m.mean()))
             lm_out.append(float(np.mean(m > q99)))
-        _, _, terminated, _, _ = env.step(Decisions(d))
+
+    run_episode(env, agent, seed, on_step=on_step)
     met = base.episode_metrics()
+    env.close()
     n = max(c["mapped"], 1)
     row = dict(agent=label, clutter_density=density, seed=seed, steps=steps,
                missed_pct=100.0 * c["missed"] / n, env_missed_pct=met["missed_assoc_pct"],
@@ -244,13 +239,11 @@ def _nis(p, pairs) -> float:
     return float(y @ y)
 
 
-def _why_left(p, truth_pairs, result, origin, lm_truth, rejected, jp) -> str:
+def _why_left(p, truth_pairs, result, rejected, judge) -> str:
     """Why JCBB left a true return unpaired although its landmark was gated and free: ``truth_rejected`` (the true
     hypothesis fails the joint test), ``prefix`` (the true pairings plus JCBB's other ones pass the joint test at
     their size, but a prefix in the tree's order fails its own threshold), ``crowded`` (the true pairings plus
     JCBB's false ones are not jointly compatible, or conflict), ``other`` (a bug, were it ever counted)."""
-    from agents.jcbb import joint_thresholds
-
     if rejected:
         return "truth_rejected"
     hj = [tuple(map(int, q)) for q in result.pairs]
@@ -260,49 +253,85 @@ def _why_left(p, truth_pairs, result, origin, lm_truth, rejected, jp) -> str:
     used_l = {b for _, b in truth_pairs}
     extra = [(a, b) for a, b in false if a not in used_m and b not in used_l]
     union = sorted(truth_pairs + extra)
-    thr = joint_thresholds(p, len(union) + 1, jp)
+    thr = judge.joint_thresholds(p, len(union) + 1)
     if len(extra) == len(false) and len(union) > len(hj) and _nis(p, union) <= thr[len(union)]:
         ok = all(_nis(p, union[: k + 1]) <= thr[k + 1] for k in range(len(union)))
         return "other" if ok else "prefix"
     return "crowded"
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--densities", default="0.0025,0.03")
-    ap.add_argument("--runs", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--agents", default="nn,jcbb,mda,oracle")
-    ap.add_argument("--env-kwarg", action="append", help="KEY=JSON scenario override (a sensitivity experiment)")
-    ap.add_argument("--jcbb-kwarg", action="append", help="KEY=JSON JCBB setting")
-    a = ap.parse_args(argv)
-    env_kwargs = _parse_kv(a.env_kwarg)
-    jk = {"max_nodes": 200_000, **_parse_kv(a.jcbb_kwarg)}
+def add_options(p) -> None:
+    p.add_argument("--densities", type=numbers_arg(0.0), default=None, help="clutter densities [m^-2], a,b,c")
+    p.add_argument("--runs", type=positive_int, default=None, help="runs (seeds 0 .. runs-1) per agent and density")
+    p.add_argument("--steps", type=positive_int, default=None, help="episode_steps")
+    p.add_argument("--agents", default="nn,jcbb,mda,oracle",
+                   help='comma-separated agents, each NAME or NAME+KEY=JSON+..., e.g. jcbb+tentative="after"')
+    p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario override (a sensitivity experiment), value parsed as JSON")
+    p.add_argument("--jcbb-kwarg", action="append", default=[], metavar="KEY=VALUE", help="JCBB setting")
+    p.add_argument("--jobs", type=positive_int, default=1, help="worker processes")
+
+
+def run(out_dir: Path, quick: bool, *, command: str | None = None, densities, runs: int, steps: int, agents: str,
+        env_kwarg, jcbb_kwarg, jobs: int) -> dict:
+    import pandas as pd
+
+    from .. import registry
+
+    env_kwargs = parse_kv(env_kwarg, "--env-kwarg")
+    jk = {"max_nodes": 200_000, **parse_kv(jcbb_kwarg, "--jcbb-kwarg")}
+    jobs_todo = []
+    for dens in densities:
+        for name in agents.split(","):
+            base, *extra = name.split("+")  # e.g. jcbb+tentative="after": an agent with settings
+            if not registry.is_registered(base):
+                raise ValueError(f"--agents: unknown agent {base!r}; registered: {registry.names()}")
+            kw = {**(jk if base == "jcbb" else {}), **parse_kv(extra, f"--agents {name}")}
+            jobs_todo += [(name, dens, seed, steps, env_kwargs, kw) for seed in range(runs)]
     rows = []
     t0 = time.perf_counter()
-    for dens in [float(x) for x in a.densities.split(",")]:
-        for name in a.agents.split(","):
-            base, *extra = name.split("+")  # e.g. jcbb+tentative="after": an agent with settings
-            kw = {**(jk if base == "jcbb" else {}), **_parse_kv(extra)}
-            for seed in range(a.runs):
-                r = episode(name, dens, seed, a.steps, env_kwargs, kw)
-                rows.append(r)
-                print(f"[{time.perf_counter() - t0:7.1f}s] {name} d={dens} seed={seed} missed={r['missed_pct']:.2f}% "
-                      f"(gated_out {r['gated_out_pct']:.2f} other {r['to_other_pct']:.2f} left {r['left_pct']:.2f}) "
-                      f"clutter/gate={r['exp_clutter_per_gate']:.4f} truth_rej={r['truth_rejected_frac']:.3f} "
-                      f"nis/dof={r['truth_nis_per_dof']:.2f} poseNEES={r['pose_nees']:.2f} "
-                      f"lmNEES={r['landmark_nees']:.2f}", flush=True)
-    a.out.mkdir(parents=True, exist_ok=True)
+    for r in pool_map(episode, jobs_todo, jobs):
+        rows.append(r)
+        print(f"[{time.perf_counter() - t0:7.1f}s] {r['agent']} d={r['clutter_density']} seed={r['seed']} "
+              f"missed={r['missed_pct']:.2f}% (gated_out {r['gated_out_pct']:.2f} other {r['to_other_pct']:.2f} "
+              f"left {r['left_pct']:.2f}) clutter/gate={r['exp_clutter_per_gate']:.4f} "
+              f"truth_rej={r['truth_rejected_frac']:.3f} nis/dof={r['truth_nis_per_dof']:.2f} "
+              f"poseNEES={r['pose_nees']:.2f} lmNEES={r['landmark_nees']:.2f}", file=sys.stderr, flush=True)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     df = pd.DataFrame(rows)
-    df.to_csv(a.out / "diag_runs.csv", index=False)
+    df.to_csv(out / "diag_runs.csv", index=False)
     num = df.drop(columns=["seed", "steps"]).groupby(["clutter_density", "agent"], sort=False)
     summ = pd.concat([num.mean().add_suffix(""), num.std(ddof=1).add_suffix("_sd")], axis=1).reset_index()
-    summ.to_csv(a.out / "diag.csv", index=False)
-    with pd.option_context("display.width", 250, "display.max_columns", 80):
-        print(num.mean().T.to_string())
-    return 0
+    summ.to_csv(out / "diag.csv", index=False)
+    body = markdown(summ, runs, steps, env_kwargs, time.perf_counter() - t0)
+    write_markdown(out / "diag.md", body, command or "")
+    print(body)
+    return {"runs": df, "summary": summ}
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+#: (column of diag.csv, what it is) shown on the page; every other column is in diag.csv
+_SHOWN = (("missed_pct", "missed [%]"), ("gated_out_pct", "gated out [%]"), ("to_other_pct", "to another [%]"),
+          ("left_pct", "left [%]"), ("exp_clutter_per_gate", "clutter per gate and frame"),
+          ("truth_rejected_frac", "true hypothesis rejected"), ("pose_nees", "pose NEES"),
+          ("landmark_nees", "landmark NEES"))
+
+
+def markdown(summ, runs: int, steps: int, env_kwargs: dict, wall_s: float) -> str:
+    rows = [[f"{r.clutter_density:g}", r.agent] + [_fmt(getattr(r, k)) for k, _ in _SHOWN]
+            for r in summ.itertuples()]
+    table = markdown_table(["clutter [m^-2]", "agent"] + [h for _, h in _SHOWN], rows)
+    over = f", scenario overrides {env_kwargs}" if env_kwargs else ""
+    return (f"# Fig. 7 diagnosis on SlamGym/MdaDense-v0\n\n{runs} runs x {steps} steps per row (seeds 0-{runs - 1})"
+            f"{over}, means over the runs ({wall_s:.0f} s; sd and every other column in diag.csv, one row per "
+            f"episode in diag_runs.csv).\n\n{table}\n")
+
+
+def _fmt(v) -> str:
+    return "-" if not np.isfinite(v) else f"{v:.4g}"
+
+
+ENTRY = Entry(name="mda-fig7-diagnosis", kind="reproduce", run=run, add_options=add_options, has_plot=False,
+              description="why Fig. 7 comes out as it does: missed associations by cause, gate occupancy, "
+                          "NEES, JCBB's hypotheses against the truth",
+              sizes={"runs": (8, 1), "steps": (300, 30), "densities": ([0.0025, 0.03, 0.1], [0.03])})

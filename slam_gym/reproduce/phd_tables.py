@@ -1,15 +1,11 @@
-"""Reproduce Tables I and II and a Fig. 2-like plot of the PHD-SLAM 3.0 paper on SlamGym/PhdSynthetic-v0.
-
-    SLAM_GYM_DATA=../shared/data python scripts/reproduce_phd_tables.py --out results/phd_tables \\
-        [--runs 100] [--particles 1,10] [--filters phd1,phd2b,phd3,oracle-rbpf] [--tables I,II] [--steps 4000] \\
-        [--workers 2] [--plan FILTER:N:on|off:RUNS ...] [--plot-seed 1] [--backend-decisions agent|clutter] \
-        [--agent-kwarg KEY=VALUE ...] [--summarise-only]
+"""Tables I and II and a Fig. 2-like plot of the PHD-SLAM 3.0 paper on SlamGym/PhdSynthetic-v0.
 
 Kaltiokallio et al., "A Multihypotheses Importance Density for SLAM in Cluttered Scenarios", IEEE T-RO 40, 2024:
 Table I (positioning and mapping accuracy without resampling), Table II (performance summary with resampling),
 Fig. 2 (metrics against time for one run). Run ``i`` uses seed ``i`` (1, 2, ...) for the env and the agent; every
-agent plays the env through :func:`agents` like any other (its own estimate scored, its decisions applied by the
-env's back-end). With N = 1 resampling never happens, so N = 1 is run once and reported in both tables.
+agent plays the env through :func:`slam_gym.evaluation.run_episode` like any other (its own estimate scored, its
+decisions applied by the env's back-end). With N = 1 resampling never happens, so N = 1 is run once and reported in
+both tables.
 
 ``--backend-decisions clutter`` hands the env's EKF back-end CLUTTER for every measurement instead of the agent's
 decisions. Nothing in the tables changes (they score the agent's own estimate and its own associations, and the
@@ -17,13 +13,13 @@ env's frames do not depend on the decisions; the agent's figures are bit-identic
 stays at dead reckoning instead of carrying a growing map, which saves most of the run time; only the ``backend_*``
 and ``env_assoc_*`` columns of ``runs.csv`` lose their meaning.
 
-Figures, per configuration (filter, N, resampling) over its runs, as in ``../shared/specs/phd-slam-3.md``:
+Figures, per configuration (filter, N, resampling) over its runs, as in ``specs/phd-slam-3.md``:
 
 - ``pos_rmse`` [m], ``heading_rmse`` [deg]: root of the mean over runs and steps of the squared error of the agent's
   own estimate (heading error wrapped to (-pi, pi]); ``*_std``: standard deviation over runs of the per-run RMSE;
 - ``gospa`` [m]: final-map GOSPA (all 160 landmarks, c = 20 m, p = 2, alpha = 2), mean and std over runs;
-- ``tpr``, ``tnr``: the data association of the hypothesis each step's heaviest particle used (``association`` of
-  :meth:`agents.phd.filter.PhdSlam.step`), pooled over steps and runs, read literally from the paper ("assigning
+- ``tpr``, ``tnr``: the data association of the hypothesis each step's heaviest particle used (the agent's
+  ``last_output["association"]``), pooled over steps and runs, read literally from the paper ("assigning
   measurements to correct landmarks", "assigning measurements to clutter"): ``tpr`` = landmark measurements
   assigned to a component of their own landmark / all landmark measurements; ``tnr`` = clutter measurements
   assigned to no component / all clutter measurements. A component belongs to the landmark whose measurement
@@ -39,7 +35,7 @@ Figures, per configuration (filter, N, resampling) over its runs, as in ``../sha
   runs (single-threaded BLAS, on whatever else the machine is running; CPU ms in ``cpu_ms_per_step``);
 - ``wall_s``: wall time of a whole run (env and back-end included).
 
-Output in ``--out``: ``runs.csv`` (one row per run; the script resumes from it, skipping runs already there),
+Output in ``--out``: ``runs.csv`` (one row per run; a rerun resumes from it, skipping runs already there),
 ``table_I.csv``, ``table_II.csv`` and ``tables.md`` (with the paper's figures beside ours), ``fig2.png`` and
 ``fig2_trace_<filter>.csv`` (position and heading error, GOSPA against the landmarks seen so far, and mixture
 components, per step of run ``--plot-seed`` with N = 1; each written as soon as its run ends; ``--fig2-only`` runs
@@ -48,23 +44,19 @@ just those runs, for the filters of the plan, without adding them to ``runs.csv`
 
 from __future__ import annotations
 
-import os
-
-# One BLAS thread per process, set before numpy is imported (workers inherit it): threaded BLAS on these small
-# matrices only contends for the cores.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-import argparse
 import csv
-import json
 import math
 import sys
 import time
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
+
+from . import Entry
+from .common import ints_arg, parse_kv, pool_map, positive_int, pyplot, save_figure, write_csv, write_markdown
+
+__all__ = ["ENTRY", "run", "run_one", "default_plan", "parse_plan", "summarise", "write_tables", "plot_fig2",
+           "PAPER_TABLE_I", "PAPER_TABLE_II", "PAPER_DA", "RUN_FIELDS"]
 
 #: the paper's Table II (with resampling): (filter, N) -> pos [m], heading [deg], GOSPA [m], ESS %, resampled %, ms
 PAPER_TABLE_II = {
@@ -99,61 +91,72 @@ RUN_FIELDS = [
     "env_assoc_tnr",
 ]
 TRACE_EVERY = 10  # steps between the GOSPA points of the Fig. 2 trace
+FILTERS = ("phd1", "phd2b", "phd3", "oracle-rbpf")
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # One run (in a worker process).
 
 
-def _init_worker():
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+class _Played:
+    """Forwards to an agent for :func:`~slam_gym.evaluation.run_episode`, adding up the CPU time of its ``act``;
+    with ``clutter`` the env's back-end is handed CLUTTER for every measurement instead of the agent's decisions."""
+
+    def __init__(self, agent, clutter: bool):
+        self.agent = agent
+        self.name = agent.name
+        self.uses_truth = bool(getattr(agent, "uses_truth", False))
+        self.clutter = clutter
+        self.cpu_s = 0.0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.agent.reset(seed=seed)
+        self.cpu_s = 0.0
+
+    def act(self, problem, truth=None) -> np.ndarray:
+        from ..problem import CLUTTER
+
+        c0 = time.process_time()
+        decisions = self.agent.act(problem, truth=truth) if self.uses_truth else self.agent.act(problem)
+        self.cpu_s += time.process_time() - c0
+        return np.full(problem.n_measurements, CLUTTER) if self.clutter else decisions
+
+    def estimate(self):
+        return self.agent.estimate()
+
+    def stats(self) -> dict:
+        return self.agent.stats()
 
 
 def run_one(job: dict) -> tuple[dict, list | None]:
     """Play one seeded episode; return its row of RUN_FIELDS and, if ``job["trace"]``, the per-step trace."""
     import gymnasium as gym
 
-    import agents
-    import slam_gym  # noqa: F401  (registers the env ids)
-    from slam_gym.metrics import gospa
-    from slam_gym.models import wrap_angle
-    from slam_gym.problem import CLUTTER, Decisions
+    from .. import registry
+    from ..evaluation import run_episode
+    from ..metrics import gospa
+    from ..models import wrap_angle
 
     name, N, resample, seed, steps = job["filter"], job["particles"], job["resample"], job["seed"], job["steps"]
+    registry.install_runtime_entries(job.get("runtime_agents", {}))
     env = gym.make(ENV_ID, episode_steps=steps)
     base = env.unwrapped
-    agent = agents.make(name, n_particles=N, resample=resample, **job.get("agent_kwargs", {}))
-    uses_truth = bool(getattr(agent, "uses_truth", False))
-    agent.reset(seed=seed)
-    env.reset(seed=seed)
+    agent = registry.make(name, n_particles=N, resample=resample, **job.get("agent_kwargs", {}))
+    played = _Played(agent, clutter=job.get("backend", "agent") != "agent")
+    uses_truth = played.uses_truth
     sc = base.scenario
-    world = base.source.landmarks
-    in_view_ever = np.zeros(world.shape[0], dtype=bool)
 
     comp_truth: dict[int, int] = {}  # component id -> origin of the measurement it was born from
-    prev_origin = np.empty(0, dtype=np.int64)
+    acc = dict(tp=0, tp_first=0, tp_total=0, tn=0, tn_lm=0, tn_total=0)
     pos_sq, head_sq = [], []
-    tp = tp_first = tp_total = tn = tn_lm = tn_total = 0
-    t_agent = c_agent = 0.0
     trace = [] if job.get("trace") else None
-    agent_decides = job.get("backend", "agent") == "agent"
-    t_run, c_run = time.perf_counter(), time.process_time()
-    done = False
-    k = 0
-    while not done:
-        problem = base.problem
-        origin, _ = base.oracle_view()
-        t0, c0 = time.perf_counter(), time.process_time()
-        if uses_truth:
-            decisions = agent.act(problem, truth=base.oracle_view())
-        else:
-            decisions = agent.act(problem)
-        t_agent += time.perf_counter() - t0
-        c_agent += time.process_time() - c0
+    seen = {}  # "prev_origin": origins of the last frame's measurements; "in_view": landmarks in view so far
+
+    def on_step(rec) -> None:
+        problem, (origin, _) = rec.problem, rec.truth
         out = agent.last_output
         pose, landmarks = agent.estimate()
-        true_pose = base.true_pose()
+        true_pose = base.true_path[rec.step]  # the true pose of the frame the agent just decided
         e_pos = float(np.hypot(*(pose[:2] - true_pose[:2])))
         e_head = float(wrap_angle(pose[2] - true_pose[2]))
         pos_sq.append(e_pos**2)
@@ -162,7 +165,7 @@ def run_one(job: dict) -> tuple[dict, list | None]:
             # association accuracy of the hypothesis the heaviest particle used (module docstring)
             born = out["born_ids"]
             if born.size:
-                comp_truth.update(zip(born.tolist(), prev_origin[out["born_from"]].tolist()))
+                comp_truth.update(zip(born.tolist(), seen["prev_origin"][out["born_from"]].tolist()))
             cur = np.flatnonzero(problem.z_frame == problem.frame)
             o = origin[cur]
             a = out["association"]
@@ -170,45 +173,49 @@ def run_one(job: dict) -> tuple[dict, list | None]:
             held = {comp_truth.get(int(c), -99) for c in out["component_ids"].tolist()}
             lm = o >= 0
             first = np.array([int(t) not in held for t in o], dtype=bool)
-            tp += int(np.sum(lm & (a >= 0) & (a_truth == o)))
-            tp_first += int(np.sum(lm & (a < 0) & first))
-            tp_total += int(lm.sum())
-            tn += int(np.sum(~lm & (a < 0)))
-            tn_lm += int(np.sum(~lm & ((a < 0) | (a_truth < 0))))  # -99 (unknown) counts as not a landmark
-            tn_total += int((~lm).sum())
-            prev_origin = o
+            acc["tp"] += int(np.sum(lm & (a >= 0) & (a_truth == o)))
+            acc["tp_first"] += int(np.sum(lm & (a < 0) & first))
+            acc["tp_total"] += int(lm.sum())
+            acc["tn"] += int(np.sum(~lm & (a < 0)))
+            acc["tn_lm"] += int(np.sum(~lm & ((a < 0) | (a_truth < 0))))  # -99 (unknown) counts as not a landmark
+            acc["tn_total"] += int((~lm).sum())
+            seen["prev_origin"] = o
         if trace is not None:
+            world = base.source.landmarks
+            in_view = seen.setdefault("in_view", np.zeros(world.shape[0], dtype=bool))
             rel = world - true_pose[:2]
             b = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - true_pose[2])
-            in_view_ever |= (np.hypot(rel[:, 0], rel[:, 1]) <= sc.max_range) & (np.abs(b) <= sc.half_fov)
+            in_view |= (np.hypot(rel[:, 0], rel[:, 1]) <= sc.max_range) & (np.abs(b) <= sc.half_fov)
             g = float("nan")
+            k = rec.step
             if k % TRACE_EVERY == 0 or k == steps - 1:
-                g = gospa(world[in_view_ever], np.asarray(landmarks).reshape(-1, 2), c=20.0)["gospa"]
+                g = gospa(world[in_view], np.asarray(landmarks).reshape(-1, 2), c=20.0)["gospa"]
             trace.append({
                 "filter": name, "step": k + 1, "pos_err": e_pos, "heading_err_deg": math.degrees(e_head),
                 "gospa_seen": g, "n_components": out.get("n_components", 1),
             })
-        if not agent_decides:
-            decisions = np.full(problem.n_measurements, CLUTTER)
-        _, _, terminated, truncated, _ = env.step(Decisions(np.asarray(decisions, dtype=np.int64)))
-        done = terminated or truncated
-        k += 1
+
+    seen["prev_origin"] = np.empty(0, dtype=np.int64)
+    t_run, c_run = time.perf_counter(), time.process_time()
+    result = run_episode(env, played, seed, on_step=on_step)
     wall, cpu = time.perf_counter() - t_run, time.process_time() - c_run
+    k = result["steps"]
     metrics = base.episode_metrics()
     st = agent.stats()
-    final_map = np.asarray(landmarks).reshape(-1, 2)
+    final_map = np.asarray(agent.estimate()[1]).reshape(-1, 2)
     row = {
         "filter": name, "particles": N, "resample": "on" if resample else "off", "seed": seed, "steps": k,
         "pos_ms": float(np.mean(pos_sq)), "heading_ms": float(np.mean(head_sq)),
         "pos_rmse": math.sqrt(np.mean(pos_sq)), "heading_rmse_deg": math.degrees(math.sqrt(np.mean(head_sq))),
         "gospa": gospa(base.map_truth(), final_map, c=20.0)["gospa"], "map_size": final_map.shape[0],
-        "tp": tp, "tp_first": tp_first, "tp_total": tp_total, "tn": tn, "tn_lm": tn_lm, "tn_total": tn_total,
+        **acc,
         "ess_pct": st["ess_pct"], "resampled_pct": st["resampled_pct"], "n_components": st["n_components"],
-        "ms_per_step": 1e3 * t_agent / k, "cpu_ms_per_step": 1e3 * c_agent / k, "wall_s": wall, "cpu_s": cpu,
-        "backend_decisions": job.get("backend", "agent"),
+        "ms_per_step": result["ms_per_step"], "cpu_ms_per_step": 1e3 * played.cpu_s / k, "wall_s": wall,
+        "cpu_s": cpu, "backend_decisions": job.get("backend", "agent"),
         "backend_pos_rmse": metrics["pos_rmse"], "env_assoc_tpr": metrics["assoc_tpr"],
         "env_assoc_tnr": metrics["assoc_tnr"],
     }
+    env.close()
     return row, trace
 
 
@@ -216,14 +223,19 @@ def run_one(job: dict) -> tuple[dict, list | None]:
 # Plan, resume, summarise.
 
 
-def _parse_plan(items, default_runs) -> list[tuple[str, int, bool, int]]:
+def parse_plan(items, default_runs) -> list[tuple[str, int, bool, int]]:
     out = []
     for item in items:
         parts = item.split(":")
         if len(parts) not in (3, 4) or parts[2] not in ("on", "off"):
-            raise SystemExit(f"--plan must look like FILTER:N:on|off[:RUNS], got {item!r}")
-        runs = int(parts[3]) if len(parts) == 4 else default_runs
-        out.append((parts[0], int(parts[1]), parts[2] == "on", runs))
+            raise ValueError(f"--plan must look like FILTER:N:on|off[:RUNS], got {item!r}")
+        try:
+            n, runs = int(parts[1]), int(parts[3]) if len(parts) == 4 else default_runs
+        except ValueError:
+            raise ValueError(f"--plan: N and RUNS must be integers, got {item!r}") from None
+        if n < 1 or runs < 1:
+            raise ValueError(f"--plan: N and RUNS must be at least 1, got {item!r}")
+        out.append((parts[0], n, parts[2] == "on", runs))
     return out
 
 
@@ -285,7 +297,7 @@ def _fmt(v, nd=2):
     return f"{v:.{nd}f}" if isinstance(v, float) else str(v)
 
 
-def write_tables(rows: list[dict], out: Path, filters, particles) -> str:
+def write_tables(rows: list[dict], out: Path, filters, particles, command: str = "") -> str:
     order = [f for f in ("phd1", "phd2b", "phd3", "oracle-rbpf") if f in filters] + [
         f for f in filters if f not in ("phd1", "phd2b", "phd3", "oracle-rbpf")]
     Ns = sorted(set(particles) | {r["particles"] for r in rows})
@@ -304,11 +316,7 @@ def write_tables(rows: list[dict], out: Path, filters, particles) -> str:
                 s.update(paper_pos=p[0], paper_gospa=p[1])
             da = PAPER_DA.get(s["filter"], (None, None)) if s["particles"] == 1 else (None, None)
             s.update(paper_tpr=da[0], paper_tnr=da[1])
-        path = out / f"table_{table}.csv"
-        with path.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(summ[0].keys()))
-            w.writeheader()
-            w.writerows(summ)
+        write_csv(out / f"table_{table}.csv", summ)
         title = ("Table II: with resampling (ESS <= 0.2 N)" if table == "II"
                  else "Table I: without resampling (N = 1 never resamples: the same runs as Table II)")
         md.append(f"### {title}\n")
@@ -328,23 +336,18 @@ def write_tables(rows: list[dict], out: Path, filters, particles) -> str:
             )
         md.append("")
     text = "\n".join(md)
-    (out / "tables.md").write_text(text + "\n")
+    write_markdown(out / "tables.md", "# PHD-SLAM 3.0 paper, Tables I and II, on SlamGym/PhdSynthetic-v0\n\n" + text,
+                   command)
     return text
 
 
 def write_trace(trace: list[dict], out: Path) -> None:
-    with (out / f"fig2_trace_{trace[0]['filter']}.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(trace[0].keys()))
-        w.writeheader()
-        w.writerows(trace)
+    write_csv(out / f"fig2_trace_{trace[0]['filter']}.csv", trace)
 
 
 def plot_fig2(out: Path) -> None:
     """fig2.png from the ``fig2_trace_<filter>.csv`` files in ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     trace = []
     for name in ("phd1", "phd2b", "phd3", "oracle-rbpf"):
@@ -378,92 +381,109 @@ def plot_fig2(out: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle("PhdSynthetic-v0, one run, N = 1 (cf. Fig. 2 of Kaltiokallio et al. 2024)")
-    fig.tight_layout()
-    fig.savefig(out / "fig2.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "fig2.png")
 
 
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("results/phd_tables"))
-    ap.add_argument("--runs", type=int, default=100, help="Monte Carlo runs per configuration (seeds 1..runs)")
-    ap.add_argument("--particles", default="1,10", help="comma-separated N values")
-    ap.add_argument("--filters", default="phd1,phd2b,phd3,oracle-rbpf")
-    ap.add_argument("--tables", default="I,II", help="I: without resampling, II: with")
-    ap.add_argument("--steps", type=int, default=4000)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--plan", nargs="*", default=None, metavar="FILTER:N:on|off[:RUNS]",
-                    help="explicit configurations in priority order (replaces --filters/--particles/--tables)")
-    ap.add_argument("--plot-seed", type=int, default=1, help="seed of the Fig. 2 run (N = 1, every filter)")
-    ap.add_argument("--backend-decisions", choices=("agent", "clutter"), default="agent",
-                    help="what the env's back-end is handed (module docstring); the tables do not change")
-    ap.add_argument("--agent-kwarg", action="append", default=[], metavar="KEY=VALUE",
-                    help="an agent setting for every run (ablations; use its own --out), value parsed as JSON")
-    ap.add_argument("--summarise-only", action="store_true", help="only rewrite the tables from runs.csv")
-    ap.add_argument("--fig2-only", action="store_true", help="only the Fig. 2 runs (seed --plot-seed, N = 1)")
-    args = ap.parse_args(argv)
-    if os.environ.get("SLAM_GYM_DATA") is None:
-        raise SystemExit("set SLAM_GYM_DATA to the data directory (e.g. ../shared/data)")
-    agent_kwargs = {}
-    for item in args.agent_kwarg:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--agent-kwarg must look like KEY=VALUE, got {item!r}")
-        try:
-            agent_kwargs[key] = json.loads(value)
-        except json.JSONDecodeError:
-            agent_kwargs[key] = value
-    filters = [f for f in args.filters.split(",") if f]
-    particles = [int(n) for n in args.particles.split(",") if n]
-    tables = set(args.tables.split(","))
-    plan = (_parse_plan(args.plan, args.runs) if args.plan is not None
-            else default_plan(filters, particles, tables, args.runs))
-    if args.plan is not None:
+def add_options(p) -> None:
+    p.add_argument("--runs", type=positive_int, default=None, help="Monte Carlo runs per configuration (seeds 1..runs)")
+    p.add_argument("--particles", type=ints_arg, default=None, help="comma-separated N values")
+    p.add_argument("--filters", type=_names, default=list(FILTERS), help="comma-separated agent names")
+    p.add_argument("--tables", type=_names, default=["I", "II"], help="I: without resampling, II: with")
+    p.add_argument("--steps", type=positive_int, default=None, help="episode_steps (4000: the whole run)")
+    p.add_argument("--jobs", "--workers", dest="jobs", type=positive_int, default=None, help="worker processes")
+    p.add_argument("--plan", nargs="*", default=None, metavar="FILTER:N:on|off[:RUNS]",
+                   help="explicit configurations in priority order (replaces --filters/--particles/--tables)")
+    p.add_argument("--plot-seed", type=int, default=1, help="seed of the Fig. 2 run (N = 1, every filter)")
+    p.add_argument("--backend-decisions", choices=("agent", "clutter"), default="agent",
+                   help="what the env's back-end is handed (module docstring); the tables do not change")
+    p.add_argument("--agent-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                   help="an agent setting for every run (ablations; use its own --out), value parsed as JSON")
+    p.add_argument("--summarise-only", action="store_true", help="only rewrite the tables from runs.csv")
+    p.add_argument("--fig2-only", action="store_true", help="only the Fig. 2 runs (seed --plot-seed, N = 1)")
+
+
+
+def _names(text: str) -> list[str]:
+    return [n for n in text.split(",") if n]
+
+
+def check(out_dir: Path, quick: bool, *, plan, filters, runs: int, **_) -> None:
+    """Refuses a malformed ``--plan`` and filters that are not registered agents, before anything runs."""
+    from .. import registry
+
+    names = {p[0] for p in parse_plan(plan, runs)} if plan is not None else set(filters)
+    unknown = sorted(names - set(registry.names()))
+    if unknown:
+        raise ValueError(f"unknown filter(s) {unknown}; registered agents: {registry.names()}")
+
+
+def run(out_dir: Path, quick: bool, *, command: str | None = None, runs: int, particles, filters, tables, steps: int,
+        jobs: int, plan, plot_seed: int, backend_decisions: str, agent_kwarg, summarise_only: bool,
+        fig2_only: bool) -> dict:
+    import gymnasium as gym
+
+    from .. import registry
+
+    out = Path(out_dir)
+    agent_kwargs = parse_kv(agent_kwarg, "--agent-kwarg")
+    filters, particles, tables = list(filters), list(particles), set(tables)
+    if plan is not None:  # the plan replaces --filters, --particles and --tables
+        plan = parse_plan(plan, runs)
         filters = list(dict.fromkeys(p[0] for p in plan))
         particles = sorted({p[1] for p in plan})
-    args.out.mkdir(parents=True, exist_ok=True)
-    runs_path = args.out / "runs.csv"
+    else:
+        plan = default_plan(filters, particles, tables, runs)
+    gym.make(ENV_ID).close()  # a missing data set is said here, before any run (DataNotFoundError)
+    out.mkdir(parents=True, exist_ok=True)
+    runs_path = out / "runs.csv"
     rows = _read_runs(runs_path)
     done = {_key(r["filter"], r["particles"], r["resample"], r["seed"], r["steps"]) for r in rows}
 
-    jobs = []
-    for name, N, resample, runs in plan:
-        trace_needed = N == 1 and not (args.out / f"fig2_trace_{name}.csv").is_file()
-        for seed in range(1, runs + 1):
-            trace = trace_needed and seed == args.plot_seed
-            if args.fig2_only and not trace:
+    jobs_todo = []
+    extra = registry.runtime_entries({p[0] for p in plan}) if jobs > 1 else {}
+    for name, N, resample, n_runs in plan:
+        trace_needed = N == 1 and not (out / f"fig2_trace_{name}.csv").is_file()
+        for seed in range(1, n_runs + 1):
+            trace = trace_needed and seed == plot_seed
+            if fig2_only and not trace:
                 continue
-            if _key(name, N, resample, seed, args.steps) in done and not args.fig2_only:
+            if _key(name, N, resample, seed, steps) in done and not fig2_only:
                 continue
-            jobs.append({"filter": name, "particles": N, "resample": resample, "seed": seed, "steps": args.steps,
-                         "trace": trace, "backend": args.backend_decisions, "agent_kwargs": agent_kwargs})
-    if args.summarise_only:
-        jobs = []
-    print(f"{len(jobs)} runs to do ({len(rows)} already in {runs_path}), {args.workers} workers", file=sys.stderr)
+            jobs_todo.append({"filter": name, "particles": N, "resample": resample, "seed": seed, "steps": steps,
+                              "trace": trace, "backend": backend_decisions, "agent_kwargs": agent_kwargs,
+                              "runtime_agents": extra})
+    if summarise_only:
+        jobs_todo = []
+    print(f"{len(jobs_todo)} runs to do ({len(rows)} already in {runs_path}), {jobs} workers", file=sys.stderr)
     t0 = time.perf_counter()
-    if jobs:
+    if jobs_todo:
         new_file = not runs_path.is_file()
-        with runs_path.open("a", newline="") as fh, Pool(args.workers, initializer=_init_worker) as pool:
+        with runs_path.open("a", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=RUN_FIELDS)
             if new_file:
                 w.writeheader()
-            for i, (row, trace) in enumerate(pool.imap_unordered(run_one, jobs, chunksize=1)):
+            for i, (row, trace) in enumerate(pool_map(run_one, jobs_todo, jobs, ordered=False)):
                 if trace:
-                    write_trace(trace, args.out)
-                if not args.fig2_only:
+                    write_trace(trace, out)
+                if not fig2_only:
                     w.writerow(row)
                     fh.flush()
                     rows.append(row)
-                print(f"[{i + 1}/{len(jobs)} {time.perf_counter() - t0:7.0f} s] {row['filter']} N={row['particles']} "
-                      f"{row['resample']} seed {row['seed']}: pos {row['pos_rmse']:.2f} m, gospa {row['gospa']:.1f} m,"
-                      f" {row['ms_per_step']:.2f} ms/step, run {row['wall_s']:.0f} s", file=sys.stderr)
-    plot_fig2(args.out)
-    print(write_tables(rows, args.out, filters, particles))
+                print(f"[{i + 1}/{len(jobs_todo)} {time.perf_counter() - t0:7.0f} s] {row['filter']} "
+                      f"N={row['particles']} {row['resample']} seed {row['seed']}: pos {row['pos_rmse']:.2f} m, "
+                      f"gospa {row['gospa']:.1f} m, {row['ms_per_step']:.2f} ms/step, run {row['wall_s']:.0f} s",
+                      file=sys.stderr)
+    plot_fig2(out)
+    text = write_tables(rows, out, filters, particles, command or "")
+    print(text)
     print(f"took {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return {"rows": rows}
 
 
-if __name__ == "__main__":
-    main()
+ENTRY = Entry(name="phd-table2", kind="reproduce", run=run, add_options=add_options, check=check,
+              description="PHD-SLAM 3.0 paper Tables I-II and Fig. 2: phd1 / phd2b / phd3 / oracle-rbpf "
+                          "(PhdSynthetic-v0)",
+              sizes={"runs": (100, 1), "steps": (4000, 40), "particles": ([1, 10], [1]), "jobs": (2, 1)})
