@@ -32,9 +32,6 @@ HARNESS = ("slam_gym.registry", "slam_gym.evaluation", "slam_gym.leaderboard", "
            "slam_gym.reproduce", "slam_gym.bench")
 ABOVE_ENV = ("agents", "baselines")  # packages the env package never imports
 SCRIPTS = REPO / "scripts"
-#: scripts/_assoc_runs.py patches the back-end's ``_remove_indices`` and ``apply``; it is being replaced (issue 15),
-#: and :func:`test_assoc_runs_pending_replacement` says when it is gone
-PENDING_PRIVATE = {SCRIPTS / "_assoc_runs.py"}
 
 
 # ---- the graph -------------------------------------------------------------------------------------------------
@@ -321,20 +318,10 @@ def test_import_slam_gym_loads_no_harness_and_no_agent(files):
 
 
 def test_no_private_name_crosses_a_module(files):
-    """Outside tests: slam_gym, agents, baselines and scripts (but the one pending script)."""
-    scripts = {m: p for m, p in script_files().items() if p not in PENDING_PRIVATE}
+    """Outside tests: slam_gym, agents, baselines and scripts."""
+    scripts = script_files()
     assert private_crossings(files) == []
     assert private_crossings(scripts, known=set(scripts) | set(files)) == []
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="scripts/_assoc_runs.py patches the back-end's _remove_indices and apply; being replaced "
-                          "(issue 15)")
-def test_assoc_runs_pending_replacement(files):
-    """Turns green when the script stops reaching into the back-end (or is gone); then drop the xfail and
-    ``PENDING_PRIVATE``."""
-    pending = {p.stem: p for p in PENDING_PRIVATE if p.exists()}
-    assert private_crossings(pending, known=set(pending) | set(files)) == []
 
 
 # ---- the checks on a planted tree: they fail where they should -------------------------------------------------
