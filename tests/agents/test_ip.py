@@ -3,50 +3,24 @@ and the agent's integrity statistics on a two-dimensional scene."""
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 from scipy.stats import multivariate_normal, norm
 
 import agents
-from agents.ip import IPSettings, ip, ip_bound, ip_direction, ip_select, ip_step, nis_bound
+from agents.ip import IPSettings, ip, ip_select, ip_step
 from scenes import single_frame_problem
 from slam_gym.models import CartesianSensor
+from slam_gym.reproduce import ip_examples
 
-SIGMA_V = 1.0  # measurement noise std; the state prediction variance is "inconsequential" (the paper): 1.0 here
-P_STATE = 1.0
+SIGMA_V = ip_examples.SIGMA_V  # measurement noise std; the state prediction variance is "inconsequential" (the paper)
 
 
 def one_d(n_landmarks: int, spacing: float, samples: int = 200_000, seed: int = 0):
-    """The 1-D example (Fig. 1): a sensor at x on a line ranges to equally spaced landmarks p_j; z_j = p_j - x + v_j,
-    h(x_bar) = p - x_bar with x_bar = x + eps. Returns the Monte Carlo P(CA) of the IP and NIS criteria, the IP
-    bound (eq. 17-20, and eq. 19 with the prediction), and the NIS bound (eq. 4-5, m = 1 state)."""
-    rng = np.random.default_rng(seed)
-    p = spacing * np.arange(n_landmarks)
-    h = p[:, None]  # h(x) at x = 0, (k, 1)
-    perms = np.array(list(itertools.permutations(range(n_landmarks))))  # identity first: the correct association
-    wrong = perms[1:]
-    V = SIGMA_V**2 * np.eye(n_landmarks)
-    H = -np.ones((n_landmarks, 1))
-    Y = V + P_STATE * H @ H.T
-    g = ip_direction(wrong, h, Y)  # eq. 9-10 with the reference ordering
-    eps = rng.normal(0.0, np.sqrt(P_STATE), samples)
-    z = p[None, :] + rng.normal(0.0, SIGMA_V, (samples, n_landmarks))
-    hb = p[None, :] - eps[:, None]
-    gam = np.stack([z[:, q] - hb for q in perms], axis=1)  # (samples, hypotheses, k): A_i z - h(x_bar)
-    ip_choice = np.argmin(gam @ g, axis=1)
-    Yi = np.linalg.inv(Y)
-    nis_choice = np.argmin(np.einsum("sqa,ab,sqb->sq", gam, Yi, gam), axis=1)
-    return {
-        "mc_ip": float(np.mean(ip_choice == 0)),
-        "mc_nis": float(np.mean(nis_choice == 0)),
-        "same": bool(np.all(ip_choice == nis_choice)),
-        "ip17": ip_bound(wrong, g, h, V)[0],
-        "ip19": ip_bound(wrong, g, h, Y)[0],
-        "nis": nis_bound(wrong, h, Y, n_states=1),
-    }
+    """The 1-D example (Fig. 1) as ``slam-gym reproduce ip-examples`` runs it, with the ip agent's kernel (eq. 9-10,
+    17-20, 4-5): the Monte Carlo P(CA) of the IP and NIS criteria and the two bounds."""
+    return ip_examples.one_d(agents.make("ip"), n_landmarks, spacing, samples, seed)
 
 
 def test_two_landmarks_87_percent():
