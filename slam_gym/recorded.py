@@ -257,6 +257,11 @@ class RecordedSource:
         )
 
 
+#: what every recorded data set's scenario shares: the world and the path are the log's, the episode is the log
+#: (``episode_steps`` is replaced by its length), and the source sets the initial pose (``initial_pose`` is unused)
+_RECORDED = dict(world="recorded", path="recorded", initial_pose=(0.0, 0.0, 0.0), episode_steps=1)
+
+
 class TruthCoverageWarning(UserWarning):
     """A recorded log's truth covers less than the log: the frames it does not cover are dropped (and counted)."""
 
@@ -311,14 +316,11 @@ def _episode_frames(episode_steps) -> int | None:
 #: GOSPA cut-off: see :class:`MrclamEnv`.
 MRCLAM_SCENARIO = Scenario(
     name="Mrclam",
-    world="recorded",
-    path="recorded",
+    **_RECORDED,
     n_landmarks=15,
     world_box=(-2.0, 6.0, -6.0, 6.0),
     speed=0.1,
-    initial_pose=(0.0, 0.0, 0.0),
     dt=0.24,
-    episode_steps=1,  # replaced by the log's length
     motion="velocity",
     control_noise=(0.15, 0.5),
     range_noise=0.25,
@@ -445,14 +447,11 @@ def known_map_localisation(source: RecordedSource, gate_probability: float = 0.9
 #: R = diag(1 m, 1 deg)^2; Q_u = diag(1 m/s, 4 deg)^2 per input sample (40 Hz); Q_n = diag(1e-9, 1e-9, 1e-18).
 VICTORIA_PARK_SCENARIO = Scenario(
     name="VictoriaPark",
-    world="recorded",
-    path="recorded",
+    **_RECORDED,
     n_landmarks=0,
     world_box=(-150.0, 250.0, -150.0, 250.0),
     speed=3.0,
-    initial_pose=(0.0, 0.0, 0.0),
     dt=0.214,
-    episode_steps=1,  # replaced by the log's length
     motion="ackermann",
     wheelbase=datasets.VICTORIA_PARK_VEHICLE.wheelbase,
     control_noise=(1.0, float(np.deg2rad(4.0))),
