@@ -506,14 +506,23 @@ class SlamGymEnv(gym.Env):
         if lm is None:
             return None
         if self.scenario.gospa_truth == "observed":
-            return lm[sorted(t for t in self._observed if t < lm.shape[0])]
+            return self.observed_truth()
         return lm
+
+    def observed_truth(self) -> np.ndarray | None:
+        """(o, 2) the true landmarks detected at least once in the episode so far (``gospa_observed``), or None
+        without map truth. Harness only."""
+        lm = self.source.landmarks
+        if lm is None:
+            return None
+        return lm[sorted(t for t in self._observed if t < lm.shape[0])]
 
     def episode_metrics(self) -> dict:
         """The metric columns of the episode so far (truth-based; for the evaluation harness)."""
         truth = self.map_truth()
         est = self.backend.landmark_means[self.backend.lm_confirmed]
-        out = self.metrics.result(truth, est if truth is not None else None)
+        out = self.metrics.result(truth, est if truth is not None else None, gospa_c=getattr(self, "gospa_c", 20.0),
+                                  observed_landmarks=self.observed_truth())
         out.update({f"n_{k}": v for k, v in self.counts.items()})
         return out
 
@@ -640,16 +649,18 @@ class SlamGymEnv(gym.Env):
         if self._kern is not None:
             table, truth_pad = self._truth_tables(int(origin.max()) if origin.size else -1)
             correct, c = self._kern.scoring.score(origin, d, table, truth_pad, DEFER, NEW)
-            n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed = c.tolist()
+            n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed, n_mapped_wrong = c.tolist()
             k = correct.shape[0]
         else:
-            correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed = \
+            (correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed,
+             n_mapped_wrong) = \
                 self._score_numpy(origin, d, n_defer)
         self.metrics._add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
                                  n_mapped, n_mapped_missed)
         # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
         r = float(n_correct - 0.5 * n_spurious - (k - n_correct - n_spurious))
         reward = r - self.scenario.defer_cost * float(n_defer)
+        self.metrics.add_wrong(n_mapped_wrong)  # the missed mapped returns associated with another landmark
         return reward, correct
 
     def _score_numpy(self, origin, d, n_defer):
@@ -679,7 +690,8 @@ class SlamGymEnv(gym.Env):
         n_spurious = int(count(new & not_lm))
         n_mapped = int(count(mapped))
         n_mapped_missed = int(count(mapped & ~correct))
-        return correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed
+        n_mapped_wrong = int(count(mapped & ~correct & assoc))  # missed by naming another landmark
+        return correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed, n_mapped_wrong
 
     def _truth_tables(self, t_max: int):
         """(bool table over truth indices: a live map landmark started from it, with a False entry at the end;

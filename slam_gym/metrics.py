@@ -12,6 +12,14 @@ it is decided):
   (CLUTTER, or NEW: a tentative landmark that is never confirmed does not corrupt the map).
 - ``missed_assoc_pct``: of the measurements of landmarks already in the map, the percentage not associated with
   their landmark (left unassociated or associated with another one): Wijesoma et al. 2006, Fig. 7.
+
+Columns beside them (:data:`EXTRA_COLUMNS`, in the episode records and the leaderboard's tables):
+
+- ``wrong_assoc_pct`` and ``unassoc_pct``: ``missed_assoc_pct`` split by what became of the missed measurement:
+  associated with another map landmark (wrong), or left unassociated (NEW or CLUTTER); the two add up to it.
+- ``gospa_observed``: the final map's GOSPA against the true landmarks detected at least once in the episode, where
+  ``gospa`` may be against every landmark of the world (``gospa_truth="all"``: on an episode that does not cover the
+  world, the landmarks never seen dominate ``gospa`` and it is the same for every agent).
 """
 
 from __future__ import annotations
@@ -25,10 +33,13 @@ from scipy.stats import chi2
 
 from .models import wrap_angle
 
-__all__ = ["METRIC_COLUMNS", "gospa", "nees", "nees_band", "EpisodeMetrics"]
+__all__ = ["METRIC_COLUMNS", "EXTRA_COLUMNS", "gospa", "nees", "nees_band", "EpisodeMetrics"]
 
 METRIC_COLUMNS = ("assoc_tpr", "assoc_tnr", "missed_assoc_pct", "pos_rmse", "heading_rmse", "gospa", "nees",
                   "ms_per_step")
+#: columns beside the metric columns: the missed associations split into wrong and unassociated ones, and GOSPA
+#: against the observed landmarks (see the module docstring)
+EXTRA_COLUMNS = ("wrong_assoc_pct", "unassoc_pct", "gospa_observed")
 
 
 def gospa(truth: np.ndarray, estimate: np.ndarray, c: float = 20.0, p: float = 2.0, alpha: float = 2.0) -> dict:
@@ -136,6 +147,7 @@ class EpisodeMetrics:
     pos_sq: list = field(default_factory=list)
     heading_sq: list = field(default_factory=list)
     nees_values: list = field(default_factory=list)
+    mapped_wrong: int = 0  # ... of the missed mapped ones, those associated with another map landmark
 
     def add_decisions(self, is_landmark, correct, mapped, associated):
         """Count decided measurements: arrays (k,) of bools (from a landmark, decided correctly, its landmark is in
@@ -151,6 +163,7 @@ class EpisodeMetrics:
         self.false_total += is_landmark.shape[0] - n_landmark
         self.false_negative_ok += int(count(~(is_landmark | associated)))
         m = is_landmark & mapped
+        self.add_wrong(int(count(m & ~correct & associated)))
         self.mapped_total += int(count(m))
         self.mapped_missed += int(count(m & ~correct))
 
@@ -181,8 +194,22 @@ class EpisodeMetrics:
         elif est_cov is not None:
             self.nees_values.append(nees(np.array([ex, ey]), np.asarray(est_cov)[:2, :2]))
 
-    def result(self, true_landmarks=None, est_landmarks=None, gospa_c: float = 20.0) -> dict:
-        """The metric columns (``ms_per_step`` NaN: the harness times the agent)."""
+    def add_wrong(self, n_mapped_wrong: int) -> None:
+        """Count ``n_mapped_wrong`` decided measurements of mapped landmarks that were associated with another map
+        landmark (counted among the missed ones too, by :meth:`add_decisions` or the caller's counts)."""
+        self.mapped_wrong += int(n_mapped_wrong)
+
+    def result(self, true_landmarks=None, est_landmarks=None, gospa_c: float = 20.0,
+               observed_landmarks=None) -> dict:
+        """The metric columns (``ms_per_step`` NaN: the harness times the agent) and the :data:`EXTRA_COLUMNS`.
+
+        Parameters
+        ----------
+        true_landmarks : (m, 2) the map truth of ``gospa``, or None (``gospa`` NaN)
+        est_landmarks : (n, 2) the final map, or None
+        gospa_c : GOSPA's cut-off [m]
+        observed_landmarks : (o, 2) the true landmarks detected at least once, for ``gospa_observed`` (NaN without)
+        """
         def ratio(a, b):
             return a / b if b else float("nan")
 
@@ -198,4 +225,10 @@ class EpisodeMetrics:
         }
         if true_landmarks is not None and est_landmarks is not None:
             out["gospa"] = gospa(true_landmarks, est_landmarks, c=gospa_c)["gospa"]
+        # the missed mapped returns, split: associated with another landmark, or left unassociated
+        out["wrong_assoc_pct"] = 100.0 * ratio(self.mapped_wrong, self.mapped_total)
+        out["unassoc_pct"] = 100.0 * ratio(self.mapped_missed - self.mapped_wrong, self.mapped_total)
+        out["gospa_observed"] = float("nan")
+        if observed_landmarks is not None and est_landmarks is not None:
+            out["gospa_observed"] = gospa(observed_landmarks, est_landmarks, c=gospa_c)["gospa"]
         return out

@@ -457,3 +457,42 @@ def test_kernels_arguments_of_the_lower_level_pieces():
                            R=np.eye(2), Q=np.eye(2), pose_noise=np.eye(3), gate=9.0, max_deferral=2,
                            confirm_after=3, sensor=env.sensor, p_detect=0.9, clutter_density=0.0, clutter_rate=0.0,
                            dt=0.1, kernels=bad)
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+def test_wrong_and_unassociated_returns_add_up_to_the_missed_ones(kernels):
+    """A scripted episode that associates some mapped landmarks' returns with another landmark and leaves others
+    unassociated: the env's wrong_assoc_pct and unassoc_pct equal a count by hand and add up to missed_assoc_pct."""
+    # landmarks dense enough (200 on the circle's 50 x 50 m) that a return's next-best landmark is sometimes gated
+    env = gym.make("SlamGym/MdaCircle-v0", episode_steps=80, n_landmarks=200, kernels=kernels).unwrapped
+    env.reset(seed=3)
+    n_mapped = n_wrong = n_unassoc = k = 0
+    done = False
+    while not done:
+        p = env.problem
+        origin, lm_truth = env.oracle_view()
+        d = slam_gym.env.oracle_decisions(p, origin, lm_truth).copy()
+        for i in np.flatnonzero(d >= 0):  # of the truthful associations, one in three goes to the next-best landmark,
+            k += 1  # one in six to CLUTTER and one in six to NEW
+            if k % 3 == 0:
+                d2 = p.d2[i].copy()
+                d2[p.columns(d[i:i + 1])[0]] = np.inf
+                if d2.min() <= p.gate:
+                    d[i] = p.landmark_ids[int(np.argmin(d2))]
+            elif k % 3 == 1:
+                d[i] = CLUTTER if k % 2 else NEW
+        _, _, done, _, _ = env.step(Decisions(d))
+        _, decided, _, _ = env._last_decided  # as the env resolved them (conflicts, gates)
+        mapped = (origin >= 0) & np.isin(origin, lm_truth)
+        named = decided >= 0
+        truth_of = np.full(decided.shape, -9)
+        truth_of[named] = lm_truth[p.columns(decided[named])]
+        n_mapped += int(np.count_nonzero(mapped & (decided != DEFER)))
+        n_wrong += int(np.count_nonzero(mapped & named & (truth_of != origin)))
+        n_unassoc += int(np.count_nonzero(mapped & (decided < 0) & (decided != DEFER)))
+    m = env.episode_metrics()
+    assert n_wrong > 5 and n_unassoc > 5
+    assert m["wrong_assoc_pct"] == pytest.approx(100 * n_wrong / n_mapped, rel=1e-12)
+    assert m["unassoc_pct"] == pytest.approx(100 * n_unassoc / n_mapped, rel=1e-12)
+    assert m["wrong_assoc_pct"] + m["unassoc_pct"] == pytest.approx(m["missed_assoc_pct"], rel=1e-12)
+    assert m["gospa_observed"] == m["gospa"]  # MdaCircle scores GOSPA against the observed landmarks already

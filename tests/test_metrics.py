@@ -68,3 +68,26 @@ def test_small_nees_matches_the_cholesky_solve(dim):
         assert nees(e, P) == pytest.approx(float(e @ np.linalg.solve(P, e)), rel=1e-10)
     assert np.isnan(nees(np.ones(dim), -np.eye(dim)))
     assert np.isnan(nees(np.ones(dim), np.full((dim, dim), np.nan)))
+
+
+def test_missed_associations_split_into_wrong_and_unassociated():
+    m = EpisodeMetrics()
+    # 5 returns of mapped landmarks: 1 correct, 2 associated with another landmark (wrong), 1 CLUTTER and 1 NEW
+    # (unassociated); 1 return of an unmapped landmark decided NEW (correct, not counted); 1 clutter return associated
+    m.add_decisions(is_landmark=[1, 1, 1, 1, 1, 1, 0], correct=[1, 0, 0, 0, 0, 1, 0], mapped=[1, 1, 1, 1, 1, 0, 0],
+                    associated=[1, 1, 1, 0, 0, 0, 1])
+    r = m.result()
+    assert r["missed_assoc_pct"] == pytest.approx(100 * 4 / 5)
+    assert r["wrong_assoc_pct"] == pytest.approx(100 * 2 / 5)
+    assert r["unassoc_pct"] == pytest.approx(100 * 2 / 5)
+    assert np.isnan(r["gospa_observed"])  # no observed landmarks given
+    empty = EpisodeMetrics().result()
+    assert np.isnan(empty["wrong_assoc_pct"]) and np.isnan(empty["unassoc_pct"])
+
+
+def test_gospa_observed_scores_against_the_observed_landmarks_only():
+    m = EpisodeMetrics()
+    world = np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]])  # only the first was seen
+    r = m.result(world, [[3.0, 4.0]], gospa_c=20, observed_landmarks=world[:1])
+    assert r["gospa_observed"] == pytest.approx(5.0)
+    assert r["gospa"] == pytest.approx(np.sqrt(25 + 2 * 200))  # the two never seen count as missed

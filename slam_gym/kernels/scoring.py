@@ -22,8 +22,9 @@ def score(origin, d, table, truth_pad, defer, new):
     A decision is correct when it names the landmark started from the measurement's origin, when it is NEW for a
     landmark return whose landmark the map lacks, or when it is CLUTTER for a false return.
 
-    Returns correct (k,) bool over the decided measurements (DEFER left out) and counts (6,): landmark returns,
-    correct ones among them, correct decisions, NEW on false returns, mapped landmark returns, missed mapped ones.
+    Returns correct (k,) bool over the decided measurements (DEFER left out) and counts (7,): landmark returns,
+    correct ones among them, correct decisions, NEW on false returns, mapped landmark returns, missed mapped ones,
+    and the missed mapped ones associated with another landmark (a wrong association, not a NEW or CLUTTER).
     """
     n = d.shape[0]
     k = 0
@@ -31,7 +32,7 @@ def score(origin, d, table, truth_pad, defer, new):
         if d[i] != defer:
             k += 1
     correct = np.empty(k, np.bool_)
-    counts = np.zeros(6, np.int64)
+    counts = np.zeros(7, np.int64)
     j = 0
     for i in range(n):
         di = d[i]
@@ -60,4 +61,6 @@ def score(origin, d, table, truth_pad, defer, new):
             counts[4] += 1
             if not ok:
                 counts[5] += 1
+                if di >= 0:
+                    counts[6] += 1
     return correct, counts
