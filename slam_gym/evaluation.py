@@ -25,7 +25,7 @@ __all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "epi
            "package_versions", "canonical_json", "is_int"]
 
 #: the columns an agent's own estimate replaces (the back-end's values are kept as ``backend_<column>``)
-OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees")
+OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees", "gospa_observed")
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,8 @@ def run_episode(env: gym.Env, agent, seed: int, on_step: Callable[[StepRecord], 
 
     An agent that keeps its own estimate (``estimate() -> (pose (3,), landmarks (k, 2))``, e.g. PHD-SLAM) is scored
     on it: after each of its decisions its pose is compared with the true pose of that frame, and its final map
-    with the map truth; those figures fill ``pos_rmse``, ``heading_rmse``, ``gospa`` (``nees`` is NaN: no covariance)
+    with the map truth; those figures fill ``pos_rmse``, ``heading_rmse``, ``gospa``, ``gospa_observed`` (``nees`` is
+    NaN: no covariance)
     and the env back-end's figures are kept as ``backend_pos_rmse`` etc. ``estimator`` says which is reported.
 
     ``on_step``, if given, is called after every step with a :class:`StepRecord` (progress bars, diagnostics).
@@ -99,8 +100,9 @@ def run_episode(env: gym.Env, agent, seed: int, on_step: Callable[[StepRecord], 
     if own is not None:
         map_truth = base.map_truth()
         # the env's GOSPA cut-off where it has its own (MRCLAM: 1 m), as its episode_metrics uses for the back-end's map
+        observed = base.observed_truth() if hasattr(base, "observed_truth") else None
         mine = own.result(map_truth, None if map_truth is None else np.asarray(landmarks).reshape(-1, 2),
-                          gospa_c=getattr(base, "gospa_c", 20.0))
+                          gospa_c=getattr(base, "gospa_c", 20.0), observed_landmarks=observed)
         for c in OWN_ESTIMATE_COLUMNS:
             row[f"backend_{c}"] = row[c]
             row[c] = mine[c]
@@ -144,10 +146,12 @@ def agent_params(agent, kwargs: dict) -> dict:
 def episode_row(agent, agent_name: str, agent_kwargs: dict, env_id: str, env_kwargs: dict, seed: int, env,
                  on_step=None) -> dict:
     """One episode through :func:`run_episode`, as a record: the agent and env with their parameters, the seed,
-    the metric columns and the package versions."""
+    the metric columns, ``reference`` (the agent is fed ground truth, ``uses_truth``: a reference the leaderboard
+    shows but does not rank) and the package versions."""
     row = run_episode(env, agent, seed, on_step=on_step)
     return {"agent": agent_name, "agent_params": agent_params(agent, agent_kwargs), "env_id": env_id,
-            "env_params": env_kwargs, "seed": seed, **row, "versions": package_versions()}
+            "env_params": env_kwargs, "seed": seed, "reference": bool(getattr(agent, "uses_truth", False)), **row,
+            "versions": package_versions()}
 
 
 def _evaluate_seeds(seeds) -> list[int]:
