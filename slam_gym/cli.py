@@ -110,9 +110,11 @@ def cmd_leaderboard(args) -> int:
         if args.rank_by:
             from dataclasses import replace
 
-            if args.rank_by not in METRIC_COLUMNS:
-                raise ValueError(f"unknown metric {args.rank_by!r}; valid: {list(METRIC_COLUMNS)}")
-            grid = replace(grid, rank_by=args.rank_by)
+            from .leaderboard.grid import check_rank_by
+
+            names = [n.strip() for arg in args.rank_by for n in arg.split(",") if n.strip()]
+            rank_by, also = check_rank_by(names)
+            grid = replace(grid, rank_by=rank_by, also_rank_by=also)
         for name, why in sorted(grid.skipped.items()):
             print(f"slam-gym: agent {name} left out of the grid ({why})", file=sys.stderr)
         result = run_leaderboard(grid, args.out, backend=args.backend, workers=args.workers, address=args.address,
@@ -126,7 +128,7 @@ def cmd_leaderboard(args) -> int:
     except (ValueError, ResultsFileError, RuntimeError, OSError) as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
     print(result["markdown"])
-    print(f"\nwritten to {args.out}: results.jsonl, results.csv, leaderboard.md"
+    print(f"\nwritten to {args.out}: results.jsonl, results.csv, leaderboard.md, leaderboard.html"
           + (f", {len(result['plots'])} plots" if result["plots"] else ""), file=sys.stderr)
     n_failed = int(result["episodes_failed"])  # episodes whose latest record holds an error
     if n_failed:
@@ -163,13 +165,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("leaderboard", help="run a grid of agents x envs x seeds and write the leaderboard")
     which = sp.add_mutually_exclusive_group()
-    which.add_argument("--preset", default="quick", help="quick (default) or paper")
+    which.add_argument("--preset", default="quick", help="quick (default), standard or paper")
     which.add_argument("--config", help="a TOML grid file instead of a preset")
     sp.add_argument("--out", default="results", help="output folder (resumed if it holds a results file)")
     sp.add_argument("--backend", default="local", choices=["local", "ray"])
     sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     sp.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
-    sp.add_argument("--rank-by", default=None, help="metric that orders the tables (default: missed_assoc_pct)")
+    sp.add_argument("--rank-by", action="append", default=None, metavar="METRIC[,METRIC...]",
+                    help="metric(s) to rank by, each with its own rank and paired difference; the first orders the "
+                         "tables (default: missed_assoc_pct; repeatable)")
     sp.add_argument("--allow-import", action="store_true", help=_ALLOW_IMPORT_HELP)
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_leaderboard)

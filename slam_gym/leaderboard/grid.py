@@ -11,9 +11,14 @@ from typing import Iterable
 
 from .. import registry
 from ..evaluation import canonical_json, is_int
-from ..metrics import METRIC_COLUMNS
+from ..metrics import EXTRA_COLUMNS, METRIC_COLUMNS
 
-__all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names"]
+__all__ = ["Task", "Grid", "PRESETS", "REPORT_COLUMNS", "check_rank_by", "load_grid", "resolve_agent", "agent_names"]
+
+#: the columns of the leaderboard's tables, each of which a grid may rank by: the metric columns, the extra ones of
+#: the episode records, and ``missed_above_oracle`` (an agent's ``missed_assoc_pct`` minus the ``oracle``'s on the
+#: same seed, computed by the report where a block has the oracle)
+REPORT_COLUMNS = (*METRIC_COLUMNS[:-1], *EXTRA_COLUMNS, "missed_above_oracle", METRIC_COLUMNS[-1])
 
 
 def agent_names() -> list[str]:
@@ -45,13 +50,19 @@ class Task:
 
 @dataclass(frozen=True)
 class Grid:
-    """Blocks of tasks in a fixed order; ``rank_by`` orders the Markdown tables."""
+    """Blocks of tasks in a fixed order; ``rank_by`` orders the tables, and it and ``also_rank_by`` are ranked."""
 
     tasks: tuple[Task, ...]
     sweeps: dict  # env id -> names of its swept parameters
     rank_by: str = "missed_assoc_pct"
     skipped: dict = field(default_factory=dict)  # agent left out of "*" -> why (a missing optional extra)
     allow_import: bool = False  # the grid may name agents as module:Class (which imports and runs that module)
+    also_rank_by: tuple[str, ...] = ()  # more columns ranked (each with its own rank and paired difference)
+
+    @property
+    def ranked(self) -> tuple[str, ...]:
+        """The ranked columns: ``rank_by`` first, then ``also_rank_by`` (each once)."""
+        return tuple(dict.fromkeys((self.rank_by, *self.also_rank_by)))
 
 
 _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
@@ -143,6 +154,23 @@ def _check_block(b: int, block) -> None:
             raise ValueError(f"grid block {b}: sweep.{name} must be a list of values, got {values!r}")
 
 
+def check_rank_by(rank_by) -> tuple[str, tuple[str, ...]]:
+    """(the column that orders the tables, the others ranked) from a column name or a non-empty list of them.
+
+    Raises
+    ------
+    ValueError
+        for a name that is not one of :data:`REPORT_COLUMNS`, or a value that is neither a name nor a list of names
+    """
+    names = [rank_by] if isinstance(rank_by, str) else rank_by
+    if not (isinstance(names, (list, tuple)) and names and all(isinstance(n, str) for n in names)):
+        raise ValueError(f"rank_by must be a column name or a list of them, got {rank_by!r}")
+    for n in names:
+        if n not in REPORT_COLUMNS:
+            raise ValueError(f"unknown metric {n!r}; valid: {list(REPORT_COLUMNS)}")
+    return names[0], tuple(n for n in dict.fromkeys(names[1:]) if n != names[0])
+
+
 def load_grid(preset: str | None = None, config: str | Path | None = None, env_ids: Iterable[str] | None = None,
               allow_import: bool = False) -> Grid:
     """A grid from a preset name or a TOML file (same keys as :data:`PRESETS`); unknown names are refused.
@@ -167,9 +195,7 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     unknown = set(spec) - {"grid", "rank_by"}
     if unknown:
         raise ValueError(f"unknown grid key(s) {sorted(unknown)}; valid: ['grid', 'rank_by']")
-    rank_by = spec.get("rank_by", "missed_assoc_pct")
-    if rank_by not in METRIC_COLUMNS:
-        raise ValueError(f"unknown metric {rank_by!r}; valid: {list(METRIC_COLUMNS)}")
+    rank_by, also_rank_by = check_rank_by(spec.get("rank_by", "missed_assoc_pct"))
     known_envs = slam_gym.env_ids()
     tasks: list[Task] = []
     sweeps: dict[str, list] = {}
@@ -234,4 +260,4 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
                     tasks.append(task)
     if not tasks:
         raise ValueError("the grid has no episodes")
-    return Grid(tuple(tasks), sweeps, rank_by, skipped, bool(allow_import))
+    return Grid(tuple(tasks), sweeps, rank_by, skipped, bool(allow_import), also_rank_by)
