@@ -64,7 +64,8 @@ def test_local_and_ray_backends_give_identical_tables(tmp_path):
     lb, mb = tables(tmp_path / "ray")
     pd.testing.assert_frame_equal(la, lb)
     assert strip_time(ma) == strip_time(mb)
-    assert len(la) == 12 * 7  # 2 densities x 3 agents x 2 seeds, 7 metrics without the time
+    # 2 densities x 3 agents x 2 seeds, the report's 12 columns without the time
+    assert len(la) == 12 * (len(leaderboard.REPORT_COLUMNS) - 1) == 12 * 11
     assert a["plots"] and b["plots"]
 
 

@@ -9,9 +9,11 @@
   format (without checksums) is refused with what to do. The checksum catches edits and damage, not forgery.
 - The tables are built from the records in grid order, so they are the same whichever backend ran the episodes and
   however often the run was interrupted (up to the measured time, ``ms_per_step``).
-- Outputs: ``results.csv`` (tidy long table: one row per episode and metric), ``results.parquet`` (wide, when pyarrow
-  is installed), ``leaderboard.md`` (one table per env and sweep value: mean and 95 % bootstrap interval, ranked),
-  PNG plots of each metric against each swept parameter.
+- Outputs: ``results.csv`` (tidy long table: one row per episode and column), ``results.parquet`` (wide, when
+  pyarrow is installed), ``leaderboard.md`` (one table per env and sweep value: mean and 95 % bootstrap interval,
+  ranked on the agents' paired differences over the seeds they share, references fed truth shown but not ranked),
+  ``leaderboard.html`` (the same tables, sortable, with the plots, in one self-contained file), PNG plots of each
+  metric against each swept parameter.
 - Backends: ``local`` (a process pool, ``workers`` processes) and ``ray`` (an existing cluster by address, or a local
   Ray started for the run).
 """
@@ -20,11 +22,13 @@ from __future__ import annotations
 
 from ..evaluation import evaluate
 from .backends import run_local, run_ray, run_task
-from .grid import PRESETS, Grid, Task, agent_names, load_grid, resolve_agent
-from .report import LOWER_IS_BETTER, NEES_DOF, bootstrap_ci, markdown, plots, summarise, write_tables
+from .grid import PRESETS, REPORT_COLUMNS, Grid, Task, agent_names, load_grid, resolve_agent
+from .report import (LOWER_IS_BETTER, NEES_DOF, bootstrap_ci, html_report, markdown, paired_difference, plots,
+                     rank_block, summarise, write_tables)
 from .run import run_leaderboard
 from .store import RESULTS_FILE, ResultsFileError, read_results
 
 __all__ = ["Task", "Grid", "PRESETS", "load_grid", "resolve_agent", "agent_names", "evaluate", "run_leaderboard",
            "ResultsFileError", "summarise", "markdown", "plots", "write_tables", "bootstrap_ci", "run_task",
-           "run_local", "run_ray", "read_results", "RESULTS_FILE", "LOWER_IS_BETTER", "NEES_DOF"]
+           "run_local", "run_ray", "read_results", "RESULTS_FILE", "LOWER_IS_BETTER", "NEES_DOF", "REPORT_COLUMNS",
+           "html_report", "paired_difference", "rank_block"]
