@@ -206,7 +206,7 @@ def test_unknown_names_are_clear_errors(tmp_path, grid, message):
 
 
 def test_unknown_preset_and_cli_errors(capsys):
-    with pytest.raises(ValueError, match=r"unknown preset 'fast'; known: \['paper', 'quick'\]"):
+    with pytest.raises(ValueError, match=r"unknown preset 'fast'; known: \['paper', 'quick', 'standard'\]"):
         load_grid(preset="fast")
     from slam_gym.cli import main
 
@@ -226,6 +226,18 @@ def test_evaluate_api_returns_one_row_per_episode():
 
     df2 = slam_gym.evaluate(AllClutter(), "SlamGym/MdaCircle-v0", seeds=1, episode_steps=10)
     assert df2["agent"][0] == "all-clutter" and df2["assoc_tpr"][0] == 0.0
+
+
+def test_records_flag_the_truth_fed_references_and_score_gospa_over_the_observed_landmarks(data_dir):
+    rows = {a: slam_gym.evaluate(a, "SlamGym/PhdSynthetic-v0", seeds=1, episode_steps=40).iloc[0]
+            for a in ("oracle", "nn", "phd3")}
+    assert bool(rows["oracle"]["reference"]) and not rows["nn"]["reference"] and not rows["phd3"]["reference"]
+    for a, r in rows.items():
+        # PhdSynthetic scores gospa against all 160 landmarks; 40 steps see a few of them
+        assert r["gospa_observed"] < 0.5 * r["gospa"], a
+    # phd3 is scored on its own map, the back-end's figure kept beside it
+    assert rows["phd3"]["estimator"] == "agent"
+    assert rows["phd3"]["gospa_observed"] != rows["phd3"]["backend_gospa_observed"]
 
 
 def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypatch, capsys):
@@ -270,6 +282,21 @@ def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):
     full = load_grid(preset="quick")  # with torch installed nothing is left out
     if real("torch") is not None:
         assert not full.skipped and {"learned-imitation", "learned-ppo"} <= {t.agent for t in full.tasks}
+
+
+def test_exclude_leaves_agents_out_of_star(tmp_path):
+    star = '[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = "*"\n'
+    every = {t.agent for t in load_grid(config=grid_file(tmp_path, star)).tasks}
+    g = load_grid(config=grid_file(tmp_path, star + 'exclude = ["phd1", "oracle-rbpf"]\n'))
+    assert {t.agent for t in g.tasks} == every - {"phd1", "oracle-rbpf"} and "phd1" in every
+    standard = {t.agent for t in load_grid(preset="standard").tasks}
+    assert not {"phd1", "phd2b", "oracle-rbpf"} & standard and {"oracle", "nn", "jcbb", "mda", "ip"} <= standard
+    for bad, message in (('exclude = ["nope"]', r"grid block 0: exclude names unknown agent\(s\) \['nope'\]"),
+                         ('exclude = "phd1"', "grid block 0: exclude must be a list of agent names"),
+                         ('agents = ["nn"]\nexclude = ["phd1"]', "exclude leaves agents out of agents = \"\\*\"")):
+        text = star.replace('agents = "*"\n', "") + bad + "\n" if bad.startswith("agents") else star + bad + "\n"
+        with pytest.raises(ValueError, match=message):
+            load_grid(config=grid_file(tmp_path, text))
 
 
 def test_named_learned_agent_without_torch_is_a_clear_error(monkeypatch):

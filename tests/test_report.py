@@ -177,3 +177,32 @@ def test_the_html_page_holds_the_same_ranks_and_no_external_reference(tmp_path):
     assert "data:image/png;base64," in page
     assert not re.search(r'(src|href)="(?!data:)', page)  # nothing loaded from outside the file
     assert np.isfinite(float(re.findall(r'data-sort="([-0-9.e]+)"', page)[0]))
+
+
+def test_rank_by_takes_a_list_in_a_grid_file_and_on_the_command_line(tmp_path, monkeypatch):
+    from slam_gym.leaderboard import load_grid
+
+    cfg = tmp_path / "grid.toml"
+    cfg.write_text('rank_by = ["missed_above_oracle", "pos_rmse", "missed_above_oracle"]\n[[grid]]\n'
+                   'env = "SlamGym/MdaCircle-v0"\nagents = ["nn"]\n')
+    g = load_grid(config=cfg)
+    assert g.rank_by == "missed_above_oracle" and g.ranked == ("missed_above_oracle", "pos_rmse")
+    for bad, message in (('rank_by = []', "rank_by must be a column name or a list"),
+                         ('rank_by = ["pos_rmse", "speed"]', "unknown metric 'speed'; valid")):
+        cfg.write_text(bad + '\n[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn"]\n')
+        with pytest.raises(ValueError, match=message):
+            load_grid(config=cfg)
+    import slam_gym.leaderboard
+    from slam_gym.cli import main
+
+    seen = {}
+
+    def fake_run(grid, *args, **kwargs):
+        seen["ranked"] = grid.ranked
+        return {"markdown": "# table", "plots": [], "episodes_failed": 0}
+
+    monkeypatch.setattr(slam_gym.leaderboard, "run_leaderboard", fake_run)
+    cfg.write_text('[[grid]]\nenv = "SlamGym/MdaCircle-v0"\nagents = ["nn"]\n')
+    assert main(["leaderboard", "--config", str(cfg), "--out", str(tmp_path / "o"), "--quiet",
+                 "--rank-by", "gospa_observed,wrong_assoc_pct", "--rank-by", "nees"]) == 0
+    assert seen["ranked"] == ("gospa_observed", "wrong_assoc_pct", "nees")

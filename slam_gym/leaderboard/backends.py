@@ -18,6 +18,9 @@ __all__ = ["run_task", "run_local", "run_ray"]
 def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None = None) -> dict:
     """Play one task; an exception is recorded in the row (``error``), never raised.
 
+    The row holds the episode record (:func:`slam_gym.evaluation.episode_row`), the task ``key``, ``wall_s`` (wall
+    time [s]) and ``cpu_s`` (the CPU time of the process [s], which other load on the machine does not inflate).
+
     ``runtime_agents``: agents registered at run time in the parent process (:func:`registry.runtime_entries`),
     installed here first, so that a worker process knows the names the grid was built with.
     """
@@ -28,7 +31,7 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
 
     if runtime_agents:
         registry.install_runtime_entries(runtime_agents)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         env = gym.make(task.env_id, **task.env_kwargs)
         agent = resolve_agent(task.agent, allow_import, **task.agent_kwargs)
@@ -42,6 +45,7 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
                "versions": package_versions()}
     row["key"] = task.key
     row["wall_s"] = time.perf_counter() - t0
+    row["cpu_s"] = time.process_time() - c0  # this process's CPU time: the episode's cost, whatever else runs
     return row
 
 

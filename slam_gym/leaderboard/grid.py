@@ -13,7 +13,7 @@ from .. import registry
 from ..evaluation import canonical_json, is_int
 from ..metrics import EXTRA_COLUMNS, METRIC_COLUMNS
 
-__all__ = ["Task", "Grid", "PRESETS", "REPORT_COLUMNS", "check_rank_by", "load_grid", "resolve_agent", "agent_names"]
+__all__ = ["Task", "Grid", "PRESETS", "REPORT_COLUMNS", "check_rank_by", "load_grid", "grid_from_spec", "resolve_agent", "agent_names"]
 
 #: the columns of the leaderboard's tables, each of which a grid may rank by: the metric columns, the extra ones of
 #: the episode records, and ``missed_above_oracle`` (an agent's ``missed_assoc_pct`` minus the ``oracle``'s on the
@@ -67,17 +67,39 @@ class Grid:
 
 _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
 
+#: agents the standard preset leaves out of "*": phd1 (PHD-SLAM 1.0 misses 20-50 % of the associations on MdaDense: last
+#: on every table), phd2b (phd3's predecessor) and oracle-rbpf (a second truth-fed reference beside the oracle)
+_STANDARD_EXCLUDE = ["phd1", "phd2b", "oracle-rbpf"]
+
 #: presets: lists of grid blocks in the TOML file's form
 PRESETS: dict[str, dict] = {
-    # every available agent on the simulated envs, short episodes: a few minutes on a 2-core machine
+    # every available agent on the simulated envs, short episodes, and the classical association agents at clutter 0.1
+    # on enough seeds to be told apart: a few minutes on a 2-core machine
     "quick": {
         "rank_by": "missed_assoc_pct",
         "grid": [
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 300}},
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 200},
              "sweep": {"clutter_density": [0.005, 0.02, 0.03]}},
+            # a regime where the association agents separate (JCBB and MDA from NN: docs/leaderboard.md)
+            {"env": "SlamGym/MdaDense-v0", "agents": ["oracle", "nn", "jcbb", "mda", "ip"], "seeds": 6,
+             "env_kwargs": {"episode_steps": 200, "clutter_density": 0.1}},
             {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
             {"env": "SlamGym/PhdSynthetic-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 300}},
+        ],
+    },
+    # the regimes where the agents separate, chosen by measurement (docs/leaderboard.md, scripts/pilot_leaderboard.py)
+    "standard": {
+        "rank_by": "missed_assoc_pct",
+        "grid": [
+            {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
+             "env_kwargs": {"episode_steps": 300}, "sweep": {"clutter_density": [0.05, 0.1, 0.2]}},
+            {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
+             "env_kwargs": {"episode_steps": 300, "dt": 0.3}},
+            {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
+             "env_kwargs": {"episode_steps": 300}, "sweep": {"moving_object_density": [0.005, 0.01, 0.02]}},
+            {"env": "SlamGym/MdaCircle-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
+             "env_kwargs": {"episode_steps": 200, "n_landmarks": 150, "range_noise": 0.3, "bearing_noise": 0.0262}},
         ],
     },
     # the grids of the papers' figures and tables
@@ -139,13 +161,20 @@ def _check_block(b: int, block) -> None:
     """Refuse a grid block whose keys have the wrong types (one-line ValueError naming the block and key)."""
     if not isinstance(block, dict):
         raise ValueError(f"grid block {b}: must be a table ([[grid]] with env, agents, seeds, ...), got {block!r}")
-    extra = set(block) - {"env", "agents", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
+    extra = set(block) - {"env", "agents", "exclude", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
     if extra:
-        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, seeds, "
+        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, exclude, seeds, "
                          "env_kwargs, agent_kwargs, sweep")
     agents = block.get("agents", "*")
     if agents != "*" and not (isinstance(agents, list) and all(isinstance(a, str) for a in agents)):
         raise ValueError(f"grid block {b}: agents must be \"*\" or a list of agent names, got {agents!r}")
+    if "exclude" in block:
+        exclude = block["exclude"]
+        if agents != "*":
+            raise ValueError(f"grid block {b}: exclude leaves agents out of agents = \"*\"; this block lists its "
+                             f"agents ({agents!r}): leave the names out of the list instead")
+        if not (isinstance(exclude, list) and all(isinstance(a, str) for a in exclude)):
+            raise ValueError(f"grid block {b}: exclude must be a list of agent names, got {exclude!r}")
     for key in ("env_kwargs", "agent_kwargs", "sweep"):
         if not isinstance(block.get(key, {}), dict):
             raise ValueError(f"grid block {b}: {key} must be a table, got {block[key]!r}")
@@ -178,8 +207,6 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
     Agents are registered names (:mod:`slam_gym.registry`). A ``module:Class`` agent imports that module and so runs
     its code: a grid file is something people share, so that needs ``allow_import=True`` (``--allow-import``).
     """
-    import slam_gym
-
     if (preset is None) == (config is None):
         raise ValueError("give exactly one of a preset or a config file")
     if preset is not None:
@@ -192,6 +219,16 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
             spec = tomllib.loads(path.read_text())
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise ValueError(f"cannot read the grid file {path}: {exc}") from exc
+    return grid_from_spec(spec, env_ids, allow_import)
+
+
+def grid_from_spec(spec: dict, env_ids: Iterable[str] | None = None, allow_import: bool = False) -> Grid:
+    """A grid from a spec in the TOML file's form (``{"rank_by": ..., "grid": [block, ...]}``, as :data:`PRESETS`);
+    see :func:`load_grid`, which reads a preset's or a file's spec and makes it here."""
+    import slam_gym
+
+    if not isinstance(spec, dict):
+        raise ValueError(f"a grid spec must be a table with grid and rank_by, got {spec!r}")
     unknown = set(spec) - {"grid", "rank_by"}
     if unknown:
         raise ValueError(f"unknown grid key(s) {sorted(unknown)}; valid: ['grid', 'rank_by']")
@@ -216,12 +253,18 @@ def load_grid(preset: str | None = None, config: str | Path | None = None, env_i
             continue
         agents = block.get("agents", "*")
         left_out: dict[str, str] = {}
+        known = agent_names()
         if agents == "*":
+            exclude = block.get("exclude", [])
+            unknown = [a for a in exclude if a not in known]
+            if unknown:
+                raise ValueError(f"grid block {b}: exclude names unknown agent(s) {unknown}; known: {known}")
             agents, left_out = _available_agents()
+            agents = [a for a in agents if a not in exclude]
+            left_out = {a: why for a, why in left_out.items() if a not in exclude}
             skipped.update(left_out)
         else:
             agents = list(agents)
-        known = agent_names()
         for a in agents:
             if a in known:
                 continue
