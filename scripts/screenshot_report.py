@@ -1,10 +1,12 @@
 """A screenshot of a leaderboard's HTML report, taken by the system Chromium (headless, through selenium and the
 system chromedriver: nothing is downloaded).
 
-    python scripts/screenshot_report.py RESULTS_DIR/leaderboard.html docs/results/leaderboard-report.png [--width 1500]
+    python scripts/screenshot_report.py RESULTS_DIR/leaderboard.html docs/results/leaderboard-report.png \
+        [--section MdaDense-v0-clutter_density-0.1-episode_steps-200] [--width 1500] [--height 900]
 
-The window is ``--width`` pixels wide and as tall as the page up to ``--max-height``; the console's errors, if any,
-are printed and make the exit status 1.
+The window is ``--width`` x ``--height`` pixels, scrolled to the section with that id (each env and sweep value's
+section has one: the env's short name and its parameters) or at the top; the console's errors, if any, are printed
+and make the exit status 1.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ def main(argv=None) -> int:
     p.add_argument("page", type=Path)
     p.add_argument("png", type=Path)
     p.add_argument("--width", type=int, default=1500)
-    p.add_argument("--max-height", type=int, default=1400)
+    p.add_argument("--height", type=int, default=900)
+    p.add_argument("--section", default=None, help="the id of the section to scroll to")
     p.add_argument("--chromium", default="/usr/bin/chromium")
     p.add_argument("--chromedriver", default="/usr/bin/chromedriver")
     args = p.parse_args(argv)
@@ -29,14 +32,18 @@ def main(argv=None) -> int:
     opts = webdriver.ChromeOptions()
     opts.binary_location = args.chromium
     for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                f"--window-size={args.width},{args.max_height}"):
+                f"--window-size={args.width},{args.height}"):
         opts.add_argument(arg)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(args.chromedriver), options=opts)
     try:
         driver.get(args.page.resolve().as_uri())
-        height = min(args.max_height, int(driver.execute_script("return document.body.scrollHeight")) + 20)
-        driver.set_window_size(args.width, height)
+        if args.section:
+            found = driver.execute_script("var s = document.getElementById(arguments[0]); "
+                                          "if (s) { s.scrollIntoView(); } return !!s;", args.section)
+            if not found:
+                print(f"no section {args.section!r} in {args.page}", file=sys.stderr)
+                return 2
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         args.png.parent.mkdir(parents=True, exist_ok=True)
         driver.save_screenshot(str(args.png))

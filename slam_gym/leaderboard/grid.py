@@ -70,6 +70,9 @@ _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-
 #: agents the standard preset leaves out of "*": phd1 (PHD-SLAM 1.0 misses 20-50 % of the associations on MdaDense: last
 #: on every table), phd2b (phd3's predecessor) and oracle-rbpf (a second truth-fed reference beside the oracle)
 _STANDARD_EXCLUDE = ["phd1", "phd2b", "oracle-rbpf"]
+#: JCBB's node budget a step in the standard preset (as in docs/results/association-agents.md): unbounded, its tree
+#: takes minutes a step at clutter 0.2
+_STANDARD_JCBB = {"jcbb": {"max_nodes": 20_000}}
 
 #: presets: lists of grid blocks in the TOML file's form
 PRESETS: dict[str, dict] = {
@@ -93,13 +96,20 @@ PRESETS: dict[str, dict] = {
         "rank_by": "missed_assoc_pct",
         "grid": [
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
-             "env_kwargs": {"episode_steps": 300}, "sweep": {"clutter_density": [0.05, 0.1, 0.2]}},
+             "env_kwargs": {"episode_steps": 300}, "sweep": {"clutter_density": [0.05, 0.1]},
+             "agent_kwargs": _STANDARD_JCBB},
+            # JCBB's tree grows exponentially with clutter: at 0.2 it spends its budget on a third of the steps
+            # (docs/results/association-agents.md), so the episodes are shorter
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
-             "env_kwargs": {"episode_steps": 300, "dt": 0.3}},
+             "env_kwargs": {"episode_steps": 150, "clutter_density": 0.2}, "agent_kwargs": _STANDARD_JCBB},
+            {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
+             "env_kwargs": {"episode_steps": 300, "dt": 0.3}, "agent_kwargs": _STANDARD_JCBB},
             {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
-             "env_kwargs": {"episode_steps": 300}, "sweep": {"moving_object_density": [0.005, 0.01, 0.02]}},
+             "env_kwargs": {"episode_steps": 300}, "sweep": {"moving_object_density": [0.005, 0.01, 0.02]},
+             "agent_kwargs": _STANDARD_JCBB},
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
-             "env_kwargs": {"episode_steps": 200, "n_landmarks": 150, "range_noise": 0.3, "bearing_noise": 0.0262}},
+             "env_kwargs": {"episode_steps": 200, "n_landmarks": 150, "range_noise": 0.3, "bearing_noise": 0.0262},
+             "agent_kwargs": _STANDARD_JCBB},
         ],
     },
     # the grids of the papers' figures and tables

@@ -452,7 +452,7 @@ def html_report(grid: Grid, summary, plot_files=(), timing: bool = True) -> str:
     last_of_env = {t.env_id: k for k, t in enumerate(tables)}
     for k, t in enumerate(tables):
         title = t.env_id + ("" if not t.params else " · " + ", ".join(f"{a}={v}" for a, v in t.params.items()))
-        out.append(f'<section class="block"><h2>{html.escape(title)}</h2>')
+        out.append(f'<section class="block" id="{_anchor(t)}"><h2>{html.escape(title)}</h2>')
         if t.params:
             out.append('<p class="params">parameters: '
                        + ", ".join(f"<code>{html.escape(f'{a}={v}')}</code>" for a, v in t.params.items()) + "</p>")
@@ -478,6 +478,12 @@ def html_report(grid: Grid, summary, plot_files=(), timing: bool = True) -> str:
         out.append("</section>")
     out.append(f"<script>{_SCRIPT}</script></body></html>")
     return "\n".join(out) + "\n"
+
+
+def _anchor(t: _Table) -> str:
+    """A section's id: the env's short name and its parameters, e.g. ``MdaDense-v0-clutter_density-0.1``."""
+    parts = [t.env_id.split("/")[-1]] + [f"{k}-{v}" for k, v in t.params.items()]
+    return "".join(c if c.isalnum() or c in "-_." else "-" for c in "-".join(parts))
 
 
 def _inline_code(text: str) -> str:
