@@ -65,7 +65,9 @@ def test_add_counts_is_add_decisions_from_counts():
     n = np.count_nonzero
     by_counts.add_counts(n(is_lm), n(is_lm & correct), n(~is_lm), n(~(is_lm | assoc)), n(is_lm & mapped),
                          n(is_lm & mapped & ~correct))
+    by_counts.add_wrong(n(is_lm & mapped & ~correct & assoc))  # as the env's scoring adds them, apart
     assert by_counts == by_decisions and by_counts.landmark_total > 0 and by_counts.mapped_missed > 0
+    assert by_counts.mapped_wrong > 0
 
 
 @pytest.mark.parametrize("dim", [1, 2, 3])
