@@ -85,14 +85,15 @@ PRESETS: dict[str, dict] = {
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 300}},
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 200},
              "sweep": {"clutter_density": [0.005, 0.02, 0.03]}},
-            # a regime where the association agents separate (JCBB and MDA from NN: docs/leaderboard.md)
+            # a regime where the association agents separate (JCBB from NN: docs/results/leaderboard-quick.md)
             {"env": "SlamGym/MdaDense-v0", "agents": ["oracle", "nn", "jcbb", "mda", "ip"], "seeds": 6,
              "env_kwargs": {"episode_steps": 200, "clutter_density": 0.1}},
             {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
             {"env": "SlamGym/PhdSynthetic-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 300}},
         ],
     },
-    # the regimes where the agents separate, chosen by measurement (docs/leaderboard.md, scripts/pilot_leaderboard.py)
+    # the regimes where the agents separate (docs/leaderboard.md); the seed counts are a first choice, to be priced
+    # by a pilot
     "standard": {
         "rank_by": "missed_assoc_pct",
         "grid": [
