@@ -10,6 +10,7 @@ import traceback
 from .. import registry
 from ..evaluation import episode_row, package_versions
 from ..metrics import METRIC_COLUMNS
+from ..reproduce.common import blas_environment
 from .grid import Task, resolve_agent
 
 __all__ = ["run_task", "run_local", "run_ray"]
@@ -53,19 +54,10 @@ def run_local(tasks: list[Task], workers: int, on_result, job: tuple = ()) -> No
     from concurrent.futures import ProcessPoolExecutor, as_completed
     import multiprocessing as mp
 
-    old = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
-    os.environ.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")  # inherited by the spawned workers
-    try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(run_task, t, *job) for t in tasks]
-            for fut in as_completed(futures):
-                on_result(fut.result())
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    with blas_environment(), ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(run_task, t, *job) for t in tasks]  # the workers inherit one BLAS thread each
+        for fut in as_completed(futures):
+            on_result(fut.result())
 
 
 def run_ray(tasks: list[Task], workers: int, address: str | None, on_result, job: tuple = ()) -> None:

@@ -200,7 +200,9 @@ def one_blas_thread() -> Iterator[bool]:
 
 
 @contextlib.contextmanager
-def _blas_environment():
+def blas_environment():
+    """One BLAS thread for the worker processes started in the block (the variables they read when numpy loads);
+    the environment is restored after it."""
     old = {k: os.environ.get(k) for k in BLAS_VARIABLES}
     os.environ.update({k: "1" for k in BLAS_VARIABLES})  # read by each spawned worker when numpy loads
     try:
@@ -233,7 +235,7 @@ def pool_map(fn: Callable, tasks: Iterable, jobs: int = 1, ordered: bool = True)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with _blas_environment(), ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+    with blas_environment(), ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
         if ordered:
             yield from pool.map(fn, tasks)
         else:
