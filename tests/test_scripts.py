@@ -2,6 +2,7 @@
 option) before anything runs or is written (review findings 3 and 15)."""
 
 import importlib
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -152,3 +153,38 @@ def test_reproduce_mda_fig7_paired_differences(script):
     # jcbb - nn = -0.40 (se 0.091) and mda - nn = -0.35 (se 0.087): below; mda - jcbb = +0.05: not below
     assert below == {("mda", "jcbb"): False, ("mda", "nn"): True, ("jcbb", "nn"): True}
     assert f(pd.DataFrame(rows[:1]), ["nn"]).empty
+
+
+def test_pilot_figures_give_the_seeds_from_the_paired_standard_deviation(script):
+    pilot = script("pilot_leaderboard")
+
+    def row(agent, seed, missed, reference=False):
+        return {"env_id": "SlamGym/MdaDense-v0", "env_params": {"clutter_density": 0.1}, "agent": agent,
+                "seed": seed, "missed_assoc_pct": missed, "reference": reference, "error": None, "cpu_s": 2.0}
+
+    # x < y < z by their means; y - x = (0.1, 0.3, 0.2, 0.4): sd 0.1291; z - y = (1, -1, 1, -1) + 1: sd 1.1547;
+    # w decides as z on every seed: identical; the oracle is a reference and stays out
+    x = [1.0, 2.0, 3.0, 4.0]
+    y = [v + d for v, d in zip(x, (0.1, 0.3, 0.2, 0.4))]
+    z = [v + 1 + d for v, d in zip(y, (1, -1, 1, -1))]
+    rows = [row(a, s, v) for a, vals in (("x", x), ("y", y), ("z", z), ("w", z)) for s, v in enumerate(vals)]
+    rows += [row("oracle", s, v - 1, reference=True) for s, v in enumerate(x)]
+    [f] = pilot.pilot_figures(rows, target=0.1)
+    assert f["order"][:2] == ["x", "y"] and set(f["order"][2:]) == {"z", "w"}
+    sds = {(a, b): sd for a, b, _, sd in f["pairs"]}
+    assert sds[("x", "y")] == pytest.approx(0.129099, rel=1e-5)
+    assert len(f["pairs"]) == 2 and len(f["identical"]) == 1
+    sd_median = (0.129099 + 1.154701) / 2
+    assert f["sd_median"] == pytest.approx(sd_median, rel=1e-5)
+    assert f["seeds_needed"] == math.ceil((1.96 * sd_median / 0.1) ** 2) == 159
+    assert f["cpu_per_seed"] == pytest.approx(5 * 2.0)  # every agent's episode, the reference's too
+
+
+def test_recommended_seeds_fill_the_budget_with_a_common_cap(script):
+    pilot = script("pilot_leaderboard")
+    figures = [{"seeds_needed": 3, "cpu_per_seed": 10.0}, {"seeds_needed": 500, "cpu_per_seed": 10.0},
+               {"seeds_needed": 40, "cpu_per_seed": 20.0}]
+    # floor 10 for the first; the others share what is left: cap c with 10*10 + 10*c + 20*min(40, c) <= 1300 -> c = 40
+    assert pilot.recommend_seeds(figures, 1300.0) == {0: 10, 1: 40, 2: 40}
+    assert pilot.recommend_seeds(figures, 1299.0) == {0: 10, 1: 39, 2: 39}
+    assert pilot.recommend_seeds(figures, 10.0) == {0: 10, 1: 10, 2: 10}  # not even the floor fits: the floor

@@ -67,12 +67,15 @@ class Grid:
 
 _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
 
-#: agents the standard preset leaves out of "*": phd1 (PHD-SLAM 1.0 misses 20-50 % of the associations on MdaDense: last
-#: on every table), phd2b (phd3's predecessor) and oracle-rbpf (a second truth-fed reference beside the oracle)
-_STANDARD_EXCLUDE = ["phd1", "phd2b", "oracle-rbpf"]
-#: JCBB's node budget a step in the standard preset (as in docs/results/association-agents.md): unbounded, its tree
-#: takes minutes a step at clutter 0.2
-_STANDARD_JCBB = {"jcbb": {"max_nodes": 20_000}}
+#: agents the standard preset leaves out of "*": the PHD-SLAM family, which brings its own estimator (phd1 misses 20-50 %
+#: of the associations on MdaDense; phd3 missed more than every classical agent in every block of the pilot, at a
+#: fifth of its CPU time: docs/leaderboard.md), and oracle-rbpf (a second truth-fed reference beside the oracle)
+_STANDARD_EXCLUDE = ["phd1", "phd2b", "phd3", "oracle-rbpf"]
+#: JCBB's node budget a step in the standard preset: unbounded, its tree takes minutes a step at clutter 0.2; with
+#: 20,000 nodes (docs/results/association-agents.md) a 150-step episode there still takes 200-280 s of CPU (the pilot),
+#: with 2,000 about a tenth. At clutter 0.1 it needs about 100 nodes a step on average, so the budget binds on the
+#: hardest steps only
+_STANDARD_JCBB = {"jcbb": {"max_nodes": 2_000}}
 
 #: presets: lists of grid blocks in the TOML file's form
 PRESETS: dict[str, dict] = {

@@ -186,7 +186,7 @@ class BlockRanking:
     metric: str
     best: str | None  #: the non-reference agent with the best mean on the ranked scale
     constant: bool  #: the column is the same for all agents: flagged, not ranked
-    rank: dict = field(default_factory=dict)  #: agent -> rank (int; None: not ranked)
+    rank: dict = field(default_factory=dict)  #: agent -> rank (int), for the ranked agents only
     label: dict = field(default_factory=dict)  #: agent -> "1", "=2", "ref" or "-"
     delta: dict = field(default_factory=dict)  #: agent -> (mean, low, high, shared seeds) of agent - best
     left_out: dict = field(default_factory=dict)  #: agent -> the block's seeds it has no value on
