@@ -28,6 +28,7 @@ import json
 import math
 import statistics
 import sys
+import textwrap
 from pathlib import Path
 
 Z95 = 1.96
@@ -219,7 +220,9 @@ def page_section(preset: str, figures: list[dict], preset_seeds: dict, target: f
               f"CPU time of the preset at its seed counts: {total_cpu:.0f} s, so about {wall_min:.1f} min of "
               f"episodes with {workers} workers on {workers} free cores (the process pool scales 1.95x from 1 to 2 "
               f"workers: docs/results/leaderboard-speed.md); the budget is {budget_min:.0f} min.", "", END]
-    return "\n".join(lines)
+    # prose wrapped like the rest of the page, tables and markers as they are
+    return "\n".join(line if line.startswith(("|", "<!--")) else textwrap.fill(line, 118, break_on_hyphens=False)
+                     for line in lines)
 
 
 def write_section(page: Path, section: str) -> None:

@@ -87,7 +87,7 @@ PRESETS: dict[str, dict] = {
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 300}},
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "seeds": 2, "env_kwargs": {"episode_steps": 200},
              "sweep": {"clutter_density": [0.005, 0.02, 0.03]}},
-            # a regime where the association agents separate (JCBB and MDA from NN: docs/leaderboard.md)
+            # a regime where the association agents separate (JCBB from NN: docs/results/leaderboard-quick.md)
             {"env": "SlamGym/MdaDense-v0", "agents": ["oracle", "nn", "jcbb", "mda", "ip"], "seeds": 6,
              "env_kwargs": {"episode_steps": 200, "clutter_density": 0.1}},
             {"env": "SlamGym/MdaDynamic-v0", "agents": "*", "seeds": 3, "env_kwargs": {"episode_steps": 200}},
@@ -101,8 +101,8 @@ PRESETS: dict[str, dict] = {
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
              "env_kwargs": {"episode_steps": 300}, "sweep": {"clutter_density": [0.05, 0.1]},
              "agent_kwargs": _STANDARD_JCBB},
-            # JCBB's tree grows exponentially with clutter: at 0.2 it spends its budget on a third of the steps
-            # (docs/results/association-agents.md), so the episodes are shorter
+            # JCBB's tree grows exponentially with clutter: at 0.2 it spends its budget on about two steps in three
+            # (the pilot), so the episodes are shorter
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
              "env_kwargs": {"episode_steps": 150, "clutter_density": 0.2}, "agent_kwargs": _STANDARD_JCBB},
             {"env": "SlamGym/MdaDense-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
