@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import time
@@ -10,7 +11,7 @@ import traceback
 from .. import registry
 from ..evaluation import episode_row, package_versions
 from ..metrics import METRIC_COLUMNS
-from ..reproduce.common import blas_environment
+from ..reproduce.common import pool_map
 from .grid import Task, resolve_agent
 
 __all__ = ["run_task", "run_local", "run_ray"]
@@ -51,13 +52,15 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
 
 
 def run_local(tasks: list[Task], workers: int, on_result, job: tuple = ()) -> None:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    import multiprocessing as mp
+    """Play the tasks on ``workers`` local processes (:func:`slam_gym.reproduce.common.pool_map`: spawned workers
+    with one BLAS thread each; ``workers=1``: in this process, under one BLAS thread), each result handed to
+    ``on_result`` as it is done."""
+    for row in pool_map(functools.partial(_run_task_with, job), tasks, workers, ordered=False):
+        on_result(row)
 
-    with blas_environment(), ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(run_task, t, *job) for t in tasks]  # the workers inherit one BLAS thread each
-        for fut in as_completed(futures):
-            on_result(fut.result())
+
+def _run_task_with(job: tuple, task: Task) -> dict:
+    return run_task(task, *job)
 
 
 def run_ray(tasks: list[Task], workers: int, address: str | None, on_result, job: tuple = ()) -> None:
