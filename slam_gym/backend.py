@@ -24,6 +24,7 @@ late by several frames at once ends close to, not equal to, its on-time estimate
 from __future__ import annotations
 
 import functools
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import get_lapack_funcs
@@ -32,7 +33,10 @@ from .kernels import select as select_kernels
 from .models import RangeBearingSensor
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
-__all__ = ["EkfSlamBackend", "BackendError"]
+if TYPE_CHECKING:
+    from .scenarios import Scenario
+
+__all__ = ["EkfSlamBackend", "BackendError", "backend_from_scenario", "scenario_p_detect", "linear_p_detect"]
 
 
 _potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
@@ -662,3 +666,50 @@ class EkfSlamBackend:
         self.lm_idx = new_pos[self.lm_idx]
         self.clones = {f: new_pos[i] for f, i in self.clones.items() if keep[i[0]]}
         self._problem = None
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The back-end of a scenario
+# ---------------------------------------------------------------------------------------------------------------------
+
+
+def linear_p_detect(p: float, max_range: float, r) -> np.ndarray:
+    """p_D(r) = p (1 - r / max_range), clipped to [0, p] (a module-level function, so that a back-end pickles)."""
+    return p * np.clip(1.0 - r / max_range, 0.0, 1.0)
+
+
+def scenario_p_detect(scenario: Scenario):
+    """The scenario's p_D model as :class:`EkfSlamBackend` takes it: the number ``p_detect`` (``"constant"``) or
+    the callable r -> ``p_detect (1 - r / max_range)`` (``"linear"``)."""
+    if scenario.p_detect_model == "linear":
+        return functools.partial(linear_p_detect, scenario.p_detect, scenario.max_range)
+    return scenario.p_detect
+
+
+def backend_from_scenario(scenario: Scenario, motion_model, sensor_model, *, kernels=None, p_detect=None,
+                          false_return_rate: float | None = None) -> EkfSlamBackend:
+    """The EKF-SLAM back-end of a scenario, as every env (simulated or recorded) builds it.
+
+    Parameters
+    ----------
+    scenario : the scenario's noise (R, Q, ``pose_noise``), gate, deferral, confirmation and sensor fields
+    motion_model, sensor_model : the models (:mod:`slam_gym.models`)
+    kernels : None (numpy) or the loaded kernels (:func:`slam_gym.kernels.load`)
+    p_detect : the p_D model, a number or a callable of the predicted range [m] (default: the scenario's,
+        :func:`scenario_p_detect`)
+    false_return_rate : the expected false returns per frame the problem states (``clutter_rate``), with
+        ``clutter_density`` = rate / footprint area [m^-2] (default: the scenario's ``expected_clutter``)
+    """
+    sc = scenario
+    if false_return_rate is None:
+        rate, density = sc.expected_clutter, sc.filter_clutter_density
+    else:
+        rate = float(false_return_rate)
+        density = rate / sc.footprint_area
+    return EkfSlamBackend(
+        motion_model=motion_model, sensor_model=sensor_model, R=sc.R, Q=sc.Q,
+        pose_noise=np.diag(np.square(sc.pose_noise)), gate=sc.gate, max_deferral=sc.max_deferral,
+        confirm_after=sc.confirm_after, sensor=SensorGeometry(max_range=sc.max_range, half_fov=sc.half_fov),
+        p_detect=scenario_p_detect(sc) if p_detect is None else p_detect,
+        clutter_density=density, clutter_rate=rate, dt=sc.dt, kernels=kernels,
+    )

@@ -12,12 +12,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .backend import EkfSlamBackend
+from .backend import backend_from_scenario
 from .kernels import load as load_kernels
 from .metrics import EpisodeMetrics
 from .observation import encode_observation, observation_space
 from .oracle import oracle_decisions
-from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions, SensorGeometry
+from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions
 from .scenarios import Scenario, get_preset
 from .sources import ORIGIN_CLUTTER, SimulatedSource
 
@@ -195,29 +195,14 @@ class SlamGymEnv(gym.Env):
         sc = self.scenario
         M, K = sc.max_measurements, sc.n_candidates
         self.M, self.K = M, K
-        self.sensor = SensorGeometry(max_range=sc.max_range, half_fov=sc.half_fov)
         self.observation_space = observation_space(M, K, sc.max_deferral)
         self.action_space = spaces.MultiDiscrete(np.full(M, K + 3, dtype=np.int64))
-        self.backend = EkfSlamBackend(
-            motion_model=self.source.motion_model, sensor_model=self.source.sensor_model, R=sc.R, Q=sc.Q,
-            pose_noise=np.diag(np.square(sc.pose_noise)), gate=sc.gate, max_deferral=sc.max_deferral,
-            confirm_after=sc.confirm_after, sensor=self.sensor,
-            p_detect=sc.p_detect if sc.p_detect_model == "constant" else self._p_detect,
-            clutter_density=sc.filter_clutter_density, clutter_rate=sc.expected_clutter, dt=sc.dt,
-            kernels=self._kern,
-        )
+        self.backend = backend_from_scenario(sc, self.source.motion_model, self.source.sensor_model,
+                                             kernels=self._kern)
+        self.sensor = self.backend.sensor
         self._episode_started = False
         self._broken = None  # why an earlier step() failed part-way (the episode then needs a reset)
         self._tables = None
-
-    # ---- model facts ---------------------------------------------------------------------------------------
-    def _p_detect(self, r: np.ndarray) -> np.ndarray:
-        sc = self.scenario
-        if sc.p_detect_model == "linear":
-            return sc.p_detect * np.clip(1.0 - r / sc.max_range, 0.0, 1.0)
-        out = np.empty(np.shape(r))
-        out.fill(sc.p_detect)
-        return out
 
     # ---- gym API -------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -1,8 +1,8 @@
 """The slam-gym env ids, registered with gymnasium when this module is imported (``import slam_gym`` imports it).
 
 The ids name their entry points as strings, so registering imports no env: ``gym.make`` imports
-:mod:`slam_gym.env` or :mod:`slam_gym.recorded` when an env is made. This module belongs to the env package and
-imports nothing of the harness, ``agents`` or ``baselines``; the harness (the CLI, the leaderboard) reads the ids
+:mod:`slam_gym.env` or a module of :mod:`slam_gym.recorded` when an env is made. This module belongs to the env
+package and imports nothing of the harness, ``agents`` or ``baselines``; the harness (the CLI, the leaderboard) reads the ids
 from here.
 """
 
@@ -23,8 +23,8 @@ SIMULATED_ENVS = {
 #: env id -> entry point of the recorded data sets; they register without the data, and ``gym.make`` then raises
 #: :class:`~slam_gym.datasets.DataNotFoundError` saying what to download where
 RECORDED_ENVS = {
-    "SlamGym/VictoriaPark-v0": "slam_gym.recorded:VictoriaParkEnv",
-    "SlamGym/Mrclam-v0": "slam_gym.recorded:MrclamEnv",
+    "SlamGym/VictoriaPark-v0": "slam_gym.recorded.victoria_park:VictoriaParkEnv",
+    "SlamGym/Mrclam-v0": "slam_gym.recorded.mrclam:MrclamEnv",
 }
 
 for _env_id, _preset in SIMULATED_ENVS.items():

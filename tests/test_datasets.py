@@ -577,9 +577,9 @@ def test_mrclam_truth_shorter_than_the_log_is_reported(data_dir, tmp_path):
     gt.write_text("".join(header + kept))
     t_end = float(kept[-1].split()[0])
     whole = load_mrclam(1, path=data_dir)
-    from slam_gym.recorded import MRCLAM_SCENARIO as sc, _in_view  # the test counts for itself
+    from slam_gym.recorded import MRCLAM_SCENARIO as sc, in_view  # the test counts for itself
 
-    after = _in_view(whole.meas, sc.max_range, sc.half_fov) & (whole.meas_times > t_end)
+    after = in_view(whole.meas, sc.max_range, sc.half_fov) & (whole.meas_times > t_end)
     assert after.sum() > 500  # the cut drops a large part of the log
     with pytest.warns(TruthCoverageWarning, match=rf"{np.unique(whole.meas_times[after]).size} frame\(s\) with "
                                                     rf"{after.sum()} detection\(s\)"):

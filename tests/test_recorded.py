@@ -26,9 +26,9 @@ from slam_gym.recorded import (
     VictoriaParkSource,
     VICTORIA_PARK_SCENARIO,
     interpolate_poses,
-    known_map_localisation,
     zero_order_hold,
 )
+from slam_gym.reproduce.real_data import known_map_localisation
 from slam_gym.sources import ORIGIN_CLUTTER, ORIGIN_MOVING
 
 IDS = ["SlamGym/Mrclam-v0", "SlamGym/VictoriaPark-v0"]
@@ -247,20 +247,19 @@ def test_victoria_park_frames_truth_and_reference_labels(data_dir):
     assert b.landmarks is None
 
 
-def test_victoria_park_reference_labels_are_shared_by_a_shorter_replay(data_dir, monkeypatch):
-    """The reference cache keeps the longest replay seen; one whose frame boundaries (``det_start``) are a prefix of
-    its own reuses it, a longer one computes its own."""
-    import slam_gym.recorded as recorded
-
-    monkeypatch.setattr(recorded, "_REFERENCE_CACHE", {})
+def test_victoria_park_reference_labels_belong_to_the_source(data_dir):
+    """Each source computes its own reference (no module-level cache): two sources of one replay agree label for
+    label, and a longer one starts with the shorter one's labels (the labels are causal)."""
     data = load_victoria_park(data_dir)
-    short = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=30, cache_key="vp")
-    long = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=60, cache_key="vp")
-    again = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=45, cache_key="vp")
-    assert long.reference is not short.reference and again.reference is long.reference
+    short = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=30)
+    again = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=30)
+    long = VictoriaParkSource(data, VICTORIA_PARK_SCENARIO, max_frames=60)
+    assert short.reference is not again.reference
+    for k in range(30):
+        np.testing.assert_array_equal(short.frame_origins(k), again.frame_origins(k))
+        np.testing.assert_array_equal(short.frame_origins(k), long.frame_origins(k))
     starts = long.reference.det_start
     assert starts.shape == (61,) and not starts.flags.writeable
-    np.testing.assert_array_equal(short.reference.det_start, starts[:31])
 
 
 def test_victoria_park_clutter_is_known_and_no_map_truth(data_dir):

@@ -29,13 +29,14 @@ import traceback
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..models import wrap_angle
 from . import Entry
 from .common import (FlattenLists, agents_arg, markdown_table, positive_int, pyplot, save_figure, write_csv,
                      write_markdown)
 
-__all__ = ["ENTRY", "run", "evaluate", "dead_reckoning", "COLUMNS", "DATASETS"]
+__all__ = ["ENTRY", "run", "evaluate", "dead_reckoning", "known_map_localisation", "COLUMNS", "DATASETS"]
 
 COLUMNS = ("dataset", "robot", "agent", "seed", "steps", "pos_rmse", "heading_rmse", "assoc_tpr", "assoc_tnr",
            "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "note", "error")
@@ -62,6 +63,58 @@ def dead_reckoning(source) -> np.ndarray:
     return np.array(out)
 
 
+def known_map_localisation(source, gate_probability: float = 0.9999):
+    """EKF localisation against the source's true landmark map with the truth associations: a check of the models.
+
+    What the motion and sensor models reach on the data when association and map are known (MRCLAM): the source's
+    inputs through its motion model, each landmark detection (truth origin >= 0) as a range-bearing update with the
+    scenario's R, Q and pose noise (Joseph form); a detection outside the chi-square gate is rejected (the data's
+    gross outliers). No clutter is used and nothing random is drawn.
+
+    Parameters
+    ----------
+    source : a recorded source with map truth (:class:`slam_gym.recorded.RecordedSource` with ``landmarks``)
+    gate_probability : the chi-square gate's probability (2 dof)
+
+    Returns
+    -------
+    poses : (K, 3) the pose after each frame's update
+    rejected : float, the fraction of landmark detections outside the gate
+    """
+    if source.landmarks is None:
+        raise ValueError("known_map_localisation needs a source with map truth (landmarks)")
+    sc = source.scenario
+    R, Q, Qn = sc.R, sc.Q, np.diag(np.square(sc.pose_noise))
+    gate = chi2.ppf(gate_probability, 2)
+    x, P = source.initial_pose.copy(), np.zeros((3, 3))
+    poses, rejected, used = np.empty((source.n_frames, 3)), 0, 0
+    for k in range(source.n_frames):
+        s0, s1 = source.seg_start[k], source.seg_start[k + 1]
+        for u, dt in zip(source.controls[s0:s1], source.dts[s0:s1]):
+            x, F, Fu = source.motion_model.predict(x, u, dt)
+            P = F @ P @ F.T + Fu @ Q @ Fu.T
+        if s1 > s0:
+            P = P + Qn
+        z = source.detections[source.det_start[k]:source.det_start[k + 1]]
+        for zi, oi in zip(z, source.frame_origins(k)):
+            if oi < 0:
+                continue
+            zp, Hx, _ = source.sensor_model.measure(x, source.landmarks[oi][None])
+            H = Hx[0]
+            nu = source.sensor_model.residual(zi[None], zp)[0]
+            S = H @ P @ H.T + R
+            used += 1
+            if nu @ np.linalg.solve(S, nu) > gate:
+                rejected += 1
+                continue
+            K = np.linalg.solve(S, H @ P).T  # P H^T S^-1 (S and P symmetric)
+            x = x + K @ nu
+            IKH = np.eye(3) - K @ H
+            P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form
+        poses[k] = x
+    return poses, rejected / max(used, 1)
+
+
 def _check_rows(dataset, robot, env) -> list[dict]:
     src = env.source
     truth = src.true_poses
@@ -72,8 +125,6 @@ def _check_rows(dataset, robot, env) -> list[dict]:
                      heading_rmse=head, wall_ms_per_step=1000 * (time.perf_counter() - t0) / src.n_frames))
     if src.landmarks is not None:
         t0 = time.perf_counter()
-        from ..recorded import known_map_localisation
-
         poses, rej = known_map_localisation(src)
         pos, head = _rmse(poses, truth)
         rows.append(dict(dataset=dataset, robot=robot, agent="known-map-ekf", steps=src.n_frames, pos_rmse=pos,
