@@ -21,7 +21,10 @@ from .problem import CLUTTER, DEFER, NEW, AssociationProblem, Decisions
 from .scenarios import Scenario, get_preset
 from .sources import ORIGIN_CLUTTER, SimulatedSource
 
-__all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation", "check_render_mode"]
+__all__ = ["SlamGymEnv", "oracle_decisions", "encode_observation", "check_render_mode", "check_gospa_c",
+           "check_false_return_rate", "GOSPA_C"]
+
+GOSPA_C = 20.0  #: [m] the final-map GOSPA cut-off of an env that is not given one (``gospa_c``)
 
 _RESET_OPTIONS = ("landmarks",)
 _NO_ORIGIN = np.zeros(0, dtype=np.int64)
@@ -57,6 +60,29 @@ def check_render_mode(mode) -> None:
                          f"supported here: {listed}")
     raise ValueError(f"unknown render_mode {mode!r}; supported here: {listed}"
                      + ("" if human else " (and 'human' where pygame is installed)"))
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def check_gospa_c(gospa_c) -> float:
+    """The ``gospa_c`` keyword: None (:data:`GOSPA_C`) or a finite number > 0 [m]; ValueError otherwise."""
+    if gospa_c is None:
+        return GOSPA_C
+    if not (_number(gospa_c) and np.isfinite(gospa_c) and gospa_c > 0):
+        raise ValueError(f"gospa_c must be a finite number > 0 [m], got {gospa_c!r}")
+    return float(gospa_c)
+
+
+def check_false_return_rate(rate) -> float | None:
+    """The ``false_return_rate`` keyword: None or a finite number >= 0 [per frame]; ValueError otherwise."""
+    if rate is None:
+        return None
+    if not (_number(rate) and np.isfinite(rate) and rate >= 0):
+        raise ValueError(f"false_return_rate must be None or a finite number >= 0 (false returns per frame), "
+                         f"got {rate!r}")
+    return float(rate)
 
 
 _ROW_INDEX = np.zeros((0, 1), dtype=np.int64)
@@ -174,6 +200,29 @@ class SlamGymEnv(gym.Env):
     field and the limit that would admit it.
     ``reset(options={"landmarks": (L, 2) array})`` places the landmarks of a hand-built world.
 
+    The filter's model facts, on every env (simulated or recorded):
+
+    - ``false_return_rate``: the expected false returns per frame that the problem states (``problem.clutter_rate``,
+      and ``clutter_density`` = rate / footprint area [m^-2]). Default: the scenario's clutter mean
+      (``clutter_rate``, or ``clutter_density`` x footprint area) plus the data's own false returns where a recorded
+      source knows them (``source.recorded_false_rate``). The generator does not change: on a simulated world a
+      different value is a filter that assumes the wrong clutter.
+    - the p_D model: the Scenario fields ``p_detect`` and ``p_detect_model`` (``"constant"``: p_detect in view;
+      ``"linear"``: p_detect (1 - r / max_range)), which the simulator also draws with; or ``p_detect_fn``, a
+      callable from the (n,) predicted ranges [m] to (n,) detection probabilities, for the filter only (a recorded
+      sensor whose p_D is neither).
+    - ``gospa_c``: the cut-off [m] of the final-map GOSPA (``gospa`` and ``gospa_observed``; default
+      :data:`GOSPA_C`, 20 m).
+
+    ``source``: instead of the simulator, any object with the source interface of
+    :class:`~slam_gym.sources.SimulatedSource` (``reset(rng, landmarks=None) -> Frame``, ``next() -> Frame | None``,
+    ``motion_model``, ``sensor_model``, ``initial_pose``, ``landmarks``, ``n_frames``), e.g. a
+    :class:`~slam_gym.recorded.RecordedSource`; the scenario is then the filter's model (noise, gate, sensor) and the
+    source's clutter. The episode is ``episode_steps`` frames of the source: a source with ``for_scenario`` (a
+    recorded one) is cut to that many, or refused with a ValueError where it has fewer; another source must have
+    exactly that many. :class:`~slam_gym.recorded.RecordedLogEnv` does all this for a
+    :class:`~slam_gym.recorded.RecordedLog`.
+
     Version History
     ---------------
     v0: first release.
@@ -182,23 +231,37 @@ class SlamGymEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | Scenario = "MdaCircle", render_mode: str | None = None,
-                 expose_truth: bool = False, data_dir=None, source=None, kernels: str = "numpy", **overrides):
+                 expose_truth: bool = False, data_dir=None, source=None, kernels: str = "numpy",
+                 gospa_c: float | None = None, false_return_rate: float | None = None, p_detect_fn=None,
+                 **overrides):
         self.kernels = kernels
         self._kern = load_kernels(kernels)  # first: a bad value or a missing numba fails before any work
+        self.gospa_c = check_gospa_c(gospa_c)
+        false_return_rate = check_false_return_rate(false_return_rate)
+        if p_detect_fn is not None and not callable(p_detect_fn):
+            raise ValueError(f"p_detect_fn must be a callable of the predicted ranges [m] (or None), "
+                             f"got {p_detect_fn!r}")
         sc = scenario if isinstance(scenario, Scenario) else get_preset(scenario)
         self.scenario = sc.replace(**overrides) if overrides else sc
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self.expose_truth = bool(expose_truth)
-        self.source = source if source is not None else _make_source(self.scenario, data_dir, self._kern)
+        if source is None:
+            self.source = _make_source(self.scenario, data_dir, self._kern)
+        else:
+            self.source = _fit_source(source, self.scenario)
+        own_rate = float(getattr(self.source, "recorded_false_rate", 0.0))
+        if false_return_rate is None and own_rate:  # the data's own false returns add to the clutter
+            false_return_rate = self.scenario.expected_clutter + own_rate
         sc = self.scenario
         M, K = sc.max_measurements, sc.n_candidates
         self.M, self.K = M, K
         self.observation_space = observation_space(M, K, sc.max_deferral)
         self.action_space = spaces.MultiDiscrete(np.full(M, K + 3, dtype=np.int64))
         self.backend = backend_from_scenario(sc, self.source.motion_model, self.source.sensor_model,
-                                             kernels=self._kern)
+                                             kernels=self._kern, p_detect=p_detect_fn,
+                                             false_return_rate=false_return_rate)
         self.sensor = self.backend.sensor
         self._episode_started = False
         self._broken = None  # why an earlier step() failed part-way (the episode then needs a reset)
@@ -340,7 +403,7 @@ class SlamGymEnv(gym.Env):
         """The metric columns of the episode so far (truth-based; for the evaluation harness)."""
         truth = self.map_truth()
         est = self.backend.landmark_means[self.backend.lm_confirmed]
-        out = self.metrics.result(truth, est if truth is not None else None, gospa_c=getattr(self, "gospa_c", 20.0),
+        out = self.metrics.result(truth, est if truth is not None else None, gospa_c=self.gospa_c,
                                   observed_landmarks=self.observed_truth())
         out.update({f"n_{k}": v for k, v in self.counts.items()})
         return out
@@ -539,6 +602,20 @@ class SlamGymEnv(gym.Env):
 
     def close(self):
         super().close()
+
+
+def _fit_source(source, scenario: Scenario):
+    """A given source for an episode of ``scenario``: its own ``for_scenario(scenario)`` where it has one (a recorded
+    source: cut to ``episode_steps`` frames, or a ValueError where it has fewer), else the source itself, whose
+    length must be ``episode_steps``."""
+    fit = getattr(source, "for_scenario", None)
+    if callable(fit):
+        return fit(scenario)
+    n = getattr(source, "n_frames", None)
+    if n is not None and int(n) != scenario.episode_steps:
+        raise ValueError(f"Scenario.episode_steps={scenario.episode_steps} but the source has {n} frames and cannot "
+                         f"be cut (it has no for_scenario): pass episode_steps={n}")
+    return source
 
 
 def _make_source(scenario: Scenario, data_dir=None, kernels=None):

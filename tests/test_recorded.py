@@ -102,10 +102,37 @@ def test_episode_steps_limits_the_episode_and_bad_values_are_refused(env_id, dat
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match="episode_steps"):
             gym.make(env_id, episode_steps=bad)
+    with pytest.raises(ValueError, match=r"episode_steps=100000: the log has only \d+ frames"):
+        gym.make(env_id, episode_steps=100_000)  # more than the log has: refused, not played as the whole log
     with pytest.raises(ValueError, match="unknown scenario parameter"):
         gym.make(env_id, no_such_field=1)
     with pytest.raises(ValueError, match="landmarks are fixed"):
         env.reset(seed=0, options={"landmarks": [[0.0, 0.0]]})
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_the_filters_keywords_reach_the_problem(env_id, data_dir):
+    """false_return_rate, the p_D model (a Scenario field and a callable) and gospa_c on the data-set envs; the
+    same keywords on a simulated env and on a log of one's own: test_recorded_log.py."""
+    env = gym.make(env_id, false_return_rate=0.4, p_detect=0.3, p_detect_model="constant", gospa_c=0.5,
+                   **SHORT).unwrapped
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(Decisions(np.full(env.problem.n_measurements, slam_gym.NEW)))
+    p = env.problem
+    assert p.clutter_rate == 0.4 and p.clutter_density == pytest.approx(0.4 / env.scenario.footprint_area)
+    assert env.gospa_c == 0.5
+    seen = p.p_detect > 0
+    assert seen.any() and np.all(p.p_detect[seen] == 0.3)
+    env = gym.make(env_id, p_detect_fn=lambda r: np.exp(-r / 10.0), **SHORT).unwrapped
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(Decisions(np.full(env.problem.n_measurements, slam_gym.NEW)))
+    p = env.problem
+    seen = p.p_detect > 0
+    np.testing.assert_allclose(p.p_detect[seen], np.exp(-p.z_pred[0, seen, 0] / 10.0), rtol=1e-12)
+    with pytest.raises(ValueError, match="gospa_c"):
+        gym.make(env_id, gospa_c=-1.0)
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -15,13 +15,11 @@ import warnings
 import numpy as np
 
 from .. import datasets, models
-from ..env import SlamGymEnv
-from ..kernels import load as load_kernels
-from ..metrics import gospa
 from ..scenarios import Scenario
 from ..sources import ORIGIN_CLUTTER, ORIGIN_MOVING
-from .source import (RECORDED_FIELDS, RecordedSource, TruthCoverageWarning, episode_frames, frames_from_detections,
-                     in_view, interpolate_poses, zero_order_hold)
+from .env import RecordedEnv
+from .source import (RECORDED_FIELDS, RecordedSource, TruthCoverageWarning, frames_from_detections, in_view,
+                     interpolate_poses, zero_order_hold)
 
 __all__ = ["MRCLAM_SCENARIO", "MrclamSource", "MrclamEnv", "VICON_MAX_GAP", "MRCLAM_INPUT_PERIOD",
            "MRCLAM_COMMAND_DELAY"]
@@ -128,7 +126,7 @@ class MrclamSource(RecordedSource):
                          controls, dts, det_start, data.meas[rows], origins, true_poses, data.landmarks, detectable)
 
 
-class MrclamEnv(SlamGymEnv):
+class MrclamEnv(RecordedEnv):
     """UTIAS MRCLAM, data set 7: one robot among four others, 15 barcoded landmarks, camera detections, Vicon truth.
 
     Description
@@ -167,12 +165,13 @@ class MrclamEnv(SlamGymEnv):
     ``dataset`` (1..9 in the layout of data set 7, default 7; only data set 7's files have pinned digests, any other
     is read unverified and only with ``allow_unpinned=True``, which the episode's metrics record as
     ``data_pinned`` = 0), ``robot`` (1..5, default 1), ``data_dir`` (default ``SLAM_GYM_DATA``),
-    ``episode_steps`` (default: the whole log), ``gospa_c`` (final-map GOSPA cut-off, default 1 m), ``render_mode``,
-    ``expose_truth``, ``kernels`` (as :class:`~slam_gym.env.SlamGymEnv`), and any
-    :class:`~slam_gym.scenarios.Scenario` field of :data:`MRCLAM_SCENARIO` (for example ``clutter_rate``: added
-    clutter per image, default 0). The model facts handed to agents (``problem.clutter_rate`` and
-    ``clutter_density``) are ``clutter_rate`` plus the data's own false-return rate per image (other robots and
-    misreads: 0.27-0.48 by robot, counted once over the robot's whole log, whatever ``episode_steps``).
+    ``episode_steps`` (default: the whole log; more than the log has is refused), ``gospa_c`` (final-map GOSPA
+    cut-off, default 1 m), ``false_return_rate``, ``p_detect_fn``, ``render_mode``, ``expose_truth``, ``kernels``
+    (as :class:`~slam_gym.env.SlamGymEnv`), and any :class:`~slam_gym.scenarios.Scenario` field of
+    :data:`MRCLAM_SCENARIO` (for example ``clutter_rate``: added clutter per image, default 0). The model facts
+    handed to agents (``problem.clutter_rate`` and ``clutter_density``) are, unless ``false_return_rate`` says
+    otherwise, ``clutter_rate`` plus the data's own false-return rate per image (other robots and misreads: 0.27-0.48
+    by robot, counted once over the robot's whole log, whatever ``episode_steps``).
     Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
     GOSPA against the observed true landmarks with c = 1 m: the arena is 4 x 9 m and its 15 landmarks sit in groups a
     few metres apart (0.18-0.25 m within a group), so a map landmark more than 1 m from every true one is a wrong one.
@@ -188,39 +187,15 @@ class MrclamEnv(SlamGymEnv):
 
     def __init__(self, dataset: int = 7, robot: int = 1, render_mode: str | None = None, expose_truth: bool = False,
                  data_dir=None, gospa_c: float = 1.0, kernels: str = "numpy", allow_unpinned: bool = False,
-                 **overrides):
-        load_kernels(kernels)  # a bad value fails before the log is read
-        max_frames = episode_frames(overrides.pop("episode_steps", None))
-        if isinstance(gospa_c, bool) or not (isinstance(gospa_c, (int, float, np.integer, np.floating))
-                                             and np.isfinite(gospa_c) and gospa_c > 0):
-            raise ValueError(f"gospa_c must be a finite number > 0 [m], got {gospa_c!r}")
-        sc = MRCLAM_SCENARIO.replace(**overrides) if overrides else MRCLAM_SCENARIO
+                 false_return_rate: float | None = None, p_detect_fn=None, **overrides):
         if not isinstance(allow_unpinned, bool):
             raise ValueError(f"allow_unpinned must be a bool, got {allow_unpinned!r}")
-        data = datasets.load_mrclam(robot, dataset, data_dir, allow_unpinned=allow_unpinned)
-        self.data_pinned = datasets.mrclam_info(dataset).pinned
-        source = MrclamSource(data, sc, max_frames)
-        source.scenario = sc = sc.replace(episode_steps=source.n_frames)
-        super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source, kernels=kernels)
-        self.gospa_c = float(gospa_c)
-        rate = sc.expected_clutter + source.recorded_false_rate
-        self.backend.clutter_rate = rate
-        self.backend.clutter_density = rate / sc.footprint_area
+        pinned = datasets.mrclam_info(dataset).pinned  # a bad number fails before anything is read
 
-    def episode_metrics(self) -> dict:
-        """The metric columns; ``gospa`` with this env's cut-off ``gospa_c``."""
-        out = super().episode_metrics()
-        est = self.backend.landmark_means[self.backend.lm_confirmed]
-        out["gospa"] = gospa(self.map_truth(), est, c=self.gospa_c)["gospa"]
-        out["data_pinned"] = int(self.data_pinned)  # 0: the log's files were read unverified (allow_unpinned)
-        out.update(self._coverage())
-        return out
+        def make_source(sc, max_frames):
+            return MrclamSource(datasets.load_mrclam(robot, dataset, data_dir, allow_unpinned=allow_unpinned), sc,
+                                max_frames)
 
-    def _coverage(self) -> dict:
-        return {"truth_dropped_frames": self.source.truth_dropped_frames,
-                "truth_dropped_detections": self.source.truth_dropped_detections}
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        info.update(self._coverage())  # what the truth does not cover, dropped from the log
-        return obs, info
+        super().__init__(make_source, MRCLAM_SCENARIO, render_mode=render_mode, expose_truth=expose_truth,
+                         kernels=kernels, gospa_c=gospa_c, false_return_rate=false_return_rate,
+                         p_detect_fn=p_detect_fn, data_pinned=pinned, **overrides)

@@ -17,6 +17,8 @@ A *recorded source* replays a log frame by frame with the interface of :class:`~
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from .. import models
@@ -219,6 +221,32 @@ class RecordedSource:
     @property
     def n_frames(self) -> int:
         return int(self.times.shape[0])
+
+    def for_scenario(self, scenario: Scenario) -> "RecordedSource":
+        """This replay for an episode of ``scenario``: its clutter settings, its first ``episode_steps`` frames.
+
+        The source itself where nothing changes, else a shallow copy (the arrays are shared, read as slices).
+
+        Raises
+        ------
+        ValueError
+            where ``scenario.episode_steps`` exceeds the frames of the replay
+        """
+        n = scenario.episode_steps
+        if n > self.n_frames:
+            raise ValueError(f"Scenario.episode_steps={n}: the log has only {self.n_frames} frames (those with a "
+                             "detection in the field of view that the truth covers); ask for at most that many")
+        if n == self.n_frames and scenario is self.scenario:
+            return self
+        out = copy.copy(self)
+        out.scenario = scenario
+        if n < self.n_frames:
+            d, s = self.det_start[n], self.seg_start[n]
+            out.times, out.true_poses, out.detectable = self.times[:n], self.true_poses[:n], self.detectable[:n]
+            out.seg_start, out.controls, out.dts = self.seg_start[:n + 1], self.controls[:s], self.dts[:s]
+            out.det_start, out.detections = self.det_start[:n + 1], self.detections[:d]
+            out.origins = None if self.origins is None else self.origins[:d]
+        return out
 
     def reset(self, rng: np.random.Generator, landmarks: np.ndarray | None = None) -> Frame:
         if landmarks is not None:

@@ -13,16 +13,11 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
-
 from .. import datasets, models
-from ..backend import backend_from_scenario
-from ..env import SlamGymEnv
-from ..kernels import load as load_kernels
-from ..problem import CLUTTER, NEW
 from ..scenarios import Scenario
-from .source import RECORDED_FIELDS, RecordedSource, episode_frames, frames_from_detections, in_view, zero_order_hold
+from .env import RecordedEnv
+from .reference import ReferenceAssociations
+from .source import RECORDED_FIELDS, RecordedSource, frames_from_detections, in_view, zero_order_hold
 
 __all__ = ["VICTORIA_PARK_SCENARIO", "VictoriaParkSource", "ReferenceAssociations", "VictoriaParkEnv",
            "GPS_MATCH_WINDOW", "VICTORIA_PARK_INITIAL_HEADING", "VICTORIA_PARK_INPUT_PERIOD"]
@@ -63,83 +58,6 @@ VICTORIA_PARK_SCENARIO = Scenario(
 )
 
 
-class ReferenceAssociations:
-    """Reference tree identities for Victoria Park, computed causally frame by frame.
-
-    The data set says nothing about which tree a detection came from. The labels here are those of a reference
-    EKF-SLAM run on the real detections alone (no added clutter), on the env's own back-end and models: per frame,
-    the globally nearest assignment (Hungarian on the squared Mahalanobis distance d2) among gated pairs, confirmed and
-    tentative landmarks alike; an unassigned detection starts a new landmark when its d2 to every landmark exceeds
-    ``new_gate`` and is discarded otherwise. The label of a detection is the id of the reference landmark it was
-    assigned to or started; a discarded one gets the id of its nearest landmark (its most likely origin). Labels of
-    frame k depend on frames 0..k only, so they are computed as far as a replay has gone and kept for later episodes.
-
-    What the labels mean: an agent that follows them (the ``oracle``) reproduces the reference run; TPR is agreement
-    with the reference, not accuracy against an unknown truth. Added clutter is known exactly (ORIGIN_CLUTTER), so TNR
-    is exact. The oracle's TPR is not 1 (0.98 over the whole log): the detections the reference discarded carry their
-    nearest landmark's label, and the oracle, like the reference, leaves them out when they are outside the gate (or
-    lose a conflict for their landmark), which the env counts as a missed association.
-    """
-
-    def __init__(self, scenario: Scenario, motion_model, sensor_model, initial_pose, times, seg_start, controls, dts,
-                 det_start, detections, new_gate: float | None = None):
-        self.scenario = scenario
-        self.new_gate = float(chi2.ppf(1.0 - 1e-6, 2)) if new_gate is None else float(new_gate)
-        self._times, self._seg_start, self._controls, self._dts = times, seg_start, controls, dts
-        self._det_start, self._detections = det_start, detections
-        self.backend = backend_from_scenario(scenario, motion_model, sensor_model)
-        self.initial_pose = np.asarray(initial_pose, dtype=float)
-        self.labels: list[np.ndarray] = []
-        self.poses: list[np.ndarray] = []  # the reference run's pose after each frame's update
-
-    @property
-    def det_start(self) -> np.ndarray:
-        """(F + 1,) the replay's frame boundaries the labels are computed for: frame k's detections are rows
-        ``det_start[k]:det_start[k + 1]``. A replay whose boundaries are a prefix of these can share the labels.
-        A read-only view."""
-        view = self._det_start.view()
-        view.flags.writeable = False
-        return view
-
-    def __call__(self, k: int) -> np.ndarray:
-        """(n_k,) labels of frame ``k``'s detections (file order)."""
-        while len(self.labels) <= k:
-            self._advance()
-        return self.labels[k]
-
-    def _advance(self):
-        b, k = self.backend, len(self.labels)
-        z = self._detections[self._det_start[k]:self._det_start[k + 1]]
-        if k == 0:
-            b.reset(self.initial_pose, frame=0, time=float(self._times[0]), z=z)
-        else:
-            s0, s1 = self._seg_start[k], self._seg_start[k + 1]
-            b.next_frame(k, float(self._times[k]), self._controls[s0:s1], self._dts[s0:s1], z)
-        p = b.problem()
-        n, L = p.n_measurements, p.n_landmarks
-        decisions = np.full(n, NEW, dtype=np.int64)
-        labels = np.full(n, -1, dtype=np.int64)
-        if L:
-            d2 = np.where(np.isfinite(p.d2), p.d2, np.inf)
-            cols = np.flatnonzero(p.gated.any(axis=0))
-            if cols.size:
-                cost = np.where(p.gated[:, cols], d2[:, cols], 1e12)
-                r, c = linear_sum_assignment(cost)
-                ok = p.gated[r, cols[c]]
-                decisions[r[ok]] = p.landmark_ids[cols[c[ok]]]
-            rest = np.flatnonzero(decisions == NEW)
-            near = np.argmin(d2[rest], axis=1)
-            ambiguous = d2[rest, near] <= self.new_gate
-            decisions[rest[ambiguous]] = CLUTTER
-            labels[rest[ambiguous]] = p.landmark_ids[near[ambiguous]]
-        assoc = decisions >= 0
-        labels[assoc] = decisions[assoc]
-        result = b.apply(decisions)
-        labels[result["new_rows"]] = result["created"]
-        self.labels.append(labels)
-        self.poses.append(b.pose)
-
-
 class VictoriaParkSource(RecordedSource):
     """ACFR Victoria Park: tree detections per laser scan, speed and steering at 40 Hz, GPS.
 
@@ -176,7 +94,7 @@ class VictoriaParkSource(RecordedSource):
                          None, true_poses, None, None, label_frame=ref)
 
 
-class VictoriaParkEnv(SlamGymEnv):
+class VictoriaParkEnv(RecordedEnv):
     """ACFR Victoria Park: a utility vehicle in a Sydney park, laser tree detections, 26 minutes, GPS for reference.
 
     Description
@@ -214,10 +132,12 @@ class VictoriaParkEnv(SlamGymEnv):
 
     Arguments
     ---------
-    ``data_dir`` (default ``SLAM_GYM_DATA``), ``episode_steps`` (default: the whole log), ``clutter_rate`` (added
-    clutter per scan, default 5), ``render_mode``, ``expose_truth``, ``kernels`` (as
-    :class:`~slam_gym.env.SlamGymEnv`), and any :class:`~slam_gym.scenarios.Scenario` field of
-    :data:`VICTORIA_PARK_SCENARIO`. Initial pose: the first GPS fix, heading ``VICTORIA_PARK_INITIAL_HEADING``.
+    ``data_dir`` (default ``SLAM_GYM_DATA``), ``episode_steps`` (default: the whole log; more than the log has is
+    refused), ``clutter_rate`` (added clutter per scan, default 5), ``false_return_rate`` (what the filter is told,
+    default ``clutter_rate``), ``p_detect_fn``, ``gospa_c`` (no map truth here: GOSPA is NaN whatever it is),
+    ``render_mode``, ``expose_truth``, ``kernels`` (as :class:`~slam_gym.env.SlamGymEnv`), and any
+    :class:`~slam_gym.scenarios.Scenario` field of :data:`VICTORIA_PARK_SCENARIO`. Initial pose: the first GPS fix,
+    heading ``VICTORIA_PARK_INITIAL_HEADING``.
 
     Version History
     ---------------
@@ -225,11 +145,11 @@ class VictoriaParkEnv(SlamGymEnv):
     """
 
     def __init__(self, render_mode: str | None = None, expose_truth: bool = False, data_dir=None,
-                 kernels: str = "numpy", **overrides):
-        load_kernels(kernels)  # a bad value fails before the log is read
-        max_frames = episode_frames(overrides.pop("episode_steps", None))
-        sc = VICTORIA_PARK_SCENARIO.replace(**overrides) if overrides else VICTORIA_PARK_SCENARIO
-        data = datasets.load_victoria_park(data_dir)
-        source = VictoriaParkSource(data, sc, max_frames)
-        source.scenario = sc = sc.replace(episode_steps=source.n_frames)
-        super().__init__(sc, render_mode=render_mode, expose_truth=expose_truth, source=source, kernels=kernels)
+                 kernels: str = "numpy", gospa_c: float | None = None, false_return_rate: float | None = None,
+                 p_detect_fn=None, **overrides):
+        def make_source(sc, max_frames):
+            return VictoriaParkSource(datasets.load_victoria_park(data_dir), sc, max_frames)
+
+        super().__init__(make_source, VICTORIA_PARK_SCENARIO, render_mode=render_mode, expose_truth=expose_truth,
+                         kernels=kernels, gospa_c=gospa_c, false_return_rate=false_return_rate,
+                         p_detect_fn=p_detect_fn, **overrides)
