@@ -31,6 +31,21 @@ def cmd_list(args) -> int:
     print("agents:")
     for name in registry.names():
         print(f"  {name}")
+    from .datasets import DataNotFoundError
+    from .recorded.manifest import MANIFEST, registered_logs
+
+    try:
+        logs = registered_logs()
+    except (DataNotFoundError, ValueError) as exc:  # no data directory, or a manifest that does not parse
+        logs, why = {}, str(exc)
+    else:
+        why = None
+    if logs:
+        print(f"recorded logs (SlamGym/RecordedLog-v0 --env-kwarg log=NAME; {MANIFEST} in the data directory):")
+        for name in sorted(logs):
+            print(f"  {name}")
+    elif why and MANIFEST in why:
+        print(f"slam-gym: {why}", file=sys.stderr)
     return 0
 
 

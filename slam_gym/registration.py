@@ -25,6 +25,9 @@ SIMULATED_ENVS = {
 RECORDED_ENVS = {
     "SlamGym/VictoriaPark-v0": "slam_gym.recorded.victoria_park:VictoriaParkEnv",
     "SlamGym/Mrclam-v0": "slam_gym.recorded.mrclam:MrclamEnv",
+    # a log of your own: gym.make("SlamGym/RecordedLog-v0", log=name) with a name registered in the data directory
+    # (slam_gym.recorded.register_log), or log=RecordedLog(...) in Python
+    "SlamGym/RecordedLog-v0": "slam_gym.recorded.log_env:RecordedLogEnv",
 }
 
 for _env_id, _preset in SIMULATED_ENVS.items():
