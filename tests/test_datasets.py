@@ -356,6 +356,24 @@ def test_mrclam_other_dataset_loads_by_number_only_with_the_unpinned_opt_in(data
     assert load_mrclam(1, path=data_dir, allow_unpinned=True).meas.shape == seven.meas.shape
 
 
+def test_the_real_data_evaluation_takes_the_mrclam_data_set_by_number(data_dir, tmp_path):
+    """``slam-gym reproduce real-data mrclam3 --allow-unpinned``: data set 7's files under number 3 are played and
+    their rows say so (data_pinned = 0); without the opt-in the run stops with the error that names it."""
+    from slam_gym import reproduce
+
+    root = tmp_path / "data"
+    _mrclam_copy_under(3, data_dir, root)
+    with pytest.raises(ValueError, match="allow_unpinned=True"):
+        reproduce.run("reproduce", "real-data", tmp_path / "refused", quick=True, datasets=["mrclam3"],
+                      agents=["nn"], episode_steps=10, data_dir=str(root))
+    out = reproduce.run("reproduce", "real-data", tmp_path / "out", quick=True, datasets=["mrclam3"], agents=["nn"],
+                        episode_steps=10, data_dir=str(root), allow_unpinned=True)
+    rows = [r for r in out["rows"] if r["agent"] == "nn"]
+    assert [(r["dataset"], r["robot"], r["steps"], r["data_pinned"]) for r in rows] == [("mrclam3", 1, 10, 0)]
+    assert not rows[0]["error"]
+    assert (tmp_path / "out" / "mrclam3_paths.png").is_file()
+
+
 def test_mrclam_checks_only_its_files(copy_dataset):
     root, folder = copy_dataset("mrclam7")
     (folder / "Robot5_Odometry.dat").unlink()

@@ -291,3 +291,18 @@ def test_a_registered_log_is_played_by_run_and_the_leaderboard_in_a_fresh_proces
     assert "SlamGym/RecordedLog-v0" in md and "`log=toy`" in md
     records = [json.loads(x) for x in (tmp_path / "board" / "results.jsonl").read_text().splitlines()[1:]]
     assert {r["agent"] for r in records} == {"nn", "oracle"} and all(r["steps"] == 30 for r in records)
+
+
+def test_the_real_data_evaluation_takes_a_registered_log(log, tmp_path):
+    from slam_gym import reproduce
+
+    data = tmp_path / "data"
+    data.mkdir()
+    register_log("toy", log, data_dir=data, **TOY_MODEL)
+    out = reproduce.run("reproduce", "real-data", tmp_path / "out", quick=True, datasets=["toy"],
+                        agents=["nn", "oracle"], data_dir=str(data))
+    rows = {r["agent"]: r for r in out["rows"]}
+    assert set(rows) == {"dead-reckoning", "known-map-ekf", "nn", "oracle"}
+    assert rows["oracle"]["dataset"] == "toy" and rows["oracle"]["steps"] == 40 and not rows["oracle"]["error"]
+    assert rows["known-map-ekf"]["pos_rmse"] < 0.3  # the toy's map and origins are exact truth
+    assert (tmp_path / "out" / "toy_paths.png").is_file()

@@ -1,6 +1,11 @@
-"""Every registered agent on the recorded data sets: UTIAS MRCLAM 7 (all five robots) and Victoria Park.
+"""Every registered agent on the recorded data sets: UTIAS MRCLAM (data set 7 unless another is named; all five
+robots), Victoria Park, and any log registered in the data directory.
 
-``slam-gym reproduce real-data [mrclam] [victoria_park]`` (no data set named: both). Writes, in ``--out``:
+``slam-gym reproduce real-data [DATASET ...]`` with DATASET one of ``mrclam`` (data set 7), ``mrclam1`` ..
+``mrclam9`` (an MRCLAM data set by number, in the layout of data set 7; one without pinned digests needs
+``--allow-unpinned``, which the episodes' ``data_pinned`` = 0 records), ``victoria_park``, or the name of a log
+registered in the data directory (:func:`slam_gym.recorded.register_log`); no data set named: ``mrclam`` and
+``victoria_park``. Writes, in ``--out``:
 
 - ``results.csv``: one row per (data set, robot, agent): pose RMSE (MRCLAM against Vicon, Victoria Park against the
   GPS fixes within 25 ms of a scan, position only), association TPR / TNR / missed (MRCLAM: against the barcodes;
@@ -39,8 +44,9 @@ from .common import (FlattenLists, agents_arg, markdown_table, positive_int, pyp
 __all__ = ["ENTRY", "run", "evaluate", "dead_reckoning", "known_map_localisation", "COLUMNS", "DATASETS"]
 
 COLUMNS = ("dataset", "robot", "agent", "seed", "steps", "pos_rmse", "heading_rmse", "assoc_tpr", "assoc_tnr",
-           "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "note", "error")
-DATASETS = ("mrclam", "victoria_park")
+           "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "data_pinned", "note",
+           "error")
+DATASETS = ("mrclam", "victoria_park")  #: the data sets played when none is named
 
 
 def _rmse(est: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -198,23 +204,30 @@ def _plot(paths, out: Path):
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
 
-    mr = sorted(k for k in paths if k[0] == "mrclam7")
-    if mr:
-        fig, axes = plt.subplots(1, len(mr), figsize=(3.6 * len(mr), 6.0), squeeze=False)
-        for ax, key in zip(axes[0], mr):
-            draw(ax, paths[key], f"MRCLAM 7, robot {key[1]}", limits=((-2.5, 6.5), (-6.5, 6.5)))
-        axes[0][-1].legend(fontsize=6, loc="lower right")
-        save_figure(fig, out / "mrclam_paths.png", dpi=130)
-    if ("victoria_park", "") in paths:
-        fig, ax = plt.subplots(figsize=(8, 8))
-        draw(ax, paths[("victoria_park", "")], "Victoria Park: estimated laser paths over GPS")
-        ax.legend(fontsize=7, loc="upper left")
-        save_figure(fig, out / "victoria_park_paths.png", dpi=130)
+    for dataset in dict.fromkeys(k[0] for k in paths):
+        if dataset.startswith("mrclam"):
+            mr = sorted(k for k in paths if k[0] == dataset)
+            fig, axes = plt.subplots(1, len(mr), figsize=(3.6 * len(mr), 6.0), squeeze=False)
+            for ax, key in zip(axes[0], mr):
+                draw(ax, paths[key], f"MRCLAM {dataset[len('mrclam'):]}, robot {key[1]}",
+                     limits=((-2.5, 6.5), (-6.5, 6.5)))
+            axes[0][-1].legend(fontsize=6, loc="lower right")
+            save_figure(fig, out / ("mrclam_paths.png" if dataset == "mrclam7" else f"{dataset}_paths.png"), dpi=130)
+        else:
+            fig, ax = plt.subplots(figsize=(8, 8))
+            title = ("Victoria Park: estimated laser paths over GPS" if dataset == "victoria_park"
+                     else f"{dataset}: estimated paths over the truth")
+            draw(ax, paths[(dataset, "")], title)
+            ax.legend(fontsize=7, loc="upper left")
+            save_figure(fig, out / f"{dataset}_paths.png", dpi=130)
 
 
 def add_options(p) -> None:
     p.add_argument("datasets", nargs="*", type=_dataset, default=None, metavar="DATASET",
-                   help=f"the data sets, of {', '.join(DATASETS)} (default: both; with --quick: mrclam)")
+                   help="mrclam (data set 7), mrclam1..mrclam9, victoria_park, or a registered log's name "
+                        f"(default: {' and '.join(DATASETS)}; with --quick: mrclam)")
+    p.add_argument("--allow-unpinned", action="store_true",
+                   help="read an MRCLAM data set without pinned digests (unverified; recorded as data_pinned = 0)")
     p.add_argument("--agents", type=agents_arg, nargs="+", action=FlattenLists, default=None,
                    help="agent names (default: all registered but random; with --quick: nn, oracle)")
     p.add_argument("--robots", type=_robot, nargs="+", default=None, metavar="ROBOT",
@@ -226,11 +239,23 @@ def add_options(p) -> None:
 
 
 def _dataset(text: str) -> str:
+    """A DATASET argument: ``mrclam`` (data set 7), ``mrclam<N>`` (N in 1..9), ``victoria_park``, or a name that is
+    looked up among the registered logs when the run starts."""
     import argparse
+    import re
 
-    if text not in DATASETS:
-        raise argparse.ArgumentTypeError(f"the data sets are {', '.join(DATASETS)}, got {text!r}")
-    return text
+    from ..datasets import MRCLAM_NUMBERS
+
+    m = re.fullmatch(r"mrclam(\d*)", text)
+    if m:
+        if m.group(1) and int(m.group(1)) not in MRCLAM_NUMBERS:
+            raise argparse.ArgumentTypeError(f"MRCLAM data sets are mrclam{MRCLAM_NUMBERS.start}.."
+                                             f"mrclam{MRCLAM_NUMBERS.stop - 1}, got {text!r}")
+        return f"mrclam{m.group(1) or 7}"
+    if text == "victoria_park" or re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", text):
+        return text
+    raise argparse.ArgumentTypeError(f"the data sets are mrclam, mrclam1..mrclam9, victoria_park or a registered "
+                                     f"log's name, got {text!r}")
 
 
 def _robot(text: str) -> int:
@@ -245,12 +270,20 @@ def _robot(text: str) -> int:
 
 
 def run(out_dir: Path, quick: bool, *, command: str | None = None, datasets, agents, robots, episode_steps, seed: int,
-        data_dir) -> dict:
+        data_dir, allow_unpinned: bool = False) -> dict:
     from .. import registry
     from ..datasets import MRCLAM_ROBOTS
+    from ..recorded import registered_logs
 
     # --quick: one robot, two agents, 40 steps; anything named explicitly is kept
-    datasets = list(datasets or (["mrclam"] if quick else DATASETS))
+    datasets = [_dataset(d) for d in (datasets or (["mrclam"] if quick else DATASETS))]
+    logs = [d for d in datasets if not d.startswith("mrclam") and d != "victoria_park"]
+    if logs:
+        known = registered_logs(data_dir)
+        unknown = [d for d in logs if d not in known]
+        if unknown:
+            raise ValueError(f"no data set or registered log {unknown}; the data sets are mrclam, mrclam1..mrclam9 "
+                             f"and victoria_park, the registered logs {sorted(known)}")
     names = list(agents) if agents else (["nn", "oracle"] if quick else [n for n in registry.names() if n != "random"])
     robots = list(robots) if robots else ([1] if quick else list(MRCLAM_ROBOTS))
     if episode_steps is None and quick:
@@ -271,11 +304,16 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, datasets, age
         print(shown, file=sys.stderr, flush=True)
 
     paths: dict = {}
-    if "mrclam" in datasets:
-        for robot in robots:
-            evaluate("SlamGym/Mrclam-v0", "mrclam7", robot, names, seed, dict(common, robot=robot), write, paths)
-    if "victoria_park" in datasets:
-        evaluate("SlamGym/VictoriaPark-v0", "victoria_park", "", names, seed, common, write, paths)
+    for dataset in dict.fromkeys(datasets):
+        if dataset.startswith("mrclam"):
+            number = int(dataset[len("mrclam"):])
+            mrclam = dict(common, dataset=number) | ({"allow_unpinned": True} if allow_unpinned else {})
+            for robot in robots:
+                evaluate("SlamGym/Mrclam-v0", dataset, robot, names, seed, dict(mrclam, robot=robot), write, paths)
+        elif dataset == "victoria_park":
+            evaluate("SlamGym/VictoriaPark-v0", "victoria_park", "", names, seed, common, write, paths)
+        else:
+            evaluate("SlamGym/RecordedLog-v0", dataset, "", names, seed, dict(common, log=dataset), write, paths)
     np.savez_compressed(out / "paths.npz", **{f"{d}|{r}|{name}": np.asarray(v, dtype=float)
                                               for (d, r), entry in paths.items() for name, v in entry.items()
                                               if v is not None})
@@ -300,7 +338,12 @@ def markdown(rows: list[dict], episode_steps, seed: int) -> str:
         v = r.get("pos_rmse")
         return "-" if v in ("", None) or (isinstance(v, float) and math.isnan(v)) else f"{v:.3g}"
 
-    head = ["agent"] + [("MRCLAM r" + str(rb)) if d == "mrclam7" else "Victoria Park" for d, rb in cols]
+    def title(d, rb):
+        if d.startswith("mrclam"):
+            return ("MRCLAM r" if d == "mrclam7" else f"MRCLAM {d[len('mrclam'):]} r") + str(rb)
+        return "Victoria Park" if d == "victoria_park" else d
+
+    head = ["agent"] + [title(d, rb) for d, rb in cols]
     table = markdown_table(head, [[a] + [fmt(cell.get((d, rb, a))) for d, rb in cols] for a in agents])
     length = "whole logs" if episode_steps is None else f"the first {episode_steps} steps"
     return (f"# Recorded data: pose RMSE [m]\n\nMRCLAM against Vicon, Victoria Park against the GPS fixes within "
@@ -309,4 +352,5 @@ def markdown(rows: list[dict], episode_steps, seed: int) -> str:
 
 
 ENTRY = Entry(name="real-data", kind="reproduce", run=run, add_options=add_options,
-              description="every agent on the recorded data sets, MRCLAM 7 (robots 1-5) and Victoria Park")
+              description="every agent on the recorded data sets, MRCLAM 7 (robots 1-5; another by number) and "
+                          "Victoria Park, or a registered log")

@@ -192,7 +192,11 @@ def test_real_data_robot_out_of_range(capsys, tmp_path):
     out = tmp_path / "rd"
     _argparse_error(capsys, lambda: main(["reproduce", "real-data", "mrclam", "--robots", "9", "--agents", "nn",
                                           "--out", str(out)]), "--robots", "9")
-    _argparse_error(capsys, lambda: main(["reproduce", "real-data", "kitti", "--out", str(out)]), "kitti")
+    _argparse_error(capsys, lambda: main(["reproduce", "real-data", "mrclam12", "--out", str(out)]), "mrclam12")
+    _argparse_error(capsys, lambda: main(["reproduce", "real-data", "../kitti", "--out", str(out)]), "../kitti")
+    # a name that could be a registered log's is looked up in the data directory's manifest, and refused there
+    with pytest.raises(SystemExit, match=r"no data set or registered log \['kitti'\]"):
+        main(["reproduce", "real-data", "kitti", "--out", str(out)])
     assert not out.exists()
 
 
