@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("leaderboard", help="run a grid of agents x envs x seeds and write the leaderboard")
     which = sp.add_mutually_exclusive_group()
-    which.add_argument("--preset", default="quick", help="quick (default), standard or paper")
+    which.add_argument("--preset", default="quick", help="quick (default), standard, real (the recorded data sets) or paper")
     which.add_argument("--config", help="a TOML grid file instead of a preset")
     sp.add_argument("--out", default="results", help="output folder (resumed if it holds a results file)")
     sp.add_argument("--backend", default="local", choices=["local", "ray"])

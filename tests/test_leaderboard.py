@@ -206,7 +206,7 @@ def test_unknown_names_are_clear_errors(tmp_path, grid, message):
 
 
 def test_unknown_preset_and_cli_errors(capsys):
-    with pytest.raises(ValueError, match=r"unknown preset 'fast'; known: \['paper', 'quick', 'standard'\]"):
+    with pytest.raises(ValueError, match=r"unknown preset 'fast'; known: \['paper', 'quick', 'real', 'standard'\]"):
         load_grid(preset="fast")
     from slam_gym.cli import main
 
@@ -587,3 +587,26 @@ def test_a_resumed_run_checks_only_the_episodes_it_plays(tmp_path, monkeypatch):
     monkeypatch.setattr(lb, "_preflight", refuse)
     again = run_leaderboard(load_grid(config=cfg), out, workers=1, progress=False)  # all done: the tables only
     assert again["timing"]["episodes_run"] == 0 and again["markdown"] == first["markdown"]
+
+
+def test_the_real_preset_loads_and_the_paper_preset_holds_it():
+    """The recorded-data track (not run here: whole logs): MRCLAM 7 robots 1-5 and Victoria Park with the PHD paper's
+    added clutter, every available agent, and the same blocks in the paper preset."""
+    from slam_gym.leaderboard.grid import _available_agents
+
+    grid = leaderboard.load_grid(preset="real")
+    available = set(_available_agents()[0])
+    by_env: dict = {}
+    for t in grid.tasks:
+        by_env.setdefault(t.env_id, []).append(t)
+    assert set(by_env) == {"SlamGym/Mrclam-v0", "SlamGym/VictoriaPark-v0"}
+    mrclam = by_env["SlamGym/Mrclam-v0"]
+    assert {t.env_kwargs["robot"] for t in mrclam} == {1, 2, 3, 4, 5}
+    assert {t.env_kwargs["dataset"] for t in mrclam} == {7}
+    assert all("episode_steps" not in t.env_kwargs for t in grid.tasks)  # whole logs
+    assert {t.env_kwargs["clutter_rate"] for t in by_env["SlamGym/VictoriaPark-v0"]} == {5.0}
+    for tasks in by_env.values():
+        assert {t.agent for t in tasks} == available
+    assert grid.sweeps["SlamGym/Mrclam-v0"] == ["robot"]
+    paper = {t.key for t in leaderboard.load_grid(preset="paper").tasks}
+    assert {t.key for t in grid.tasks} <= paper

@@ -75,6 +75,16 @@ _STANDARD_EXCLUDE = ["phd1", "phd2b", "oracle-rbpf"]
 #: takes minutes a step at clutter 0.2
 _STANDARD_JCBB = {"jcbb": {"max_nodes": 20_000}}
 
+#: the recorded-data track: every available agent on MRCLAM data set 7 (whole logs of robots 1-5, no added clutter)
+#: and on Victoria Park with the PHD-SLAM 3.0 paper's added clutter (Poisson(5) a scan, the env's default); JCBB with
+#: the standard preset's node budget. In the real and paper presets.
+_REAL_BLOCKS = [
+    {"env": "SlamGym/Mrclam-v0", "agents": "*", "seeds": 3, "env_kwargs": {"dataset": 7},
+     "sweep": {"robot": [1, 2, 3, 4, 5]}, "agent_kwargs": _STANDARD_JCBB},
+    {"env": "SlamGym/VictoriaPark-v0", "agents": "*", "seeds": 3, "env_kwargs": {"clutter_rate": 5.0},
+     "agent_kwargs": _STANDARD_JCBB},
+]
+
 #: presets: lists of grid blocks in the TOML file's form
 PRESETS: dict[str, dict] = {
     # every available agent on the simulated envs, short episodes, and the classical association agents at clutter 0.1
@@ -114,7 +124,9 @@ PRESETS: dict[str, dict] = {
              "agent_kwargs": _STANDARD_JCBB},
         ],
     },
-    # the grids of the papers' figures and tables
+    # the recorded data sets (needs them in SLAM_GYM_DATA)
+    "real": {"rank_by": "missed_assoc_pct", "grid": _REAL_BLOCKS},
+    # the grids of the papers' figures and tables, and the recorded-data track
     "paper": {
         "rank_by": "missed_assoc_pct",
         "grid": [
@@ -123,6 +135,7 @@ PRESETS: dict[str, dict] = {
             {"env": "SlamGym/MdaDynamic-v0", "agents": ["nn", "jcbb", "mda"], "seeds": 20,
              "sweep": {"moving_object_density": [0.001, 0.005, 0.01, 0.015]}},
             {"env": "SlamGym/PhdSynthetic-v0", "agents": ["phd1", "phd2b", "phd3"], "seeds": 100},
+            *_REAL_BLOCKS,
         ],
     },
 }
