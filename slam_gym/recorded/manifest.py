@@ -12,8 +12,8 @@ an entry to ``<data dir>/datasets.toml``; ``gym.make("SlamGym/RecordedLog-v0", l
     sensor = { model = "range_bearing" }
     settings = { range_noise = 0.2, bearing_noise = 0.02, max_range = 30.0 }   # env keywords
 
-The models are named, not pickled: ``velocity``, ``ackermann``, ``linear`` (:mod:`slam_gym.models`' motion models)
-and ``range_bearing``, ``cartesian`` (its sensors), each with its dataclass fields. A model of your own is written as
+The models are named, not pickled: ``velocity`` and ``ackermann`` (:mod:`slam_gym.models`' motion models) and
+``range_bearing`` (its sensor), each with its dataclass fields. A model of your own is written as
 ``model = "module:Class"`` with its fields; reading such an entry imports that module and so runs its code, which
 needs ``allow_import=True`` (``--env-kwarg allow_import=true``). Nothing else in the manifest or the log file runs
 code (the file is read with ``allow_pickle=False``).
@@ -40,9 +40,10 @@ __all__ = ["MANIFEST", "LOG_FOLDER", "MOTION_MODELS", "SENSOR_MODELS", "Register
 
 MANIFEST = "datasets.toml"  #: the manifest's file name in the data directory
 LOG_FOLDER = "logs"  #: where :func:`register_log` saves the logs, in the data directory
-MOTION_MODELS = {"velocity": models.VelocityMotion, "ackermann": models.AckermannMotion,
-                 "linear": models.LinearMotion}  #: motion models a manifest names
-SENSOR_MODELS = {"range_bearing": models.RangeBearingSensor, "cartesian": models.CartesianSensor}  #: sensors
+#: the motion models a manifest names (those of :mod:`slam_gym.models` with a 2-D input, as the replay holds)
+MOTION_MODELS = {"velocity": models.VelocityMotion, "ackermann": models.AckermannMotion}
+#: the sensors a manifest names (range and bearing, as the replay's field of view and clutter are)
+SENSOR_MODELS = {"range_bearing": models.RangeBearingSensor}
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _ENTRY_KEYS = {"file", "sha256", "motion", "sensor", "settings"}
 

@@ -29,8 +29,10 @@ __all__ = ["zero_order_hold", "interpolate_poses", "in_view", "frames_from_detec
            "TruthCoverageWarning", "RECORDED_FIELDS", "episode_frames"]
 
 #: what every recorded data set's scenario shares: the world and the path are the log's, the episode is the log
-#: (``episode_steps`` is replaced by its length), and the source sets the initial pose (``initial_pose`` is unused)
-RECORDED_FIELDS = dict(world="recorded", path="recorded", initial_pose=(0.0, 0.0, 0.0), episode_steps=1)
+#: (the envs replace ``episode_steps`` by its length; the placeholder is longer than any log, so that a scenario
+#: handed to ``SlamGymEnv(scenario, source=...)`` unchanged is refused with the log's length, not cut to a few
+#: frames), and the source sets the initial pose (``initial_pose`` is unused)
+RECORDED_FIELDS = dict(world="recorded", path="recorded", initial_pose=(0.0, 0.0, 0.0), episode_steps=100_000)
 
 
 class TruthCoverageWarning(UserWarning):
