@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import gymnasium.envs.registration as gym_registration
 
-__all__ = ["SIMULATED_ENVS", "RECORDED_ENVS", "env_ids"]
+__all__ = ["SIMULATED_ENVS", "RECORDED_ENVS", "LOG_ENVS", "env_ids"]
 
 #: env id -> scenario preset of the simulated worlds
 SIMULATED_ENVS = {
@@ -25,16 +25,17 @@ SIMULATED_ENVS = {
 RECORDED_ENVS = {
     "SlamGym/VictoriaPark-v0": "slam_gym.recorded.victoria_park:VictoriaParkEnv",
     "SlamGym/Mrclam-v0": "slam_gym.recorded.mrclam:MrclamEnv",
-    # a log of your own: gym.make("SlamGym/RecordedLog-v0", log=name) with a name registered in the data directory
-    # (slam_gym.recorded.register_log), or log=RecordedLog(...) in Python
-    "SlamGym/RecordedLog-v0": "slam_gym.recorded.log_env:RecordedLogEnv",
 }
+
+#: env id -> entry point of a log of your own: ``gym.make(id, log=name)`` with a name registered in the data
+#: directory (:func:`slam_gym.recorded.register_log`), or ``log=RecordedLog(...)`` in Python
+LOG_ENVS = {"SlamGym/RecordedLog-v0": "slam_gym.recorded.log_env:RecordedLogEnv"}
 
 for _env_id, _preset in SIMULATED_ENVS.items():
     if _env_id not in gym_registration.registry:
         gym_registration.register(id=_env_id, entry_point="slam_gym.env:SlamGymEnv", kwargs={"scenario": _preset})
 
-for _env_id, _entry in RECORDED_ENVS.items():
+for _env_id, _entry in {**RECORDED_ENVS, **LOG_ENVS}.items():
     if _env_id not in gym_registration.registry:
         gym_registration.register(id=_env_id, entry_point=_entry)
 

@@ -43,5 +43,14 @@ def toy_lists(seed: int = 0, duration: float = 60.0, n_landmarks: int = 12, fals
     return np.array(t), np.array(z), np.array(o), times, inputs, times, poses, landmarks
 
 
+def toy_log(seed: int = 0):
+    """The lists of :func:`toy_lists` as a RecordedLog (every truth given)."""
+    from slam_gym.recorded import RecordedLog
+
+    t, z, o, ti, u, tt, tp, lm = toy_lists(seed)
+    return RecordedLog.from_detections(t, z, ti, u, origins=o, truth_times=tt, truth_poses=tp, landmarks=lm,
+                                       input_period=DT, name="toy")
+
+
 #: the noise that made the toy log: the env keywords of its filter model
 TOY_MODEL = dict(range_noise=0.1, bearing_noise=0.01, control_noise=(0.05, 0.01), max_range=8.0, half_fov=1.2)

@@ -21,7 +21,12 @@ NEAR_START = {"landmarks": [[5.0, -18.0], [6.0, -16.5], [8.0, -22.0], [10.0, -19
 
 @pytest.mark.parametrize("env_id", slam_gym.env_ids())
 def test_check_env_warnings_as_errors(env_id, data_dir):
-    env = gym.make(env_id, **({"episode_steps": 30} if env_id in SIM_IDS else {}))
+    kwargs = {"episode_steps": 30} if env_id in SIM_IDS else {}
+    if env_id in slam_gym.registration.LOG_ENVS:  # a log of one's own: a small one made here
+        from recorded_logs import TOY_MODEL, toy_log
+
+        kwargs = {"log": toy_log(), **TOY_MODEL}
+    env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped, skip_render_check=False)

@@ -26,7 +26,7 @@ from slam_gym.models import AckermannMotion, RangeBearingSensor, VelocityMotion
 from slam_gym.recorded import (MANIFEST, RecordedLog, RecordedLogEnv, TruthCoverageWarning, load_log,
                                load_registered, log_scenario, model_from_spec, model_spec, register_log,
                                registered_logs)
-from recorded_logs import TOY_MODEL, toy_lists
+from recorded_logs import TOY_MODEL, toy_lists, toy_log
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -37,10 +37,8 @@ def lists():
 
 
 @pytest.fixture(scope="module")
-def log(lists):
-    t, z, o, ti, u, tt, tp, lm = lists
-    return RecordedLog.from_detections(t, z, ti, u, origins=o, truth_times=tt, truth_poses=tp, landmarks=lm,
-                                       input_period=0.5, name="toy")
+def log():
+    return toy_log()
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -92,6 +90,11 @@ def test_save_and_load_give_the_same_log(log, tmp_path):
 # ---------------------------------------------------------------------------------------------------------------------
 # The env
 # ---------------------------------------------------------------------------------------------------------------------
+
+
+def test_a_log_env_without_a_log_says_what_it_needs():
+    with pytest.raises(ValueError, match=r"needs a log: log=NAME"):
+        gym.make("SlamGym/RecordedLog-v0")
 
 
 def test_the_log_env_passes_check_env_and_the_oracle_follows_the_truth(log):

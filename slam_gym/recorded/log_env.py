@@ -53,12 +53,15 @@ class RecordedLogEnv(RecordedEnv):
     v0: first release.
     """
 
-    def __init__(self, log: RecordedLog | str, motion_model=None, sensor_model=None, *, data_dir=None,
+    def __init__(self, log: RecordedLog | str | None = None, motion_model=None, sensor_model=None, *, data_dir=None,
                  allow_import: bool = False, render_mode: str | None = None, expose_truth: bool = False,
                  kernels: str = "numpy", **keywords):
         if not isinstance(allow_import, bool):
             raise ValueError(f"allow_import must be a bool, got {allow_import!r}")
         pinned = None
+        if log is None:
+            raise ValueError("SlamGym/RecordedLog-v0 needs a log: log=NAME (a log registered in the data directory, "
+                             "slam_gym.recorded.register_log; `slam-gym list` names them) or log=RecordedLog(...)")
         if isinstance(log, str):
             entry = load_registered(log, data_dir, allow_import=allow_import)
             log, pinned = entry.log, True
