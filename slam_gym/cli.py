@@ -31,6 +31,21 @@ def cmd_list(args) -> int:
     print("agents:")
     for name in registry.names():
         print(f"  {name}")
+    from .datasets import DataNotFoundError
+    from .recorded.manifest import MANIFEST, registered_logs
+
+    try:
+        logs = registered_logs()
+    except (DataNotFoundError, ValueError) as exc:  # no data directory, or a manifest that does not parse
+        logs, why = {}, str(exc)
+    else:
+        why = None
+    if logs:
+        print(f"recorded logs (SlamGym/RecordedLog-v0 --env-kwarg log=NAME; {MANIFEST} in the data directory):")
+        for name in sorted(logs):
+            print(f"  {name}")
+    elif why and MANIFEST in why:
+        print(f"slam-gym: {why}", file=sys.stderr)
     return 0
 
 
@@ -158,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("leaderboard", help="run a grid of agents x envs x seeds and write the leaderboard")
     which = sp.add_mutually_exclusive_group()
-    which.add_argument("--preset", default="quick", help="quick (default), standard or paper")
+    which.add_argument("--preset", default="quick", help="quick (default), standard, real (the recorded data sets) or paper")
     which.add_argument("--config", help="a TOML grid file instead of a preset")
     sp.add_argument("--out", default="results", help="output folder (resumed if it holds a results file)")
     sp.add_argument("--backend", default="local", choices=["local", "ray"])
