@@ -76,15 +76,16 @@ over 32 runs, 0.57 against 0.42 over 64).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import sparse
-from scipy.optimize import Bounds, LinearConstraint, linprog, milp
 
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 
+from . import mda_lp
 from ._common import (UNDECIDED, check_problem, clutter_intensity, finish_decisions, is_int, is_number,
-                      likelihood_assignment, make_settings, validate_fields)
+                      likelihood_assignment, log_gauss2, make_settings, validate_fields)
 
 __all__ = ["MDASettings", "MdaProgram", "MDAAgent", "mda", "mda_program", "solve_program"]
 
@@ -104,6 +105,8 @@ class MDASettings:
     p_detect : detection probability for frames other than the current one (None: from the problem)
     new_needs_second_frame : a NEW needs a compatible unassociated measurement in a later window frame
     max_variables : refuse to build larger programs: the step falls back to single-frame assignment
+    solver : the LP solver, one of :data:`agents.mda_lp.SOLVERS`: "decomposed" (the per-feature minima with their
+        certificate, HiGHS where it fails), "highs" (HiGHS on the whole program), "cvxpy" (needs the cvxpy extra)
     new_landmarks, birth_density : the NEW / CLUTTER rule of agents._common
     """
 
@@ -112,6 +115,7 @@ class MDASettings:
     p_detect: float | None = None
     new_needs_second_frame: bool = False
     max_variables: int = 200_000
+    solver: str = "decomposed"
     new_landmarks: bool = True
     birth_density: float | None = None
 
@@ -123,6 +127,7 @@ class MDASettings:
              "must be None or a number in (0, 1)"),
             ("new_needs_second_frame", isinstance(self.new_needs_second_frame, bool), "must be True or False"),
             ("max_variables", is_int(self.max_variables, 1), "must be an integer >= 1"),
+            ("solver", self.solver in mda_lp.SOLVERS, f"must be one of {mda_lp.SOLVERS}"),
             ("new_landmarks", isinstance(self.new_landmarks, bool), "must be True or False"),
             ("birth_density", self.birth_density is None or is_number(self.birth_density, 0.0),
              "must be None or a finite number >= 0"),
@@ -132,7 +137,8 @@ class MDASettings:
 @dataclass(frozen=True, eq=False)
 class MdaProgram:
     """The relaxed 0-1 program of one step (eq. 6-15): minimise cost @ eta subject to
-    A_ub eta <= b_ub, A_eq eta = b_eq, eta >= 0.
+    A_ub eta <= b_ub, A_eq eta = b_eq, eta >= 0 (the rows of :func:`agents.mda_lp.constraint_matrices`, built on
+    first use).
 
     Attributes
     ----------
@@ -149,14 +155,30 @@ class MdaProgram:
     feature: np.ndarray
     sequence: np.ndarray
     cost: np.ndarray
-    A_ub: sparse.csr_matrix
-    b_ub: np.ndarray
-    A_eq: sparse.csr_matrix
-    b_eq: np.ndarray
 
     @property
     def n_variables(self) -> int:
         return int(self.cost.shape[0])
+
+    @cached_property
+    def _matrices(self):
+        return mda_lp.constraint_matrices(self.feature, self.sequence)
+
+    @property
+    def A_ub(self) -> sparse.csr_matrix:
+        return self._matrices[0]
+
+    @property
+    def b_ub(self) -> np.ndarray:
+        return self._matrices[1]
+
+    @property
+    def A_eq(self) -> sparse.csr_matrix:
+        return self._matrices[2]
+
+    @property
+    def b_eq(self) -> np.ndarray:
+        return self._matrices[3]
 
 
 class _TooLarge(Exception):
@@ -184,175 +206,128 @@ def mda_program(problem: AssociationProblem, **settings) -> MdaProgram:
 
 
 def _build(problem: AssociationProblem, s: MDASettings) -> MdaProgram:
+    """The program, its variables enumerated frame by frame for all features at once. A node is a feature with a
+    partial sequence and the local joint Gaussian conditioned on its measurements; at each frame every node gets its
+    dummy child and a child conditioned on each measurement of that frame in the feature's gate. Variables are
+    ordered by feature, then by sequence (frame by frame, the dummy before the measurements in index order)."""
     frames, decide = _window(problem, s)
     N = frames.size
     n, L = problem.n_measurements, problem.n_landmarks
     gated = problem.gated if L else np.zeros((n, 0), dtype=bool)
+    feats = np.flatnonzero(gated.any(axis=0))  # features without a gated measurement: the all-dummy constant
+    if feats.size == 0:
+        return MdaProgram(frames=frames, decide=decide, feature=np.zeros(0, np.int64),
+                          sequence=np.zeros((0, N), np.int64), cost=np.zeros(0))
     rows_of = [np.flatnonzero(problem.z_frame == f) for f in frames]
-    lam = clutter_intensity(problem, problem.z) if n else np.zeros(0)
-    p_nom = _nominal_pd(problem, s)
+    lam = clutter_intensity(problem, problem.z)
+    pdt = problem.p_detect[feats]
+    pd = np.where((frames == problem.frame)[None, :] & (pdt[:, None] > 0), pdt[:, None], _nominal_pd(problem, s))
+    pd = np.clip(pd, _P_MIN, 1.0 - _P_MIN)  # (features, N)
     R = problem.R
     sm = problem.sensor_model
-    feats, seqs, costs = [], [], []
-
-    for t in range(L):
-        G = [rows[gated[rows, t]] for rows in rows_of]
-        if not any(g.size for g in G):
-            continue
-        pd = np.empty(N)
-        for l, f in enumerate(frames):
-            p = problem.p_detect[t] if (f == problem.frame and problem.p_detect[t] > 0) else p_nom
-            pd[l] = min(max(p, _P_MIN), 1.0 - _P_MIN)
-        # local joint Gaussian of (the pose of each window frame, landmark t)
-        pose_idx = [problem.z_pose_index[rows[0]] for rows in rows_of]
-        idx = np.concatenate(pose_idx + [problem.landmark_index[t]])
-        mean0 = problem.state_mean[idx].copy()
-        cov0 = problem.state_cov[np.ix_(idx, idx)].copy()
-        D = idx.size
-        lm = slice(3 * N, 3 * N + 2)
-
-        def dfs(l, mean, cov, cost, seq, conditioned):
-            if l == N:
-                feats.append(t)
-                seqs.append(tuple(seq))
-                costs.append(cost)
-                if len(costs) > s.max_variables:
-                    raise _TooLarge
-                return
-            dfs(l + 1, mean, cov, cost - np.log1p(-pd[l]), seq + [-1], conditioned)  # dummy, eq. 37 / 38 / 40
-            if G[l].size == 0:
-                return
+    # local joint Gaussian of (the pose of each window frame, landmark t), one per feature
+    poses = np.concatenate([problem.z_pose_index[rows[0]] for rows in rows_of])
+    idx = np.concatenate([np.broadcast_to(poses, (feats.size, 3 * N)), problem.landmark_index[feats]], axis=1)
+    D = idx.shape[1]
+    lm = slice(3 * N, 3 * N + 2)
+    # nodes: feature (row of feats), mean, covariance, cost, sequence so far, conditioned on some measurement
+    node_f = np.arange(feats.size)
+    mean = problem.state_mean[idx]
+    cov = problem.state_cov[idx[:, :, None], idx[:, None, :]]
+    cost = np.zeros(feats.size)
+    seq = np.zeros((feats.size, 0), dtype=np.int64)
+    cond = np.zeros(feats.size, dtype=bool)
+    for l in range(N):
+        Gl = gated[np.ix_(rows_of[l], feats)]  # (measurements of frame l, features)
+        parts = [(node_f, mean, cov, cost - np.log1p(-pd[node_f, l]),  # the dummy, eq. 37 / 38 / 40
+                  np.concatenate([seq, np.full((seq.shape[0], 1), -1)], axis=1), cond)]
+        act = np.flatnonzero(Gl[:, node_f].any(axis=0))
+        if act.size:
             ps = slice(3 * l, 3 * l + 3)
-            if conditioned:  # eq. 49-52: predict at the updated estimate
-                zp, Hx, Hm = sm.measure(mean[ps], mean[lm][None, :])
-                zp, Hx, Hm = zp[0], Hx[0], Hm[0]
-            else:  # eq. 29-32: the problem's own prediction from this frame's pose
-                i0 = G[l][0]
-                zp, Hx, Hm = problem.z_pred[i0, t], problem.H_pose[i0, t], problem.H_landmark[i0, t]
-            H = np.zeros((2, D))
-            H[:, ps] = Hx
-            H[:, lm] = Hm
-            PHt = cov @ H.T
+            a_f = node_f[act]
+            zp, Hx, Hm = np.empty((act.size, 2)), np.empty((act.size, 2, 3)), np.empty((act.size, 2, 2))
+            c1 = cond[act]
+            if c1.any():  # eq. 49-52: predict at the updated estimate
+                m1 = mean[act[c1]]
+                zp[c1], Hx[c1], Hm[c1] = sm.measure(m1[:, ps], m1[:, lm])
+            if not c1.all():  # eq. 29-32: the problem's own prediction from this frame's pose
+                f0 = a_f[~c1]
+                i0 = rows_of[l][np.argmax(Gl[:, f0], axis=0)]
+                t0 = feats[f0]
+                zp[~c1], Hx[~c1], Hm[~c1] = problem.z_pred[i0, t0], problem.H_pose[i0, t0], problem.H_landmark[i0, t0]
+            H = np.zeros((act.size, 2, D))
+            H[:, :, ps] = Hx
+            H[:, :, lm] = Hm
+            PHt = cov[act] @ H.transpose(0, 2, 1)
             S = H @ PHt + R
-            S = 0.5 * (S + S.T)
-            nus = sm.residual(problem.z[G[l]], zp[None, :])  # (g, 2), eq. 31 / 51
-            ll = _log_gauss(nus, S)  # eq. 39 / 41 / 53
-            if l + 1 < N:
-                try:
-                    Sinv = np.linalg.inv(S)
-                except np.linalg.LinAlgError:
-                    return
-                K = PHt @ Sinv
-                IKH = np.eye(D) - K @ H
-                cov_next = IKH @ cov @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
-            for i, nu, lli in zip(G[l], nus, ll):
-                if not np.isfinite(lli):
-                    continue
-                c = cost - np.log(pd[l]) + np.log(lam[i]) - lli  # -ln(p_d V_s L)
-                if l + 1 < N:
-                    dfs(l + 1, mean + K @ nu, cov_next, c, seq + [int(i)], True)
-                else:
-                    dfs(l + 1, mean, cov, c, seq + [int(i)], True)
-
-        dfs(0, mean0, cov0, 0.0, [], False)
-
-    V = len(costs)
-    feature = np.asarray(feats, dtype=np.int64)
-    sequence = np.asarray(seqs, dtype=np.int64).reshape(V, N)
-    cost = np.asarray(costs, dtype=float)
-    # constraints ------------------------------------------------------------------------------------------------
-    ub_rows, ub_cols = [], []
-    r = 0
-    b_ub = []
-    for l in range(N):  # each measurement in at most one sequence: eq. 7-9 (65-66)
-        for i in rows_of[l]:
-            v = np.flatnonzero(sequence[:, l] == i) if V else np.zeros(0, np.int64)
-            if v.size:
-                ub_rows.append(np.full(v.size, r))
-                ub_cols.append(v)
-                b_ub.append(1.0)
-                r += 1
-    uniq_t = np.unique(feature)
-    T = uniq_t.size
-    for l in range(N):  # dummy counts at most T per frame: eq. 11-13 (68-69)
-        v = np.flatnonzero(sequence[:, l] < 0) if V else np.zeros(0, np.int64)
-        if v.size:
-            ub_rows.append(np.full(v.size, r))
-            ub_cols.append(v)
-            b_ub.append(float(T))
-            r += 1
-    A_ub = _csr(ub_rows, ub_cols, r, V)
-    eq_rows, eq_cols = [], []
-    for q, t in enumerate(uniq_t):  # each feature in exactly one sequence: eq. 10 (67)
-        v = np.flatnonzero(feature == t)
-        eq_rows.append(np.full(v.size, q))
-        eq_cols.append(v)
-    A_eq = _csr(eq_rows, eq_cols, T, V)
-    return MdaProgram(frames=frames, decide=decide, feature=feature, sequence=sequence, cost=cost,
-                      A_ub=A_ub, b_ub=np.asarray(b_ub, dtype=float), A_eq=A_eq, b_eq=np.ones(T))
+            S = 0.5 * (S + S.transpose(0, 2, 1))
+            pa, pr = np.nonzero(Gl[:, a_f].T)  # (node among act, measurement of frame l), by node then measurement
+            zi = rows_of[l][pr]
+            nus = sm.residual(problem.z[zi], zp[pa])  # eq. 31 / 51
+            ll = log_gauss2(nus, S[pa])  # eq. 39 / 41 / 53; -inf where S is not positive definite
+            ok = np.isfinite(ll)
+            pa, zi, nus, ll = pa[ok], zi[ok], nus[ok], ll[ok]
+            nd = act[pa]
+            c_cost = cost[nd] - np.log(pd[node_f[nd], l]) + np.log(lam[zi]) - ll  # -ln(p_d V_s L)
+            c_seq = np.concatenate([seq[nd], zi[:, None]], axis=1)
+            if l + 1 == N:
+                c_mean, c_cov = mean[nd], cov[nd]
+            else:  # the EKF update with the measurement (eq. 43-48), Joseph form: stays symmetric PSD
+                K = PHt[pa] @ np.linalg.inv(S[pa])
+                IKH = np.eye(D) - K @ H[pa]
+                c_cov = IKH @ cov[nd] @ IKH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+                c_mean = mean[nd] + (K @ nus[:, :, None])[:, :, 0]
+            parts.append((node_f[nd], c_mean, c_cov, c_cost, c_seq, np.ones(nd.size, dtype=bool)))
+        node_f, mean, cov, cost, seq, cond = (np.concatenate(x) for x in zip(*parts))
+        if cost.size > s.max_variables:
+            raise _TooLarge
+    order = np.lexsort(tuple(seq[:, l] for l in range(N - 1, -1, -1)) + (node_f,))
+    return MdaProgram(frames=frames, decide=decide, feature=feats[node_f[order]], sequence=seq[order],
+                      cost=cost[order])
 
 
-def _csr(rows, cols, m, V):
-    if rows:
-        r = np.concatenate(rows)
-        c = np.concatenate(cols)
-    else:
-        r = c = np.zeros(0, dtype=np.int64)
-    return sparse.csr_matrix((np.ones(r.size), (r, c)), shape=(m, V))
-
-
-def _log_gauss(nu: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """log N(nu_g; 0, S) for rows nu (g, 2) and one 2 x 2 S; -inf if S is not positive definite."""
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    if not (det > 0 and S[0, 0] > 0):
-        return np.full(nu.shape[0], -np.inf)
-    Sinv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
-    m = np.einsum("ga,ab,gb->g", nu, Sinv, nu)
-    return -0.5 * m - 0.5 * np.log(det) - np.log(2.0 * np.pi)
-
-
-def solve_program(program: MdaProgram, integral: bool = False):
-    """Solve the program: the LP relaxation (eq. 15) by HiGHS, or with ``integral`` the 0-1 program (eq. 14) by
-    ``scipy.optimize.milp``. Returns (eta (V,), objective, ok)."""
-    V = program.n_variables
-    if V == 0:
-        return np.zeros(0), 0.0, True
+def solve_program(program: MdaProgram, integral: bool = False, solver: str = "decomposed"):
+    """Solve the program: the LP relaxation (eq. 15) by ``solver`` (:data:`agents.mda_lp.SOLVERS`), or with
+    ``integral`` the 0-1 program (eq. 14) by ``scipy.optimize.milp``. Returns (eta (V,), objective, ok)."""
     if integral:
-        cons = []
-        if program.A_ub.shape[0]:
-            cons.append(LinearConstraint(program.A_ub, -np.inf, program.b_ub))
-        if program.A_eq.shape[0]:
-            cons.append(LinearConstraint(program.A_eq, program.b_eq, program.b_eq))
-        res = milp(program.cost, constraints=cons, integrality=np.ones(V), bounds=Bounds(0.0, 1.0))
-        ok = res.status == 0 and res.x is not None
-        return (np.round(res.x) if ok else np.zeros(V)), (float(res.fun) if ok else np.nan), ok
-    res = linprog(program.cost,
-                  A_ub=program.A_ub if program.A_ub.shape[0] else None,
-                  b_ub=program.b_ub if program.A_ub.shape[0] else None,
-                  A_eq=program.A_eq if program.A_eq.shape[0] else None,
-                  b_eq=program.b_eq if program.A_eq.shape[0] else None,
-                  bounds=(0.0, None), method="highs")
-    ok = res.status == 0 and res.x is not None
-    return (res.x if ok else np.zeros(V)), (float(res.fun) if ok else np.nan), ok
+        return mda_lp.solve_milp(program.cost, program.A_ub, program.b_ub, program.A_eq, program.b_eq)
+    if solver == "highs":
+        return mda_lp.solve_highs(program.cost, program.A_ub, program.b_ub, program.A_eq, program.b_eq)
+    return mda_lp.solve(solver, program.feature, program.sequence, program.cost)[:3]
+
+
+def _pair_weights(program: MdaProgram, eta: np.ndarray, rows: np.ndarray):
+    """The marginals w(i, t) > 0 of measurements in ``rows``: arrays (i, t, w), sorted by i then t."""
+    v_of, l_of = np.nonzero(program.sequence >= 0)
+    i_of = program.sequence[v_of, l_of]
+    keep = np.isin(i_of, rows) & (eta[v_of] > 0)
+    v_of, i_of = v_of[keep], i_of[keep]
+    if v_of.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    t_of = program.feature[v_of]
+    key = i_of * (int(t_of.max()) + 1) + t_of
+    uniq, inv = np.unique(key, return_inverse=True)
+    w = np.bincount(inv, weights=eta[v_of], minlength=uniq.size)
+    return uniq // (int(t_of.max()) + 1), uniq % (int(t_of.max()) + 1), w
 
 
 def _marginals(program: MdaProgram, eta: np.ndarray, rows: np.ndarray) -> dict[int, tuple[int, float]]:
-    """For each measurement in rows: (feature column, marginal weight) of its largest marginal."""
-    out = {}
-    for l in range(program.frames.size):
-        col = program.sequence[:, l]
-        for i in rows:
-            v = np.flatnonzero(col == i)
-            if v.size == 0:
-                continue
-            feats = program.feature[v]
-            best_t, best_w = -1, 0.0
-            for t in np.unique(feats):
-                wt = float(eta[v[feats == t]].sum())
-                if wt > best_w:
-                    best_t, best_w = int(t), wt
-            out[int(i)] = (best_t, best_w)
+    """For each measurement in rows that some variable holds: (feature column, marginal weight) of its largest
+    marginal (the lowest column among equal ones), (-1, 0.0) where every marginal is 0."""
+    held = np.unique(program.sequence[np.isin(program.sequence, rows)])
+    out = {int(i): (-1, 0.0) for i in held}
+    i, t, w = _pair_weights(program, eta, rows)
+    for k in np.lexsort((t, -w, i))[::-1]:  # per i, the largest w (lowest t) is written last
+        out[int(i[k])] = (int(t[k]), float(w[k]))
     return out
+
+
+def _taken(program: MdaProgram, eta: np.ndarray, rows: np.ndarray):
+    """Measurements of ``rows`` whose marginal for some feature exceeds 1/2, and those features (the constraints let
+    at most one feature pass)."""
+    i, t, w = _pair_weights(program, eta, rows)
+    big = w > 0.5
+    return i[big], t[big]
 
 
 def _single_frame(problem: AssociationProblem, rows: np.ndarray, s: MDASettings) -> np.ndarray:
@@ -389,10 +364,11 @@ def _second_frame_support(problem: AssociationProblem, i: int, later: np.ndarray
 
 
 class _StepInfo:
-    __slots__ = ("variables", "fractional", "milp", "failed", "fallback")
+    __slots__ = ("variables", "highs_features", "fractional", "milp", "failed", "fallback")
 
     def __init__(self):
         self.variables = 0
+        self.highs_features = 0
         self.fractional = False
         self.milp = False
         self.failed = False
@@ -420,7 +396,7 @@ def _decide(problem: AssociationProblem, s: MDASettings, info: _StepInfo | None 
             assoc = _single_frame(problem, rows, s)
         else:
             info.variables = prog.n_variables
-            eta, _, ok = solve_program(prog)
+            eta, _, ok, info.highs_features = mda_lp.solve(s.solver, prog.feature, prog.sequence, prog.cost)
             if ok and np.any(np.abs(eta - np.round(eta)) > _INTEGRAL_TOL):
                 info.fractional = True
                 if s.fractional == "milp":
@@ -431,12 +407,10 @@ def _decide(problem: AssociationProblem, s: MDASettings, info: _StepInfo | None 
                 info.failed = True
                 assoc = _single_frame(problem, rows, s)
             else:
-                for i, (t, wt) in _marginals(prog, eta, rows).items():
-                    if wt > 0.5 and t >= 0:
-                        assoc[i] = problem.landmark_ids[t]
+                i, t = _taken(prog, eta, rows)
+                assoc[i] = problem.landmark_ids[t]
                 if s.new_needs_second_frame:
-                    later_taken = {i for i, (t, wt) in _marginals(prog, eta, np.flatnonzero(~decide)).items()
-                                   if wt > 0.5 and t >= 0}
+                    later_taken = set(_taken(prog, eta, np.flatnonzero(~decide))[0].tolist())
     out[rows] = assoc[rows]
     out = finish_decisions(problem, out, s.new_landmarks, s.birth_density)  # DEFER entries stay
     if s.new_needs_second_frame:
@@ -461,7 +435,8 @@ class MDAAgent:
 
     Reference: W. S. Wijesoma, L. D. L. Perera, M. D. Adams, IEEE Trans. Robot. 22(2):350-365, 2006.
     Statistics: ``steps``, ``lp_solves``, ``variables`` (total), ``max_variables_step``, ``fractional_steps``,
-    ``milp_steps``, ``solver_failures``, ``fallback_steps``.
+    ``milp_steps``, ``solver_failures``, ``fallback_steps``, ``highs_steps`` (solver "decomposed": steps where
+    the certificate failed for some component, which HiGHS then solved).
     """
 
     name = "mda"
@@ -472,7 +447,7 @@ class MDAAgent:
 
     def reset(self, seed: int | None = None) -> None:
         self._c = dict(steps=0, lp_solves=0, variables=0, max_variables_step=0, fractional_steps=0, milp_steps=0,
-                       solver_failures=0, fallback_steps=0)
+                       solver_failures=0, fallback_steps=0, highs_steps=0)
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
         info = _StepInfo()
@@ -486,6 +461,7 @@ class MDAAgent:
         c["milp_steps"] += int(info.milp)
         c["solver_failures"] += int(info.failed)
         c["fallback_steps"] += int(info.fallback)
+        c["highs_steps"] += int(info.highs_features > 0)
         return d
 
     def stats(self) -> dict:

@@ -175,7 +175,7 @@ def range_bearing(pose: np.ndarray, landmarks: np.ndarray):
 
     Parameters
     ----------
-    pose : (3,) array
+    pose : (3,) array, or (n, 3), one pose per landmark
     landmarks : (n, 2) array of landmark positions [m]
 
     Returns
@@ -185,14 +185,15 @@ def range_bearing(pose: np.ndarray, landmarks: np.ndarray):
     H_m : (n, 2, 2) Jacobian with respect to the landmark
     """
     landmarks = np.asarray(landmarks, dtype=float).reshape(-1, 2)
-    dx = landmarks[:, 0] - pose[0]
-    dy = landmarks[:, 1] - pose[1]
+    pose = np.asarray(pose, dtype=float)
+    dx = landmarks[:, 0] - pose[..., 0]
+    dy = landmarks[:, 1] - pose[..., 1]
     q = dx * dx + dy * dy
     r = np.sqrt(q)
     n = landmarks.shape[0]
     z = np.empty((n, 2))
     z[:, 0] = r
-    z[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[2])
+    z[:, 1] = wrap_angle(np.arctan2(dy, dx) - pose[..., 2])
     H_m = np.empty((n, 2, 2))
     H_m[:, 0, 0] = dx / r
     H_m[:, 0, 1] = dy / r
@@ -252,7 +253,7 @@ class SensorModel(Protocol):
 
     angular: tuple[bool, bool]  # which measurement components are angles (wrapped in residuals)
 
-    def measure(self, pose: np.ndarray, landmarks: np.ndarray): ...
+    def measure(self, pose: np.ndarray, landmarks: np.ndarray): ...  # pose (3,) or (n, 3), one per landmark
 
     def inverse(self, pose: np.ndarray, z: np.ndarray): ...
 
@@ -324,7 +325,7 @@ class CartesianSensor:
         H_x = np.zeros((n, 2, 3))
         H_x[:, 0, 0] = H_x[:, 1, 1] = -1.0
         H_m = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
-        return landmarks - np.asarray(pose, dtype=float)[:2], H_x, H_m
+        return landmarks - np.asarray(pose, dtype=float)[..., :2], H_x, H_m
 
     def inverse(self, pose, z):
         z = np.asarray(z, dtype=float).reshape(-1, 2)

@@ -1,8 +1,10 @@
 """Decision time of agents on identical problems: the first agent plays seeded episodes through
 :func:`slam_gym.evaluation.run_episode`, and after each of its steps every other agent decides the same problem in
 turn (its decisions are timed and dropped), so that machine load hits all agents alike. Writes the mean, median and
-90th percentile of the per-call time [ms] to ``bench_agents.csv`` and ``bench_agents.md``. The defaults are the
-published timing of the learned policies (baselines/README.md).
+90th percentile of the per-call time [ms] to ``bench_agents.csv`` and ``bench_agents.md``, each mean beside its
+target where :data:`TARGETS` has one for the env and its clutter density. The defaults are the published timing of
+the learned policies (baselines/README.md); ``--agents mda`` gives mda's against its target at clutter 0.03, and
+``--env-kwarg clutter_density=0.2 --env-kwarg episode_steps=300`` at 0.2.
 """
 
 from __future__ import annotations
@@ -15,11 +17,16 @@ import numpy as np
 from . import Entry
 from .common import FlattenLists, agents_arg, markdown_table, one_blas_thread, parse_kv, seeds_arg, write_markdown
 
-__all__ = ["ENTRY", "run", "FULL", "QUICK"]
+__all__ = ["ENTRY", "run", "FULL", "QUICK", "TARGETS"]
 
 #: (env id, env parameters, agents) of the full run and of --quick
 FULL = ("SlamGym/MdaDense-v0", ["clutter_density=0.03", "episode_steps=300"],
         ["nn", "jcbb", "learned-imitation", "learned-ppo"])
+#: (env id, clutter density [m^-2], agent) -> target mean decision time [ms] (issue 16: CPU time, one BLAS thread)
+TARGETS = {("SlamGym/MdaDense-v0", 0.03, "mda"): 1.0, ("SlamGym/MdaDense-v0", 0.2, "mda"): 3.0}
+#: agents whose time is compared with a target only when they play: they defer measurements, and a replayed problem
+#: holds the deferrals of the agent that plays (``--agents mda nn`` times mda on its own problems)
+PLAYS = {"mda"}
 QUICK = ("SlamGym/MdaCircle-v0", ["episode_steps=20"], ["nn", "jcbb"])
 
 
@@ -49,8 +56,11 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     built = {n: registry.make(n) for n in names}
     first, others = built[names[0]], {n: a for n, a in built.items() if n != names[0]}
     times: dict[str, list[float]] = {n: [] for n in names}
+    clutter: list[float] = []
 
     def others_decide(rec) -> None:
+        if not clutter:
+            clutter.append(float(rec.problem.clutter_density))
         times[names[0]].append(1000.0 * rec.agent_s)
         for name, a in others.items():
             t0 = time.perf_counter()
@@ -66,20 +76,38 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
                 a.reset(seed=seed)
             run_episode(the_env, first, seed, on_step=others_decide)
     the_env.close()
+    density = clutter[0] if clutter else float("nan")
     df = pd.DataFrame([{"agent": n, "calls": len(t), "mean_ms": np.mean(t), "median_ms": np.median(t),
-                        "p90_ms": np.percentile(t, 90)} for n, t in times.items()])
+                        "p90_ms": np.percentile(t, 90),
+                        "target_ms": _target(env, density, n) if (n == names[0] or n not in PLAYS) else np.nan}
+                       for n, t in times.items()])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / "bench_agents.csv", index=False)
-    table = markdown_table(["agent", "calls", "median [ms]", "mean [ms]", "p90 [ms]"],
-                           [[r.agent, r.calls, f"{r.median_ms:.3g}", f"{r.mean_ms:.3g}", f"{r.p90_ms:.3g}"]
-                            for r in df.itertuples()])
-    body = (f"# Decision time on identical problems: {env}\n\nParameters {env_kwargs}, seeds {seeds[0]}-{seeds[-1]} "
-            f"({len(seeds)}), {names[0]} playing, the agents in the order {', '.join(names)} on every problem; one "
-            f"BLAS thread (bench_agents.csv).\n\n{table}\n")
+    table = markdown_table(["agent", "calls", "median [ms]", "mean [ms]", "p90 [ms]", "target, mean [ms]"],
+                           [[r.agent, r.calls, f"{r.median_ms:.3g}", f"{r.mean_ms:.3g}", f"{r.p90_ms:.3g}",
+                             _verdict(r.mean_ms, r.target_ms)] for r in df.itertuples()])
+    body = (f"# Decision time on identical problems: {env}\n\nParameters {env_kwargs} (clutter density {density:g}), "
+            f"seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), {names[0]} playing, the agents in the order "
+            f"{', '.join(names)} on every problem; one BLAS thread (bench_agents.csv).\n\n{table}\n")
     write_markdown(out / "bench_agents.md", body, command or "")
     print(body)
     return {"table": df}
+
+
+def _target(env: str, density: float, agent: str) -> float:
+    for (e, d, a), ms in TARGETS.items():
+        if e == env and a == agent and np.isclose(d, density, rtol=1e-9, atol=0.0):
+            return ms
+    return float("nan")
+
+
+def _verdict(mean_ms: float, target_ms: float) -> str:
+    if not np.isfinite(target_ms):
+        return ""
+    if mean_ms <= target_ms:
+        return f"<= {target_ms:g}: met"
+    return f"<= {target_ms:g}: missed by {mean_ms - target_ms:.3g} ({mean_ms / target_ms:.2f}x)"
 
 
 ENTRY = Entry(name="agents", kind="bench", run=run, add_options=add_options, has_plot=False,

@@ -9,10 +9,11 @@ from scipy.stats import chi2
 
 import agents
 import agents.mda as mda_module
+import agents.mda_lp as mda_lp
 from agents.jcbb import jcbb
 from agents.mda import MDASettings, mda, mda_program, solve_program
 from agents.nn import nn
-from scenes import env_problems, make_problem
+from scenes import env_problems, make_problem, single_frame_problem
 from slam_gym.models import CartesianSensor
 from slam_gym.problem import CLUTTER, DEFER, NEW
 
@@ -46,6 +47,35 @@ def test_lp_with_integral_optimum_equals_milp(programs):
             # and the decisions agree: the LP's point is an optimum of the 0-1 program
             np.testing.assert_array_equal(mda(p, window=window), mda(p, window=window, fractional="milp"))
     assert integral >= 0.9 * len(programs) and len(programs) >= 40
+
+
+def test_solvers_agree_on_the_scenes(programs):
+    """The decomposed solver, HiGHS on the whole program and the cvxpy formulation give the same optimum on every
+    scene (the env rollouts above and the hand-built scenes below); where it is integral, it is the MILP's. (Every
+    optimum here is unique: an interior-point solver would return the middle of a tied face.)"""
+    hand = [two_frame_scene(), fig8_problems()[1], contested_problem()]
+    progs = [prog for _, _, prog in programs] + [mda_program(p, window=1 if p.n_measurements == 1 else 2)
+                                                 for p in hand]
+    check_cvxpy = mda_lp.cvxpy_available()
+    for prog in progs:
+        x_h, f_h, ok_h = solve_program(prog, solver="highs")
+        x_d, f_d, ok_d = solve_program(prog, solver="decomposed")
+        assert ok_h and ok_d
+        assert f_d == pytest.approx(f_h, abs=1e-6)  # costs of order 10, HiGHS's tolerances 1e-7
+        np.testing.assert_allclose(x_d, x_h, atol=1e-6)
+        if check_cvxpy:
+            x_c, f_c, ok_c = solve_program(prog, solver="cvxpy")
+            assert ok_c and f_c == pytest.approx(f_h, rel=1e-6, abs=1e-6)  # Clarabel's gap: 1e-8 relative
+            np.testing.assert_allclose(x_c, x_h, atol=mda_lp.CVXPY_ROUND)
+        if np.all(np.abs(x_h - np.round(x_h)) < 1e-6):
+            x_i, f_i, _ = solve_program(prog, integral=True)
+            np.testing.assert_array_equal(np.round(x_h), x_i)
+
+
+def test_cvxpy_solver_option_decides_alike():
+    pytest.importorskip("cvxpy")
+    for p in env_problems("SlamGym/MdaCircle-v0", 12, seed=6, agent_name="mda", clutter_density=0.08):
+        np.testing.assert_array_equal(mda(p, solver="cvxpy"), mda(p))
 
 
 def test_constraints_are_the_papers(programs):
@@ -221,15 +251,26 @@ def test_fig8_moving_object_fools_nn_and_jcbb_not_mda():
 
 
 # ---- bad input -----------------------------------------------------------------------------------------------
-def test_solver_failure_falls_back(monkeypatch):
+def contested_problem():
+    """One measurement between two mapped landmarks 0.3 m apart (nearer the first), inside both gates, decided at
+    once (window 1): each landmark's cheapest sequence takes it, so the per-feature minima conflict."""
+    return single_frame_problem(np.zeros(3), np.eye(3) * 1e-4, np.array([[10.0, 0.0], [10.0, 0.3]]), np.eye(2) * 0.01,
+                                np.array([[10.0, 0.1]]), np.eye(2) * 0.01, sensor_model=CartesianSensor(),
+                                max_deferral=0)
+
+
+@pytest.mark.parametrize("solver", ["highs", "decomposed"])
+def test_solver_failure_falls_back(monkeypatch, solver):
     class Failed:
         status, x, fun = 2, None, None
 
-    monkeypatch.setattr(mda_module, "linprog", lambda *a, **k: Failed())
-    _, p = fig8_problems()
-    a = agents.make("mda")
+    p = contested_problem()
+    assert np.all(p.gated) and agents.make("mda", solver=solver).act(p)[0] == 0
+    monkeypatch.setattr(mda_lp, "linprog", lambda *a, **k: Failed())
+    monkeypatch.setattr(mda_lp, "_simplex", lambda *a, **k: None)  # the decomposed path's simplex gives up too
+    a = agents.make("mda", solver=solver)
     d = a.act(p)
-    assert d.shape == (2,) and d[1] == DEFER and d[0] in (0, CLUTTER)
+    assert d.shape == (1,) and d[0] in (0, 1, CLUTTER)
     assert a.stats()["solver_failures"] == 1
 
 
@@ -254,6 +295,8 @@ def test_settings_are_validated():
         MDASettings(fractional="round")
     with pytest.raises(ValueError, match="MDASettings.p_detect"):
         MDASettings(p_detect=1.0)
+    with pytest.raises(ValueError, match="MDASettings.solver"):
+        MDASettings(solver="simplex")
 
 
 def test_second_frame_support_comes_from_unassociated_later_measurements():
