@@ -40,8 +40,12 @@ Constraints and the relaxation
 Each measurement in at most one sequence (eq. 7-9 / 65-66; eq. 66 prints "= 1", which would make every measurement
 a feature detection, so the "<= 1" of eq. 8 is used), each feature in exactly one (eq. 10 / 67), the dummy counts
 at most T per frame (eq. 11-13 / 68-69, implied by the feature constraints, kept for fidelity), and eta >= 0
-instead of eta in {0, 1} (eq. 15, in place of eq. 14). The linear program is solved by HiGHS
-(``scipy.optimize.linprog(method="highs")``).
+instead of eta in {0, 1} (eq. 15, in place of eq. 14). The ``solver`` setting picks how the linear program is
+solved (:mod:`agents.mda_lp`): ``"decomposed"`` (default) takes each feature's cheapest sequence where these share no
+measurement, which a dual point certifies as the unique optimum, and solves the components where they conflict by a
+small simplex with its own certificate (HiGHS where no unique optimum is certified); ``"highs"`` gives the whole
+program to HiGHS (``scipy.optimize.linprog(method="highs")``); ``"cvxpy"`` formulates it in cvxpy (the ``cvxpy``
+extra). All three return the same optimum where it is unique.
 
 Fractional solutions (section V)
 --------------------------------
@@ -58,19 +62,14 @@ outside every gate starts a tentative feature, as in section III-B). With ``new_
 starts a feature only when an unassociated measurement of a later window frame is compatible with a landmark
 initialised from it (eq. 26-28, gated at ``problem.gate``): an extension, off by default.
 
-Tentative features take returns (measured, kept as the paper has it)
---------------------------------------------------------------------
-Every feature in view must be explained by exactly one sequence (eq. 10), and a missed frame costs -ln(1 - p_d)
-(2.30 at p_d = 0.9) whether the feature is confirmed or a tentative one born from one clutter return (section
-III-B treats both alike). So a tentative feature next to a mapped one "wants" that feature's returns: on
-``SlamGym/MdaDense-v0`` (clutter density 0.03 m^-2, seed 4, frame 128) a tentative feature born from clutter 0.64 m
-from landmark 40 got both of its returns (d2 7.8 and 4.3 against the tentative one, 4.2 and 3.7 against the
-mapped one), cost -5.81, and the mapped one a clutter return, -0.04: together -5.85, against -7.36 + 4.61 = -2.75
-for the mapped landmark's own sequence and two misses of the tentative one. Confirmed after three frames, the
-duplicate kept taking landmark 40's returns (2.3 percentage points of that run's missed associations; the run's
-total 3.6 % against nn's 1.1 %). Such runs make MDA's spread over runs the largest of the three agents
-(``slam-gym reproduce mda-fig7-diagnosis``; Fig. 7 reproduction at 0.03, 300 steps: sd 0.72 against 0.49 for nn
-over 32 runs, 0.57 against 0.42 over 64).
+Tentative features (as the paper has them)
+------------------------------------------
+Every feature in view is explained by exactly one sequence (eq. 10), and a missed frame costs -ln(1 - p_d) whether
+the feature is confirmed or a tentative one born from one clutter return (section III-B treats both alike). So the
+program may give a mapped landmark's returns to a tentative feature beside it when that is cheaper than the mapped
+landmark's own sequence plus the tentative feature's misses; the duplicate can then be confirmed. The measured
+cases and their share of MDA's missed associations: ``docs/results/association-agents.md`` (``slam-gym reproduce
+mda-fig7-diagnosis``).
 """
 
 from __future__ import annotations
@@ -79,7 +78,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy import sparse
 
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 
@@ -164,21 +162,10 @@ class MdaProgram:
     def _matrices(self):
         return mda_lp.constraint_matrices(self.feature, self.sequence)
 
-    @property
-    def A_ub(self) -> sparse.csr_matrix:
-        return self._matrices[0]
-
-    @property
-    def b_ub(self) -> np.ndarray:
-        return self._matrices[1]
-
-    @property
-    def A_eq(self) -> sparse.csr_matrix:
-        return self._matrices[2]
-
-    @property
-    def b_eq(self) -> np.ndarray:
-        return self._matrices[3]
+    A_ub = property(lambda self: self._matrices[0], doc="(rows, V) CSR, the inequality rows")
+    b_ub = property(lambda self: self._matrices[1], doc="their right-hand sides")
+    A_eq = property(lambda self: self._matrices[2], doc="(features, V) CSR, the equality rows")
+    b_eq = property(lambda self: self._matrices[3], doc="their right-hand sides (ones)")
 
 
 class _TooLarge(Exception):

@@ -22,9 +22,15 @@ Solvers
   so the point is optimal; when moreover each feature's cheapest sequence is cheaper than its next by more than
   ``TIE_TOL``, it is the only optimum (any other feasible point puts weight on a dearer sequence), so every exact
   solver returns it. Otherwise the connected components of the features that fail (features linked by a shared
-  measurement) go to HiGHS in one call, and the other components keep their minima: the constraint matrix is block
+  measurement) are solved together, and the other components keep their minima: the constraint matrix is block
   diagonal over components once the implied dummy rows are dropped, so the optimum is the union of the components'
-  optima.
+  optima. The failing components go to a primal simplex (dense tableau, most negative reduced cost first, Bland's
+  rule after 2 (m + n) pivots so that it cannot cycle), started from the feasible basis of the all-dummy variables
+  and the measurement slacks, which is the identity. Its vertex is kept when a certificate computed afresh from the
+  program's data holds: primal feasibility, the dual y of the final basis (B^T y = c_B) dual feasible, equal primal
+  and dual objectives, all within 1e-9, and every nonbasic reduced cost above ``TIE_TOL`` (then the optimum is
+  unique: complementary slackness puts any optimum on the basic columns, which fix it). Otherwise HiGHS solves
+  those components.
 - ``"cvxpy"``: the same program formulated in cvxpy (its own incidence matrices, built from the sequences here and
   not from :func:`constraint_matrices`) and solved by Clarabel, an interior-point solver; its point is rounded to
   0 or 1 where it lies within ``CVXPY_ROUND`` of either.
