@@ -15,7 +15,7 @@ Solvers
 -------
 - ``"highs"``: the whole program by HiGHS (``scipy.optimize.linprog(method="highs")``), rows in the order of
   :func:`constraint_matrices`.
-- ``"decomposed"``: the dual certificate of the per-feature minima, HiGHS only where it fails. Dropping the
+- ``"decomposed"``: the dual certificate of the per-feature minima, a small simplex where it fails. Dropping the
   measurement rows leaves one simplex per feature, whose optimum puts eta = 1 on the cheapest sequence c*_t of each
   feature. When these sequences share no measurement, they are feasible for the whole program, and the dual point
   (u_t = c*_t for the feature rows, 0 for the measurement and dummy rows) is dual feasible with the same objective,
@@ -126,8 +126,9 @@ def solve_milp(cost, A_ub, b_ub, A_eq, b_eq):
 
 
 def solve_decomposed(feature: np.ndarray, sequence: np.ndarray, cost: np.ndarray):
-    """The LP by the certificate of the module docstring, HiGHS for the components where it fails.
-    Returns (eta, objective, ok, n_highs), n_highs the number of features passed to HiGHS."""
+    """The LP by the certificate of the module docstring; where it fails, the simplex on the failing components, and
+    HiGHS where the simplex certifies no unique optimum. Returns (eta, objective, ok, n_highs), n_highs the number
+    of features passed to HiGHS."""
     V = cost.shape[0]
     if V == 0:
         return np.zeros(0), 0.0, True, 0
@@ -172,10 +173,9 @@ def solve_decomposed(feature: np.ndarray, sequence: np.ndarray, cost: np.ndarray
 
 
 def _simplex(cost: np.ndarray, q: np.ndarray, sequence: np.ndarray, eps: float = 1e-9):
-    """Primal simplex (dense tableau, Bland's rule) on the program without its implied dummy rows, started from the
-    basis of the all-dummy variables and the measurement slacks (the identity). Returns the optimum when it is
-    certified and unique (primal and dual feasible within ``eps``, equal objectives, every nonbasic reduced cost
-    above TIE_TOL), else None."""
+    """Primal simplex (dense tableau; the most negative reduced cost enters, then Bland's rule) on the program
+    without its implied dummy rows, started from the basis of the all-dummy variables and the measurement slacks
+    (the identity). Returns the optimum when it is certified and unique (module docstring), else None."""
     V = cost.size
     _, f = np.unique(q, return_inverse=True)  # feature rows 0..T-1
     T = int(f.max()) + 1
