@@ -130,6 +130,8 @@ class MDASettings:
             ("birth_density", self.birth_density is None or is_number(self.birth_density, 0.0),
              "must be None or a finite number >= 0"),
         ])
+        if self.solver == "cvxpy" and not mda_lp.cvxpy_available():
+            raise ImportError("MDASettings.solver='cvxpy' needs cvxpy: pip install 'slam-gym[cvxpy]'")
 
 
 @dataclass(frozen=True, eq=False)

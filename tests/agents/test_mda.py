@@ -299,6 +299,13 @@ def test_settings_are_validated():
         MDASettings(solver="simplex")
 
 
+
+def test_cvxpy_solver_needs_cvxpy(monkeypatch):
+    monkeypatch.setattr(mda_lp, "cvxpy_available", lambda: False)
+    with pytest.raises(ImportError, match=r"MDASettings.solver='cvxpy' needs cvxpy: pip install 'slam-gym\[cvxpy\]'"):
+        MDASettings(solver="cvxpy")
+
+
 def test_second_frame_support_comes_from_unassociated_later_measurements():
     """With new_needs_second_frame, a NEW needs a later measurement compatible with the landmark it would start that
     the program leaves unassociated; a later return the program gives to a mapped feature does not count."""
