@@ -1,7 +1,8 @@
 """Decision time of agents on identical problems: the first agent plays seeded episodes through
 :func:`slam_gym.evaluation.run_episode`, and after each of its steps every other agent decides the same problem in
 turn (its decisions are timed and dropped), so that machine load hits all agents alike. Writes the mean, median and
-90th percentile of the per-call time [ms] to ``bench_agents.csv`` and ``bench_agents.md``, each mean beside its
+90th percentile of the per-call time [ms] (wall clock) and the mean CPU time of a call (``time.process_time``, which
+a loaded machine inflates less) to ``bench_agents.csv`` and ``bench_agents.md``, each mean CPU time beside its
 target where :data:`TARGETS` has one for the env and its clutter density. The defaults are the published timing of
 the learned policies (baselines/README.md); ``--agents mda`` gives mda's against its target at clutter 0.03, and
 ``--env-kwarg clutter_density=0.2 --env-kwarg episode_steps=300`` at 0.2.
@@ -54,7 +55,8 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     names = list(dict.fromkeys(agents or size[2]))
     the_env = gym.make(env, **env_kwargs)
     built = {n: registry.make(n) for n in names}
-    first, others = built[names[0]], {n: a for n, a in built.items() if n != names[0]}
+    cpu: dict[str, list[float]] = {n: [] for n in names}
+    first, others = _CpuTimed(built[names[0]], cpu[names[0]]), {n: a for n, a in built.items() if n != names[0]}
     times: dict[str, list[float]] = {n: [] for n in names}
     clutter: list[float] = []
 
@@ -63,12 +65,13 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
             clutter.append(float(rec.problem.clutter_density))
         times[names[0]].append(1000.0 * rec.agent_s)
         for name, a in others.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             if getattr(a, "uses_truth", False):
                 a.act(rec.problem, truth=rec.truth)
             else:
                 a.act(rec.problem)
             times[name].append(1000.0 * (time.perf_counter() - t0))
+            cpu[name].append(1000.0 * (time.process_time() - c0))
 
     with one_blas_thread():
         for seed in seeds:
@@ -78,21 +81,38 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     the_env.close()
     density = clutter[0] if clutter else float("nan")
     df = pd.DataFrame([{"agent": n, "calls": len(t), "mean_ms": np.mean(t), "median_ms": np.median(t),
-                        "p90_ms": np.percentile(t, 90),
+                        "p90_ms": np.percentile(t, 90), "cpu_mean_ms": np.mean(cpu[n]),
                         "target_ms": _target(env, density, n) if (n == names[0] or n not in PLAYS) else np.nan}
                        for n, t in times.items()])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / "bench_agents.csv", index=False)
-    table = markdown_table(["agent", "calls", "median [ms]", "mean [ms]", "p90 [ms]", "target, mean [ms]"],
+    table = markdown_table(["agent", "calls", "median [ms]", "mean [ms]", "p90 [ms]", "mean CPU [ms]",
+                            "target, mean CPU [ms]"],
                            [[r.agent, r.calls, f"{r.median_ms:.3g}", f"{r.mean_ms:.3g}", f"{r.p90_ms:.3g}",
-                             _verdict(r.mean_ms, r.target_ms)] for r in df.itertuples()])
+                             f"{r.cpu_mean_ms:.3g}", _verdict(r.cpu_mean_ms, r.target_ms)] for r in df.itertuples()])
     body = (f"# Decision time on identical problems: {env}\n\nParameters {env_kwargs} (clutter density {density:g}), "
             f"seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), {names[0]} playing, the agents in the order "
             f"{', '.join(names)} on every problem; one BLAS thread (bench_agents.csv).\n\n{table}\n")
     write_markdown(out / "bench_agents.md", body, command or "")
     print(body)
     return {"table": df}
+
+
+class _CpuTimed:
+    """The playing agent, with the CPU time of each decision appended to ``out`` [ms]."""
+
+    def __init__(self, agent, out: list):
+        self._agent, self._out = agent, out
+
+    def act(self, problem, **kwargs):
+        c0 = time.process_time()
+        d = self._agent.act(problem, **kwargs)
+        self._out.append(1000.0 * (time.process_time() - c0))
+        return d
+
+    def __getattr__(self, name):
+        return getattr(self._agent, name)
 
 
 def _target(env: str, density: float, agent: str) -> float:

@@ -21,6 +21,7 @@ def test_mda_playing_is_shown_beside_its_target(tmp_path, capsys):
     df, printed = _bench(tmp_path, capsys, "mda", "nn")
     target = bench_agents.TARGETS[("SlamGym/MdaDense-v0", 0.03, "mda")]
     assert df.loc["mda", "target_ms"] == target and np.isnan(df.loc["nn", "target_ms"])
+    assert np.all(df["cpu_mean_ms"] > 0) and df.loc["mda", "calls"] == 3
     assert f"<= {target:g}: " in printed  # met or missed, with the margin
 
 
