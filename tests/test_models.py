@@ -106,3 +106,19 @@ def test_wrap_angle():
     assert np.all(w >= -np.pi) and np.all(w < np.pi)
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+
+
+def test_sensors_measure_one_pose_per_landmark():
+    """measure(poses (n, 3), landmarks (n, 2)) equals n calls with one pose each (MDA predicts from n updated poses)."""
+    from slam_gym.models import CartesianSensor, RangeBearingSensor
+
+    rng = np.random.default_rng(7)
+    poses = rng.normal(0.0, [2.0, 2.0, 1.0], size=(5, 3))
+    lms = rng.normal(0.0, 10.0, size=(5, 2))
+    for sm in (RangeBearingSensor(), CartesianSensor()):
+        z, Hx, Hm = sm.measure(poses, lms)
+        for k in range(5):
+            zk, Hxk, Hmk = sm.measure(poses[k], lms[k:k + 1])
+            np.testing.assert_allclose(z[k], zk[0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(Hx[k], Hxk[0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(Hm[k], Hmk[0], rtol=1e-12, atol=1e-12)
