@@ -26,32 +26,18 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.linalg import get_lapack_funcs
 
+from .kernels import NOT_POSITIVE_DEFINITE
 from .kernels import select as select_kernels
-from .models import RangeBearingSensor
 from .problem import CLUTTER, DEFER, NEW, AssociationProblem, SensorGeometry
 
 __all__ = ["EkfSlamBackend", "BackendError"]
 
 
-_potrf, _trtri = get_lapack_funcs(("potrf", "trtri"), dtype=np.float64)
-
 _POSE = np.arange(3)  # state indices of the current pose
 _POSE.flags.writeable = False
-_POSE_ROWS = np.zeros((0, 3), dtype=np.int64)
 _NO_IDS = np.zeros(0, dtype=np.int64)
 _NO_IDS.flags.writeable = False
-
-
-def _pose_rows(n: int) -> np.ndarray:
-    """(n, 3) read-only rows of the current pose's state indices (a view of one shared, growing table)."""
-    global _POSE_ROWS
-    if _POSE_ROWS.shape[0] < n:
-        rows = np.tile(_POSE, (max(n, 2 * _POSE_ROWS.shape[0], 64), 1))
-        rows.flags.writeable = False
-        _POSE_ROWS = rows
-    return _POSE_ROWS[:n]
 
 
 class BackendError(RuntimeError):
@@ -99,7 +85,7 @@ class EkfSlamBackend:
 
     def __init__(self, motion_model, sensor_model, R, Q, pose_noise, gate, max_deferral, confirm_after,
                  sensor: SensorGeometry, p_detect, clutter_density, clutter_rate, dt, kernels=None):
-        self.kernels = select_kernels(kernels)  # None (numpy) or slam_gym.kernels.load("numba")
+        self.kernels = select_kernels(kernels)  # the numpy reference or the compiled kernels (slam_gym.kernels)
         self.motion_model = motion_model
         self.sensor_model = sensor_model
         # copies: the problems hand R and Q to agents read-only, which must not freeze the caller's arrays
@@ -194,34 +180,6 @@ class EkfSlamBackend:
             out[frames == f] = idx
         return out
 
-    def _pair_covariances(self, pidx, Hx, Hm):
-        """The (L, 2, 2) innovation covariances H P H^T + R of every landmark seen from the pose at state indices pidx.
-
-        H = [H_x, H_m] touches the pose's 3 and the landmark's 2 state entries, so S = H P_5 H^T with P_5 the (5, 5)
-        block of the joint covariance over those entries, one small product per landmark.
-        """
-        H5 = np.concatenate([Hx, Hm], axis=2)  # (L, 2, 5)
-        P5 = self.P.take(self._index5(pidx)[1])  # (L, 5, 5) blocks, gathered through flat indices
-        return H5 @ P5 @ H5.transpose(0, 2, 1) + self.R, P5
-
-    def _index5(self, pidx):
-        """(L, 5) state indices [pose, landmark] of every landmark seen from the pose at ``pidx``, and the (L, 5, 5)
-        flat indices into P of those blocks; cached for the current pose while the landmark index map and the state
-        size are unchanged (``lm_idx`` is replaced, never written in place)."""
-        lm_idx, d = self.lm_idx, self.x.shape[0]
-        cache = self.__dict__.get("_idx5_cache")
-        current = pidx is _POSE
-        if current and cache is not None and cache[0] is lm_idx and cache[1] == d:
-            return cache[2]
-        L = lm_idx.shape[0]
-        idx5 = np.empty((L, 5), dtype=np.int64)
-        idx5[:, :3] = pidx
-        idx5[:, 3:] = lm_idx
-        out = (idx5, idx5[:, :, None] * d + idx5[:, None, :])
-        if current:
-            self._idx5_cache = (lm_idx, d, out)
-        return out
-
     def _p_detect_at(self, zp):
         """(L,) detection probability of landmarks predicted at range-bearing zp (L, 2): 0 outside the field of view."""
         sensor, r = self.sensor, zp[:, 0]
@@ -239,76 +197,11 @@ class EkfSlamBackend:
         """The association problem of the current frame (read-only snapshots of the state; no ground truth)."""
         if self._problem is not None:
             return self._problem
-        n, L = self.pz.shape[0], self.lm_ids.shape[0]
-        if (self.kernels is not None and n and L and not self.clones
-                and type(self.sensor_model) is RangeBearingSensor):
-            return self._problem_compiled(n, L)
-        x, P, lm_idx = self.x, self.P, self.lm_idx
-        # without clones every pending measurement is from the current pose: rows of a shared read-only table
-        z_pose_index = self._pose_index_of(self.pframe) if self.clones else _pose_rows(n)
-        lm_mean = x[lm_idx].reshape(L, 2)
-        # the current pose always (p_detect), and each clone that pending measurements were taken from
-        zp, Hx, Hm = self.sensor_model.measure(x[:3], lm_mean)
-        p_detect = self._p_detect_at(zp) if L else np.zeros(0)
-        if n == 0 or L == 0:
-            Pmm = P[lm_idx[:, :, None], lm_idx[:, None, :]]  # (L, 2, 2)
-            z_pred, S = np.zeros((n, L, 2)), np.zeros((n, L, 2, 2))
-            H_pose, H_lm = np.zeros((n, L, 2, 3)), np.zeros((n, L, 2, 2))
-            innov, d2 = np.zeros((n, L, 2)), np.zeros((n, L))
-        else:
-            z_pred = np.empty((n, L, 2))
-            H_pose = np.empty((n, L, 2, 3))
-            H_lm = np.empty((n, L, 2, 2))
-            S = np.empty((n, L, 2, 2))
-            groups = None
-            if self.clones:
-                current = self.pframe == self.frame
-                groups = [(_POSE, current.nonzero()[0], zp, Hx, Hm)]
-                for f, pidx in self.clones.items():
-                    rows = (self.pframe == f).nonzero()[0]
-                    if rows.size:
-                        groups.append((pidx, rows) + tuple(self.sensor_model.measure(x[pidx], lm_mean)))
-                if len(groups) == 1:
-                    groups = None
-            if groups is None:  # every pending measurement is from the current frame: one S per landmark
-                z_pred[:] = zp
-                H_pose[:] = Hx
-                H_lm[:] = Hm
-                S_pair, P5 = self._pair_covariances(_POSE, Hx, Hm)
-                S[:] = S_pair  # (L, 2, 2), broadcast over the measurements below too
-            else:
-                for pidx, rows, zg, Hxg, Hmg in groups:
-                    if rows.size:
-                        z_pred[rows] = zg
-                        H_pose[rows] = Hxg
-                        H_lm[rows] = Hmg
-                        S[rows], P5 = self._pair_covariances(pidx, Hxg, Hmg)
-                S_pair = S
-            Pmm = P5[:, 3:, 3:]  # (L, 2, 2) landmark blocks, the same from every pose
-            innov = self.sensor_model.residual(self.pz[:, None, :], z_pred)
-            # d2 = nu^T S^-1 nu with the closed-form 2x2 inverse; inf where S is not positive definite
-            a, b, c, e = S_pair[..., 0, 0], S_pair[..., 0, 1], S_pair[..., 1, 0], S_pair[..., 1, 1]
-            det = a * e - b * c
-            ok = det > 0
-            all_ok = np.count_nonzero(ok) == ok.size
-            inv_det = 1.0 / (det if all_ok else np.where(ok, det, 1.0))
-            A, B, C = e * inv_det, (b + c) * inv_det, a * inv_det
-            v0, v1 = innov[..., 0], innov[..., 1]
-            d2 = v0 * (v0 * A - v1 * B) + v1 * v1 * C
-            if not all_ok:
-                d2 = np.where(ok, d2, np.inf)
-        return self._make_problem(n, lm_mean, Pmm, z_pose_index, z_pred, innov, S, H_pose, H_lm, d2, p_detect)
-
-    def _problem_compiled(self, n, L):
-        """:meth:`problem` through the compiled kernel (``kernels="numba"``): every pending measurement from the current
-        pose, the range-bearing sensor, at least one measurement and one landmark."""
-        sensor, const = self.sensor, self._p_detect_const
-        lm_mean, p_detect, Pmm, z_pred, H_pose, H_lm, S, innov, d2 = self.kernels.pairs.pairs_current(
-            self.x, self.P, self.lm_idx, self.pz, self.R, sensor.max_range, sensor.min_range, sensor.half_fov,
-            1.0 if const is None else const)
-        if const is None:  # p_D a function of range, where in view
-            p_detect = np.where(p_detect > 0.0, self.p_detect_fn(z_pred[0, :, 0]), 0.0)
-        return self._make_problem(n, lm_mean, Pmm, _pose_rows(n), z_pred, innov, S, H_pose, H_lm, d2, p_detect)
+        z_pose_index = self._pose_index_of(self.pframe)
+        zp, Pmm, z_pred, H_pose, H_lm, S, innov, d2 = self.kernels.pairs(
+            self.sensor_model, self.x, self.P, self.lm_idx, self.pz, z_pose_index, self.R)
+        return self._make_problem(self.pz.shape[0], self.landmark_means, Pmm, z_pose_index, z_pred, innov, S, H_pose,
+                                  H_lm, d2, self._p_detect_at(zp))
 
     def _make_problem(self, n, lm_mean, Pmm, z_pose_index, z_pred, innov, S, H_pose, H_lm, d2, p_detect):
         # pz, pframe, lm_ids, lm_confirmed, lm_idx, _controls and _dts are replaced, never written in place, so the
@@ -482,15 +375,7 @@ class EkfSlamBackend:
     def _predict(self, u, dt):
         x_new, F, Fu = self.motion_model.predict(self.x[:3], u, dt)
         self.x[:3] = x_new
-        P = self._own_P()
-        if self.kernels is not None and F.shape == (3, 3) and Fu.shape == (3, self.Q.shape[0]):
-            self.kernels.ekf.predict_cov(P, F, Fu, self.Q)
-            return
-        rows = F @ P[:3, 3:]
-        P[:3, 3:] = rows
-        P[3:, :3] = rows.T
-        Ppp = F @ P[:3, :3] @ F.T + Fu @ self.Q @ Fu.T
-        P[:3, :3] = 0.5 * (Ppp + Ppp.T)  # exactly symmetric
+        self.kernels.predict_cov(self._own_P(), F, Fu, self.Q)
 
     def _measure_pairs(self, pose_idx, cols):
         """z_pred (k, 2) and H (k, 2, 5) of each (pose, landmark) pair at the current mean."""
@@ -515,91 +400,29 @@ class EkfSlamBackend:
         ``linearised``: the innovations (k, 2) and Jacobians H (k, 2, 5) at the current mean when the caller has them
         (the association problem's); otherwise they are evaluated here.
 
-        The Joseph form P+ = (I - K H) P (I - K H)^T + K R K^T, evaluated through H's sparsity (each measurement row
-        touches 5 state entries) and never forming I - K H:
-
-        - full gain K = M S^-1 (M = P H^T, S = H P H^T + R = L L^T): with B = P - K M^T = (I - K H) P,
-          (I - K H) P (I - K H)^T = B - (B H^T) K^T, so P+ = B - (B H^T - K R) K^T, then symmetrised. Unlike the
-          short form P - K S K^T, every term is computed from the gain actually used, so rounding in K cannot make
-          P+ indefinite (the reason for the Joseph form).
-        - ``restrict`` (Schmidt "consider" gain): rows of K outside the landmarks ``cols`` are zero. The Joseph form
-          holds for any gain and expands to P - K M^T - M K^T + K S K^T, which changes only those rows and columns
-          of P, at a cost linear in d.
+        The full-gain Joseph update (:func:`slam_gym.kernels.reference.update_full`), or with ``restrict`` the
+        Schmidt "consider" update (:func:`~slam_gym.kernels.reference.update_schmidt`: rows of the gain outside the
+        landmarks ``cols`` are zero), through the back-end's kernels. Raises :class:`BackendError`, with nothing
+        changed, where the innovation covariance is not positive definite.
         """
         k = cols.shape[0]
-        d = self.x.shape[0]
-        if self.clones:
-            idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5)
-        else:  # every measurement is from the current pose: rows of the cached [pose, landmark] index table
-            idx = self._index5(_POSE)[0][cols]
+        if not k:
+            return
+        idx = np.concatenate([pose_idx, self.lm_idx[cols]], axis=1)  # (k, 5) state indices [pose, landmark]
         if linearised is None:
             z_pred, H = self._measure_pairs(pose_idx, cols)
             nu = self.sensor_model.residual(z, z_pred).reshape(-1)
         else:
             nu, H = linearised
             nu = nu.reshape(-1)
-        if self.kernels is not None and k:
-            self._update_compiled(k, idx, H, nu, restrict)
-            return
-        P = self.P
-        # M^T = H P, (2k, d): the rows P[idx_j, :] of the (exactly symmetric) P are the columns P H_j^T needs
-        Mt = np.matmul(H, P[idx]).reshape(2 * k, d)
-        # S = H P H^T + R: the entries of M^T at each measurement's 5 state indices, times that measurement's H
-        S = np.matmul(Mt[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(2 * k, 2 * k)
-        S += self._R_block(k)
-        S = 0.5 * (S + S.T)
-        # S = L L^T and L^-1 straight from LAPACK (numpy's wrappers cost more than the work at these sizes)
-        L, info = _potrf(S, lower=1, clean=1)
-        if info != 0 or not L.trace() > 0.0:  # (OpenBLAS's potrf passes NaN through: a NaN in S reaches L's diagonal)
-            raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite")
-        L_inv, info = _trtri(L, lower=1)  # (2k, 2k), lower triangular; S^-1 = L^-T L^-1
-        if info != 0:
-            raise BackendError(f"innovation covariance of {k} measurement(s) is singular")
-        if not restrict:
-            Kt = L_inv.T @ (L_inv @ Mt)  # (2k, d) = K^T
-            self.x += nu @ Kt
-            B = P - Kt.T @ Mt  # (I - K H) P, a new array (P may be held by the association problem)
-            # B H^T: each measurement's 5 columns of B times its H^T, (d, 2k)
-            BHt = np.matmul(B[:, idx].transpose(1, 0, 2), H.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(d, 2 * k)
-            BHt -= Kt.T @ self._R_block(k)
-            B -= BHt @ Kt
-            B = B + B.T  # (the same sums as B += B.T, without numpy's buffering of the overlapping transpose)
-            B *= 0.5
-            self.P = B
-            return
-        rows = np.unique(self.lm_idx[cols].reshape(-1))  # the state rows the Schmidt gain may change
-        K_r = (Mt[:, rows].T @ L_inv.T) @ L_inv  # (r, 2k): the rows of K = M S^-1 kept
-        self.x[rows] += K_r @ nu
-        T = K_r @ Mt  # (r, d) = rows of K M^T
-        P = self._own_P()
-        P[rows] -= T
-        P[:, rows] -= T.T
-        block = rows[:, None], rows[None, :]
-        W = K_r @ S @ K_r.T
-        P[block] += W
-        P[block] = 0.5 * (P[block] + P[block].T)  # the only entries whose two updates above differ in rounding
-
-    def _update_compiled(self, k, idx, H, nu, restrict):
-        """:meth:`_update`'s arithmetic through the compiled kernels (``kernels="numba"``), from the index table idx
-        (k, 5), the Jacobians H (k, 2, 5) and the innovations nu (2k,); the same errors (a NaN in S is 'not
-        positive definite' on both paths), and nothing changed when one is raised."""
-        ekf = self.kernels.ekf
-        if not restrict:
-            x, P, status = ekf.update_full(self.x, self.P, idx, H, nu, self.R)  # new arrays (P may be held)
-        else:
-            # the Schmidt update writes rows and columns of P in place; on failure the copy (if any) equals P
-            status = ekf.update_schmidt(self.x, self._own_P(), idx, H, nu, self.R)
-        if status == ekf.NOT_POSITIVE_DEFINITE:
+        if restrict:  # in place: rows and columns of P (a copy where the problem holds P) and entries of x
+            status = self.kernels.update_schmidt(self.x, self._own_P(), idx, H, nu, self.R)
+        else:  # new arrays (P may be held by the association problem)
+            x, P, status = self.kernels.update_full(self.x, self.P, idx, H, nu, self.R)
+        if status == NOT_POSITIVE_DEFINITE:
             raise BackendError(f"innovation covariance of {k} measurement(s) is not positive definite")
         if not restrict:
             self.x, self.P = x, P
-
-    def _R_block(self, k: int) -> np.ndarray:
-        """blockdiag(R, ..., R) for k measurements (cached: the same few sizes recur every step)."""
-        cache = self.__dict__.setdefault("_R_blocks", {})
-        if k not in cache:
-            cache[k] = np.kron(np.eye(k), self.R)
-        return cache[k]
 
     def _augment(self, x_new, cross, block):
         """Append states with mean x_new (m,), cross-covariance (m, d) and covariance block (m, m)."""

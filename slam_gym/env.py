@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 from .backend import EkfSlamBackend
 from .kernels import load as load_kernels
+from .kernels import reference as kernels_reference
 from .metrics import EpisodeMetrics
 from .observation import encode_observation, observation_space
 from .oracle import oracle_decisions
@@ -59,53 +60,11 @@ def check_render_mode(mode) -> None:
                      + ("" if human else " (and 'human' where pygame is installed)"))
 
 
-_ROW_INDEX = np.zeros((0, 1), dtype=np.int64)
-
-
-def _row_index(n: int) -> np.ndarray:
-    """(n, 1) read-only row numbers 0..n-1 (a view of one shared, growing column)."""
-    global _ROW_INDEX
-    if _ROW_INDEX.shape[0] < n:
-        rows = np.arange(max(n, 2 * _ROW_INDEX.shape[0], 64), dtype=np.int64)[:, None]
-        rows.flags.writeable = False
-        _ROW_INDEX = rows
-    return _ROW_INDEX[:n]
-
-
-_SPECIAL_CODES: dict = {}
-
-
-def _special_codes(K: int) -> np.ndarray:
-    """(K + 3,) the decision of each action code when it names no candidate: NEW, CLUTTER, DEFER for K, K + 1,
-    K + 2, and CLUTTER for the candidate codes (an empty candidate slot is CLUTTER)."""
-    t = _SPECIAL_CODES.get(K)
-    if t is None:
-        t = np.full(K + 3, CLUTTER, dtype=np.int64)
-        t[K], t[K + 2] = NEW, DEFER
-        t.flags.writeable = False
-        t = _SPECIAL_CODES[K] = t
-    return t
-
-
 def _validated_columns(problem: AssociationProblem, decisions):
-    """``problem.validate(decisions)``, the rows that name landmarks and their columns, in one pass over the sorted
-    ids (the back-end's); anything unusual takes the general path, which raises the same errors."""
-    v = decisions.values if isinstance(decisions, Decisions) else np.asarray(decisions)
-    ids = problem.landmark_ids
-    if v.shape == (problem.n_measurements,) and v.dtype == np.int64:
-        d = v.copy()
-        lm = (d >= 0).nonzero()[0]
-        if not np.count_nonzero(d < DEFER):
-            if not lm.size:
-                return d, lm, lm
-            if ids.size:
-                dl = d[lm]
-                cols = np.searchsorted(ids, dl)
-                if not np.count_nonzero(cols >= ids.size) and np.count_nonzero(ids[cols] == dl) == dl.size:
-                    return d, lm, cols
-    d = problem.validate(decisions)  # a fresh int64 array
+    """``problem.validate(decisions)`` (a fresh int64 array), the rows that name landmarks and their columns."""
+    d = problem.validate(decisions)
     lm = (d >= 0).nonzero()[0]
-    return d, lm, (problem.columns(d[lm]) if lm.size else lm)
+    return d, lm, problem.columns(d[lm])
 
 
 class SlamGymEnv(gym.Env):
@@ -167,8 +126,9 @@ class SlamGymEnv(gym.Env):
     ``scenario``: a preset name or a Scenario; ``render_mode``: None or "rgb_array"; ``expose_truth``: add truth to
     ``info`` (``origin`` of the pending measurements, ``truth_action``: the oracle's codes for the new observation,
     ``correct`` of the decisions made) for training and evaluation only; ``data_dir``: data directory (default
-    ``SLAM_GYM_DATA``); ``kernels``: ``"numpy"`` (the default) or ``"numba"``, the same arithmetic compiled
-    (:mod:`slam_gym.kernels`: faster, equal to rounding, needs ``slam-gym[numba]``); any Scenario field as a keyword
+    ``SLAM_GYM_DATA``); ``kernels``: ``"auto"`` (the default: the compiled kernels where numba imports, else the
+    numpy reference with a warning), ``"numba"`` or ``"numpy"`` (the readable reference the kernels are tested
+    against; :mod:`slam_gym.kernels`: the same episodes to rounding); any Scenario field as a keyword
     (unknown names raise ValueError). A setting whose memory estimate (:mod:`slam_gym.resources`) is over
     ``memory_limit_gb`` (0.5 GB unless given) is refused before anything is built, by a ValueError that names the
     field and the limit that would admit it.
@@ -182,7 +142,7 @@ class SlamGymEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | Scenario = "MdaCircle", render_mode: str | None = None,
-                 expose_truth: bool = False, data_dir=None, source=None, kernels: str = "numpy", **overrides):
+                 expose_truth: bool = False, data_dir=None, source=None, kernels: str = "auto", **overrides):
         self.kernels = kernels
         self._kern = load_kernels(kernels)  # first: a bad value or a missing numba fails before any work
         sc = scenario if isinstance(scenario, Scenario) else get_preset(scenario)
@@ -401,7 +361,7 @@ class SlamGymEnv(gym.Env):
             rows, cols = rows[inside], cols[inside]
         if rows.size:
             hit = self._cand_cols[rows] == cols[:, None]  # (r, K)
-            found = np.logical_or.reduce(hit, axis=1)  # hit.any(axis=1) without the Python-level wrappers
+            found = hit.any(axis=1)
             if strict and np.count_nonzero(found) != found.size:
                 i = int(rows[~found][0])
                 raise ValueError(f"landmark {d[i]} is not among the {K} candidates of measurement {i}")
@@ -415,14 +375,12 @@ class SlamGymEnv(gym.Env):
         K = self.K
         if isinstance(action, Decisions):
             d, lm, cols = _validated_columns(problem, action)  # d: a fresh int64 array
-            if lm.size:
-                out = ~(problem.d2[lm, cols] <= problem.gate)
-                n_out = int(np.count_nonzero(out))
-                if n_out:
-                    counts["gated_out"] = n_out
-                    d[lm[out]] = CLUTTER
-                    inside = ~out
-                    lm, cols = lm[inside], cols[inside]
+            out = ~(problem.d2[lm, cols] <= problem.gate)  # outside the gate (NaN included)
+            counts["gated_out"] = int(np.count_nonzero(out))
+            d[lm[out]] = CLUTTER
+            counts["forced"] = kernels_reference.deferral_limit(d, problem.can_defer, CLUTTER, DEFER)
+            counts["conflicts"] = kernels_reference.one_landmark_per_frame(d, lm[~out], cols[~out], problem.z_frame,
+                                                                           problem.d2, CLUTTER)
         else:
             a = np.asarray(action)
             if a.shape != (self.M,):
@@ -435,44 +393,9 @@ class SlamGymEnv(gym.Env):
                 raise ValueError(f"action codes must be in [0, {K + 3}); slots {bad.tolist()} hold {a[bad].tolist()}")
             m = min(n, self.M)
             counts["overflow"] = n - m
-            if self._kern is not None:
-                zf = problem.z_frame
-                d, c = self._kern.resolve.resolve_codes(
-                    a[:m].astype(np.int64), n, self._cand_cols, problem.landmark_ids, problem.can_defer, zf,
-                    problem.d2, not (n and zf[0] == zf[-1] and not self.backend.clones), NEW, CLUTTER, DEFER)
-                counts["invalid"], counts["forced"], counts["conflicts"] = c.tolist()
-                return d, counts
-            d = np.empty(n, dtype=np.int64)
-            d.fill(CLUTTER)
-            codes = a[:m].astype(np.int64)
-            is_cand = codes < K
-            slot_cols = np.where(is_cand, self._cand_cols[_row_index(m)[:, 0], np.minimum(codes, K - 1)], -1)
-            counts["invalid"] = int(np.count_nonzero(is_cand & (slot_cols < 0)))
-            special = _special_codes(K)[codes]  # K -> NEW, K + 2 -> DEFER, anything else -> CLUTTER
-            lm = (slot_cols >= 0).nonzero()[0]
-            cols = slot_cols[lm]
-            d[:m] = special
-            d[lm] = problem.landmark_ids[cols]
-        # deferral limit
-        forced = (d == DEFER) & ~problem.can_defer
-        n_forced = int(np.count_nonzero(forced))
-        if n_forced:
-            counts["forced"] = n_forced
-            d[forced] = CLUTTER
-        # one landmark per frame: of the measurements of one frame that name one landmark, the smallest d2 keeps it
-        if lm.size > 1:
-            zf = problem.z_frame
-            if zf[0] == zf[-1] and not self.backend.clones:  # one frame pending: the id alone is the key (same order)
-                key = d[lm]
-            else:
-                key = zf[lm] * (int(problem.landmark_ids.max()) + 1) + d[lm]
-            sorted_key = np.sort(key)
-            if np.count_nonzero(sorted_key[1:] == sorted_key[:-1]):
-                order = np.lexsort((problem.d2[lm, cols], key))
-                dup = np.zeros(lm.size, dtype=bool)
-                dup[order[1:]] = key[order[1:]] == key[order[:-1]]
-                counts["conflicts"] = int(np.count_nonzero(dup))
-                d[lm[dup]] = CLUTTER
+            d, c = self._kern.resolve_codes(a[:m].astype(np.int64), n, self._cand_cols, problem.landmark_ids,
+                                            problem.can_defer, problem.z_frame, problem.d2, NEW, CLUTTER, DEFER)
+            counts["invalid"], counts["forced"], counts["conflicts"] = c.tolist()
         return d, counts
 
     def _score(self, problem: AssociationProblem, d: np.ndarray, n_defer: int | None = None):
@@ -480,15 +403,10 @@ class SlamGymEnv(gym.Env):
         origin = self._origin
         if n_defer is None:
             n_defer = int(np.count_nonzero(d == DEFER))
-        if self._kern is not None:
-            table, truth_pad = self._truth_tables(int(origin.max()) if origin.size else -1)
-            correct, c = self._kern.scoring.score(origin, d, table, truth_pad, DEFER, NEW)
-            n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed, n_mapped_wrong = c.tolist()
-            k = correct.shape[0]
-        else:
-            (correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed,
-             n_mapped_wrong) = \
-                self._score_numpy(origin, d, n_defer)
+        table, truth_pad = self._truth_tables(int(origin.max()) if origin.size else -1)
+        correct, c = self._kern.score(origin, d, table, truth_pad, DEFER, NEW)
+        n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed, n_mapped_wrong = c.tolist()
+        k = correct.shape[0]
         self.metrics.add_counts(n_landmark, n_lm_correct, k - n_landmark, n_correct - n_lm_correct + n_spurious,
                                 n_mapped, n_mapped_missed)
         # +1 correct, -0.5 NEW on a false return (never correct), -1 otherwise: sums of halves, exact in any order
@@ -496,36 +414,6 @@ class SlamGymEnv(gym.Env):
         reward = r - self.scenario.defer_cost * float(n_defer)
         self.metrics.add_wrong(n_mapped_wrong)  # the missed mapped returns associated with another landmark
         return reward, correct
-
-    def _score_numpy(self, origin, d, n_defer):
-        """Correctness of the decided measurements and the counts (see :func:`slam_gym.kernels.scoring.score`)."""
-        if n_defer:
-            decided = d != DEFER
-            t, dd = origin[decided], d[decided]
-        else:
-            t, dd = origin, d
-        is_lm = t >= 0
-        not_lm = ~is_lm
-        # mapped: the measurement's landmark already started a map landmark (a look-up table over truth indices,
-        # rebuilt when the map changes); lm_of: the truth of each decision's landmark (ORIGIN_CLUTTER for NEW, CLUTTER)
-        table, truth_pad = self._truth_tables(int(t.max()) if t.size else -1)
-        mapped = table[np.where(is_lm, t, -1)]  # the table's last entry is False
-        assoc = dd >= 0
-        new = dd == NEW
-        lm_of = truth_pad[dd]  # NEW (-1) and CLUTTER (-2) index the two ORIGIN_CLUTTER entries at the end
-        correct = np.where(assoc, is_lm & (lm_of == t), np.where(new, is_lm & ~mapped, not_lm))
-        # counts: a false return is decided correctly only by CLUTTER, so the false returns not associated are the
-        # correct ones and the NEW ones (spurious)
-        count = np.count_nonzero
-        k = dd.shape[0]
-        n_landmark = int(count(is_lm))
-        n_correct = int(count(correct))
-        n_lm_correct = int(count(is_lm & correct))
-        n_spurious = int(count(new & not_lm))
-        n_mapped = int(count(mapped))
-        n_mapped_missed = int(count(mapped & ~correct))
-        n_mapped_wrong = int(count(mapped & ~correct & assoc))  # missed by naming another landmark
-        return correct, k, n_landmark, n_lm_correct, n_correct, n_spurious, n_mapped, n_mapped_missed, n_mapped_wrong
 
     def _truth_tables(self, t_max: int):
         """(bool table over truth indices: a live map landmark started from it, with a False entry at the end;

@@ -686,7 +686,7 @@ class MrclamEnv(SlamGymEnv):
     """
 
     def __init__(self, dataset: int = 7, robot: int = 1, render_mode: str | None = None, expose_truth: bool = False,
-                 data_dir=None, gospa_c: float = 1.0, kernels: str = "numpy", allow_unpinned: bool = False,
+                 data_dir=None, gospa_c: float = 1.0, kernels: str = "auto", allow_unpinned: bool = False,
                  **overrides):
         load_kernels(kernels)  # a bad value fails before the log is read
         max_frames, overrides = _split_overrides(overrides)
@@ -774,7 +774,7 @@ class VictoriaParkEnv(SlamGymEnv):
     """
 
     def __init__(self, render_mode: str | None = None, expose_truth: bool = False, data_dir=None,
-                 kernels: str = "numpy", **overrides):
+                 kernels: str = "auto", **overrides):
         load_kernels(kernels)  # a bad value fails before the log is read
         max_frames, overrides = _split_overrides(overrides)
         sc = VICTORIA_PARK_SCENARIO.replace(**overrides) if overrides else VICTORIA_PARK_SCENARIO

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import models, paths
+from .kernels import reference as kernels_reference
 from .kernels import select as select_kernels
 from .paths import true_trajectory  # public here too (its earlier home)
 from .scenarios import Scenario
@@ -66,7 +67,7 @@ class SimulatedSource:
     def __init__(self, scenario: Scenario, world_landmarks: np.ndarray | None = None,
                  world_controls: np.ndarray | None = None, kernels=None):
         self.scenario = scenario
-        self.kernels = select_kernels(kernels)  # None (numpy) or the numba kernels: the same frames either way
+        self.kernels = select_kernels(kernels)  # the numpy reference or the compiled kernels: the same frames
         self.motion_model = paths.motion_model(scenario)
         self.sensor_model = models.RangeBearingSensor()
         self.initial_pose = np.asarray(scenario.initial_pose, dtype=float)  # known start: it fixes the map frame
@@ -176,46 +177,19 @@ class SimulatedSource:
         n_view, n_obj = in_view.shape[0], zo.shape[0]
         n_clutter = rng.poisson(self._clutter_mean)
         u = rng.random((n_clutter, 2))
-        if not n_obj and not sc.thin_after_noise:
-            # the common case, with fewer array operations: the kept landmark returns (with noise), then the
-            # clutter; the same draws in the same order and the same arithmetic as the general path below
-            r_view = z_view[:, 0]
-            p_d = sc.p_detect if sc.p_detect_model == "constant" else self._p_detect(r_view)
+        area = sc.clutter_model == "area"
+        if not n_obj and not sc.thin_after_noise:  # the common case, through the kernels
+            p_d = sc.p_detect if sc.p_detect_model == "constant" else self._p_detect(z_view[:, 0])
             kept = rng.random(n_view) < p_d
-            if self.kernels is not None:  # the same draws, in the same order, and the same values
-                noise = rng.standard_normal((int(np.count_nonzero(kept)), 2))
-                perm = rng.permutation(noise.shape[0] + n_clutter)
-                z, org = self.kernels.sim.common_frame(z_view, in_view, kept, noise, self._sigma, u, sc.max_range,
-                                                       sc.half_fov, sc.clutter_model == "area", perm, ORIGIN_CLUTTER)
-                return self._new_frame(k, controls, dts, z, org, pose, in_view)
-            zk = z_view[kept]
-            n_kept = zk.shape[0]
-            z = np.empty((n_kept + n_clutter, 2))
-            np.add(zk, self._sigma * rng.standard_normal((n_kept, 2)), out=z[:n_kept])
-            c = z[n_kept:]
-            if sc.clutter_model == "area":
-                c[:, 0] = sc.max_range * np.sqrt(u[:, 0])
-            else:
-                c[:, 0] = sc.max_range * u[:, 0]
-            c[:, 1] = sc.half_fov * (2.0 * u[:, 1] - 1.0)
-            org = np.empty(z.shape[0], dtype=np.int64)
-            org[:n_kept] = in_view[kept]
-            org[n_kept:] = ORIGIN_CLUTTER
-            return self._finish_frame(k, controls, dts, z, org, pose, in_view)
+            noise = rng.standard_normal((int(np.count_nonzero(kept)), 2))
+            perm = rng.permutation(noise.shape[0] + n_clutter)
+            z, org = self.kernels.common_frame(z_view, in_view, kept, noise, self._sigma, u, sc.max_range, sc.half_fov,
+                                               area, perm, ORIGIN_CLUTTER)
+            return self._new_frame(k, controls, dts, z, org, pose, in_view)
         # every return, true ones first: landmarks in view, moving objects, then clutter
-        z = np.empty((n_view + n_obj + n_clutter, 2))
-        z[:n_view] = z_view
-        z[n_view:n_view + n_obj] = zo
-        c = z[n_view + n_obj:]
-        if sc.clutter_model == "area":
-            c[:, 0] = sc.max_range * np.sqrt(u[:, 0])
-        else:
-            c[:, 0] = sc.max_range * u[:, 0]
-        c[:, 1] = sc.half_fov * (2.0 * u[:, 1] - 1.0)
-        org = np.empty(z.shape[0], dtype=np.int64)
-        org[:n_view] = in_view
-        org[n_view:n_view + n_obj] = ORIGIN_MOVING
-        org[n_view + n_obj:] = ORIGIN_CLUTTER
+        z = np.concatenate([z_view, zo, kernels_reference.clutter_returns(u, sc.max_range, sc.half_fov, area)])
+        org = np.concatenate([in_view, np.full(n_obj, ORIGIN_MOVING), np.full(n_clutter, ORIGIN_CLUTTER)])
+        org = org.astype(np.int64)
         sigma = self._sigma
         if sc.thin_after_noise:
             z = z + sigma * rng.standard_normal(z.shape)
@@ -223,23 +197,13 @@ class SimulatedSource:
             z, org = z[keep], org[keep]
         else:
             n_true = n_view + n_obj
-            zt = z[:n_true]
             keep = np.ones(z.shape[0], dtype=bool)
-            keep[:n_true] = rng.random(n_true) < self._p_detect(zt[:, 0])
+            keep[:n_true] = rng.random(n_true) < self._p_detect(z[:n_true, 0])
             z, org = z[keep], org[keep]
             n_kept = z.shape[0] - n_clutter
             z[:n_kept] += sigma * rng.standard_normal((n_kept, 2))
-        return self._finish_frame(k, controls, dts, z, org, pose, in_view)
-
-    def _finish_frame(self, k, controls, dts, z, org, pose, in_view) -> Frame:
-        """Fold ranges positive, wrap bearings, shuffle the returns; the Frame."""
-        np.abs(z[:, 0], out=z[:, 0])
-        b = z[:, 1] + np.pi  # wrap_angle: (b + pi) mod 2 pi - pi, on a contiguous copy of the column (faster)
-        np.remainder(b, 2.0 * np.pi, out=b)
-        b -= np.pi
-        z[:, 1] = b
-        perm = self._rng.permutation(z.shape[0])
-        return self._new_frame(k, controls, dts, z[perm], org[perm], pose, in_view)
+        z, org = kernels_reference.fold_and_shuffle(z, org, rng.permutation(z.shape[0]))
+        return self._new_frame(k, controls, dts, z, org, pose, in_view)
 
     def _new_frame(self, k, controls, dts, z, org, pose, in_view) -> Frame:
         # Frame(...) without the frozen dataclass's per-field object.__setattr__ (the same object)

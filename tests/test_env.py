@@ -1,5 +1,6 @@
 """The Gymnasium env: API conformance, determinism, decision rules, bad input, truth hygiene."""
 
+import importlib.util
 import sys
 import warnings
 
@@ -423,16 +424,31 @@ def test_a_hand_built_problem_with_inconsistent_shapes_is_refused():
 
 @pytest.mark.parametrize("bad", ["fortran", "NUMBA", None, 1])
 def test_unknown_kernels_value_is_a_clear_error(bad):
-    with pytest.raises(ValueError, match=r"kernels must be one of \['numpy', 'numba'\]"):
+    with pytest.raises(ValueError, match=r"kernels must be one of \['auto', 'numpy', 'numba'\]"):
         gym.make("SlamGym/MdaCircle-v0", kernels=bad)
 
 
-def test_missing_numba_says_what_to_install(monkeypatch):
+def test_missing_numba_says_what_to_install_and_auto_falls_back_with_one_warning(monkeypatch):
     monkeypatch.setitem(sys.modules, "numba", None)  # import numba now raises ImportError
-    monkeypatch.setattr(slam_gym.kernels, "_loaded", None)
-    with pytest.raises(ImportError, match=r'pip install "slam-gym\[numba\]"'):
+    monkeypatch.setattr(slam_gym.kernels, "_loaded", {})
+    monkeypatch.setattr(slam_gym.kernels, "_warned", False)
+    with pytest.raises(ImportError, match=r"pip install numba"):
         gym.make("SlamGym/MdaCircle-v0", kernels="numba")
-    gym.make("SlamGym/MdaCircle-v0")  # the default needs no numba
+    with pytest.warns(RuntimeWarning, match="numba does not import") as caught:
+        env = gym.make("SlamGym/MdaCircle-v0").unwrapped  # the default, "auto"
+    assert len(caught) == 1 and env.backend.kernels.name == "numpy" and env.kernels == "auto"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per process: a second env warns no more
+        assert gym.make("SlamGym/MdaCircle-v0").unwrapped.backend.kernels.name == "numpy"
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba is a core dependency")
+def test_the_default_is_the_compiled_kernels_where_numba_imports():
+    env = gym.make("SlamGym/MdaCircle-v0").unwrapped
+    assert env.kernels == "auto"
+    assert env.backend.kernels is env.source.kernels is slam_gym.kernels.load("numba")
+    assert slam_gym.kernels.select(None) is slam_gym.kernels.load("numba")
+    assert gym.make("SlamGym/MdaCircle-v0", kernels="numpy").unwrapped.backend.kernels.name == "numpy"
 
 
 def test_the_encoder_and_the_oracle_are_still_importable_from_env():
@@ -474,7 +490,7 @@ def test_kernels_arguments_of_the_lower_level_pieces():
                            dt=0.1, kernels=bad)
 
 
-@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+@pytest.mark.parametrize("kernels", ["numpy", "auto"])
 def test_wrong_and_unassociated_returns_add_up_to_the_missed_ones(kernels):
     """A scripted episode that associates some mapped landmarks' returns with another landmark and leaves others
     unassociated: the env's wrong_assoc_pct and unassoc_pct equal a count by hand and add up to missed_assoc_pct."""

@@ -1,5 +1,6 @@
-"""The compiled kernels (``kernels="numba"``) against the numpy code they replace: the association problem's pairs,
-the observation, whole episodes, and the argument's bad values."""
+"""The compiled kernels (``kernels="numba"``, what the default ``"auto"`` runs where numba imports) against the numpy
+reference (``kernels="numpy"``): the association problem's pairs, the observation, the simulator, the action rules,
+the scoring and whole episodes."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from slam_gym.oracle import oracle_decisions
 
 numba = pytest.importorskip("numba")
 KERN = slam_gym.kernels.load("numba")
+REF = slam_gym.kernels.load("numpy")
 
 FLOAT_FIELDS = ("z_pred", "innovation", "S", "H_pose", "H_landmark", "d2", "landmark_mean", "landmark_cov",
                 "p_detect", "state_mean")
@@ -31,22 +33,24 @@ EXACT_FIELDS = ("z", "z_frame", "can_defer", "landmark_ids", "landmark_confirmed
 @pytest.fixture
 def calls(monkeypatch):
     """Counts of the kernels' calls, so that a comparison cannot pass by both sides taking the numpy path."""
+    import slam_gym.kernels.pairs
+
     counts = {}
-    for module, name in ((KERN.pairs, "pairs_current"), (KERN.pairs, "encode"), (KERN.sim, "common_frame"),
-                         (KERN.scoring, "score"), (KERN.resolve, "resolve_codes")):
-        def counted(*args, _fn=getattr(module, name), _name=name):
+    for holder, name in ((slam_gym.kernels.pairs, "pairs_current"), (KERN, "encode"), (KERN, "common_frame"),
+                         (KERN, "score"), (KERN, "resolve_codes")):
+        def counted(*args, _fn=getattr(holder, name), _name=name):
             counts[_name] = counts.get(_name, 0) + 1
             return _fn(*args)
 
-        monkeypatch.setattr(module, name, counted)
+        monkeypatch.setattr(holder, name, counted)
     return counts
 
 
 def both_problems(backend):
-    """The back-end's current problem by the numpy code and by the kernel (the back-end is left as it was)."""
+    """The back-end's current problem by the numpy reference and by the kernel (the back-end is left as it was)."""
     saved = backend.kernels, backend._problem
     try:
-        backend.kernels, backend._problem = None, None
+        backend.kernels, backend._problem = REF, None
         ref = backend.problem()
         backend.kernels, backend._problem = KERN, None
         fast = backend.problem()
@@ -78,8 +82,9 @@ def assert_same_observation(ref, fast):
 
 def random_problems(env_id, seeds, steps, **kwargs):
     """The env at the problems met by nearest neighbour with a random action every third step (clutter as NEW,
-    tentative landmarks, deferrals and so pose clones, between stretches of a real map)."""
-    env = gym.make(env_id, **kwargs).unwrapped
+    tentative landmarks, deferrals and so pose clones, between stretches of a real map). The env runs the reference,
+    so that the kernels' call counts are the test's own."""
+    env = gym.make(env_id, **{"kernels": "numpy", **kwargs}).unwrapped
     nn = agents.make("nn")
     for seed in seeds:
         env.reset(seed=seed)
@@ -128,7 +133,7 @@ def test_observation_kernel_equals_the_numpy_observation(calls):
     seen = 0
     for env in random_problems("SlamGym/MdaCircle-v0", seeds=(0,), steps=200):
         p = env.problem
-        assert_same_observation(encode_observation(p, env.M, env.K), encode_observation(p, env.M, env.K, KERN))
+        assert_same_observation(encode_observation(p, env.M, env.K, REF), encode_observation(p, env.M, env.K, KERN))
         seen += p.n_measurements > 0 and p.n_landmarks > 0
     assert seen > 100 and calls["encode"] == 200
 
@@ -152,7 +157,7 @@ def test_observation_kernel_on_ties_unbounded_gates_overflow_and_nan(calls):
     }
     for name, q in cases.items():
         for M, K in ((env.M, env.K), (3, 2), (n + 4, 1)):  # (3, 2): more measurements than slots
-            assert_same_observation(encode_observation(q, M, K), encode_observation(q, M, K, KERN))
+            assert_same_observation(encode_observation(q, M, K, REF), encode_observation(q, M, K, KERN))
     assert calls["encode"] == 3 * len(cases)
     ties = encode_observation(cases["all tied"], env.M, env.K, KERN)[1]
     np.testing.assert_array_equal(ties[0, :env.K], np.arange(env.K))
@@ -171,8 +176,8 @@ def oracle_episode(env, seed):
 
 
 def test_episodes_agree_with_numpy_and_repeat_exactly(calls):
-    fast_env = gym.make("SlamGym/MdaCircle-v0", kernels="numba").unwrapped
-    ref_env = gym.make("SlamGym/MdaCircle-v0").unwrapped
+    fast_env = gym.make("SlamGym/MdaCircle-v0").unwrapped  # the default: the compiled kernels here
+    ref_env = gym.make("SlamGym/MdaCircle-v0", kernels="numpy").unwrapped
     for seed in (0, 1):
         ref = oracle_episode(ref_env, seed)
         fast = oracle_episode(fast_env, seed)
@@ -207,7 +212,7 @@ def test_simulated_frames_are_identical_under_either_setting(overrides, calls):
     from slam_gym.sources import SimulatedSource
 
     sc = get_preset("MdaDense").replace(episode_steps=150, **overrides)
-    ref, fast = SimulatedSource(sc), SimulatedSource(sc, kernels=KERN)
+    ref, fast = SimulatedSource(sc, kernels=REF), SimulatedSource(sc, kernels=KERN)
     frames = 0
     for seed in (0, 1):
         rng_a, rng_b = np.random.default_rng(seed), np.random.default_rng(seed)
@@ -225,6 +230,7 @@ def test_simulated_frames_are_identical_under_either_setting(overrides, calls):
 
 
 def test_scoring_kernel_equals_the_numpy_scoring():
+    """The compiled scoring against the reference's, and the reference against a loop over the rules by hand."""
     from slam_gym import CLUTTER, DEFER, NEW
 
     rng = np.random.default_rng(7)
@@ -238,17 +244,24 @@ def test_scoring_kernel_equals_the_numpy_scoring():
         # and the truthful decision half the time, so that correct landmark associations occur too
         good = oracle_decisions(p, *env.oracle_view())
         d = np.where(rng.random(d.shape) < 0.5, good, d).astype(np.int64)
-        n_defer = int(np.count_nonzero(d == DEFER))
-        ref = env._score_numpy(origin, d, n_defer)
         table, truth_pad = env._truth_tables(int(origin.max()))
-        correct, counts = KERN.scoring.score(origin, d, table, truth_pad, DEFER, NEW)
+        ref = REF.score(origin, d, table, truth_pad, DEFER, NEW)
+        correct, counts = KERN.score(origin, d, table, truth_pad, DEFER, NEW)
         assert np.array_equal(correct, ref[0]) and correct.dtype == ref[0].dtype
-        assert correct.shape[0] == ref[1] and counts.tolist() == list(ref[2:])
+        assert counts.dtype == ref[1].dtype and counts.tolist() == ref[1].tolist()
+        # the rules, one decision at a time: the truth of each decision's landmark, and whether a map landmark was
+        # started from the measurement's own
+        truth_of = dict(zip(p.landmark_ids.tolist(), env.oracle_view()[1].tolist()))
+        decided = [(int(t), int(x)) for t, x in zip(origin, d) if x != DEFER]
+        mapped = [t >= 0 and t in truth_of.values() for t, _ in decided]
+        hand = [t >= 0 and truth_of[x] == t if x >= 0 else (t >= 0 and not m if x == NEW else t < 0)
+                for (t, x), m in zip(decided, mapped)]
+        assert correct.tolist() == hand
         kinds.update(zip((d[d != DEFER] >= 0).tolist(), correct.tolist()))  # (names a landmark, correct)
     assert kinds == {(True, True), (True, False), (False, True), (False, False)}
 
 
-@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+@pytest.mark.parametrize("kernels", ["numpy", "numba", "auto"])
 def test_an_env_pickles_and_deep_copies_mid_episode(kernels):
     import copy
     import pickle
@@ -283,7 +296,7 @@ def test_an_env_pickles_and_deep_copies_mid_episode(kernels):
 def test_recorded_data_with_kernels_agree_with_numpy(env_id, kwargs, data_dir):
     nn = agents.make("nn")
     runs = []
-    for kernels in ("numpy", "numba"):
+    for kernels in ("numpy", "auto"):
         env = gym.make(env_id, kernels=kernels, data_dir=data_dir, **kwargs).unwrapped
         env.reset(seed=0)
         decisions, done = [], False
@@ -310,11 +323,10 @@ def test_action_rules_kernel_equals_the_numpy_rules(calls):
                    env.action_space.sample(mask=tuple(m.astype(np.int8) for m in mask)),
                    np.full(env.M, 0, dtype=np.uint8)]  # every slot its nearest candidate: conflicts
         for a in actions:
-            env._kern = None
+            env._kern = REF
             ref = env._resolve(p, a)
             env._kern = KERN
             fast = env._resolve(p, a)
-            env._kern = None
             assert fast[0].dtype == ref[0].dtype and np.array_equal(fast[0], ref[0])
             assert fast[1] == ref[1]
             for key in seen:

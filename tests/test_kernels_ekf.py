@@ -1,4 +1,4 @@
-"""The compiled EKF kernels (slam_gym.kernels.ekf) against the numpy back-end, which is the reference: the update
+"""The compiled EKF kernels (slam_gym.kernels.ekf) against the numpy reference (slam_gym.kernels.reference): the update
 (full gain and Schmidt), its errors, the prediction's covariance, and whole episodes with kernels="numba"."""
 
 import numpy as np
@@ -21,9 +21,10 @@ TOL = dict(rtol=1e-12, atol=1e-12)  # the states below are unit-scale: relative,
 @pytest.fixture
 def calls(monkeypatch):
     """Counts of the kernels' calls, so that a comparison cannot pass by both sides taking the numpy path."""
+    kern = load("numba")
     counts = {}
     for name in ("update_full", "update_schmidt", "predict_cov"):
-        fn = getattr(ekf, name)
+        fn = getattr(kern, name)
 
         def counted(*args, _fn=fn, _name=name):
             counts[_name] = counts.get(_name, 0) + 1
@@ -31,7 +32,7 @@ def calls(monkeypatch):
                 counts["from_clone"] = counts.get("from_clone", 0) + 1
             return _fn(*args)
 
-        monkeypatch.setattr(ekf, name, counted)
+        monkeypatch.setattr(kern, name, counted)
     return counts
 
 

@@ -1,83 +1,122 @@
-"""Optional compiled kernels for the env's inner loops: ``gym.make(env_id, kernels="numba")``.
+"""The env's inner loops behind one interface: a readable numpy reference and the same arithmetic compiled by numba.
 
-The default, ``kernels="numpy"``, runs the numpy code of :mod:`slam_gym.backend` and :mod:`slam_gym.env`, which
-made every figure the README quotes. ``kernels="numba"`` (``pip install "slam-gym[numba]"``) runs the same
-arithmetic as loops compiled by numba where the step spends its time on many tiny numpy calls:
+``gym.make(env_id, kernels=...)`` picks the implementation:
 
-- :mod:`slam_gym.kernels.pairs`: the association problem's pairs (every pending measurement from the current
-  pose, the range-bearing sensor) and the observation;
-- :mod:`slam_gym.kernels.ekf`: the EKF update (the full-gain Joseph update and the Schmidt update of tentative
-  landmarks, from the current pose or pose clones, any sensor model) and the covariance propagation of the
-  prediction (the motion model itself stays numpy);
-- :mod:`slam_gym.kernels.sim`: the simulator's common frame (no moving object, noise before thinning), on draws
-  made from the env's generator in the numpy code's order;
-- :mod:`slam_gym.kernels.resolve`: the env's rules that turn a Gym action into decisions;
-- :mod:`slam_gym.kernels.scoring`: the scoring of decisions against truth.
+- ``"auto"`` (the default): the compiled kernels where numba imports (a core dependency), else the numpy reference
+  with one warning per process;
+- ``"numpy"``: :mod:`slam_gym.kernels.reference`, each equation written once in plain numpy: the specification the
+  compiled kernels are tested against;
+- ``"numba"``: the compiled kernels, an ImportError where numba is missing.
 
-Anything outside what a kernel covers (another sensor model or pose clones for the pairs, moving objects in the
-simulator) takes the numpy path.
+Either choice is an object with the same functions (:data:`FUNCTIONS`), which the back-end, the simulator, the
+observation encoder and the env call without knowing which they hold:
 
-What to expect from the switch:
+- ``pairs``: the association problem's per-pair arrays (:mod:`slam_gym.kernels.pairs` compiles the common case: every
+  pending measurement from the current pose, the range-bearing sensor);
+- ``encode``: the observation's padded arrays;
+- ``update_full``, ``update_schmidt``, ``predict_cov``: the EKF update (full gain, Schmidt gain) and the prediction's
+  covariance (:mod:`slam_gym.kernels.ekf`);
+- ``common_frame``: the simulator's common frame (:mod:`slam_gym.kernels.sim`);
+- ``resolve_codes``: the env's rules that turn a Gym action into decisions (:mod:`slam_gym.kernels.resolve`);
+- ``score``: the scoring of decisions against truth (:mod:`slam_gym.kernels.scoring`).
 
-- The same seed gives the same episode, with either setting.
-- The worlds are the same: the simulator's frames, the action rules and the scoring are bit for bit the numpy
-  code's.
-- The filter agrees with the numpy code to rounding (the tests compare single steps to 1e-12 and whole episodes
-  to 1e-8), not bit for bit: the kernels sum in their own order, where numpy hands small products to BLAS. A
-  difference in the last bits could in principle tip a gate or a tie somewhere in a long episode, after which the
-  episodes would go their own ways; ``slam-gym bench kernels`` counts how often (none in 120 episodes when it
-  was written). Figures meant to be compared with published ones (the leaderboard, the reproductions) use the
-  default.
-- The first call in a process compiles the kernels (a few seconds; numba caches the result on disk, so later
+Where a compiled kernel does not cover a case (pose clones or another sensor model for ``pairs``), the compiled object
+hands it to the reference, so every case has one numpy definition.
+
+What to expect from the choice:
+
+- The same seed gives the same episode, with either implementation.
+- The worlds are the same: the simulator's frames, the action rules and the scoring are bit for bit the reference's.
+- The filter agrees with the reference to rounding (the tests compare single steps to 1e-12 and whole episodes to
+  1e-8), not bit for bit: the kernels sum in their own order. A difference in the last bits could in principle tip a
+  gate or a tie in a long episode, after which the episodes go their own ways; ``slam-gym bench kernels`` counts how
+  often.
+- The first call in a fresh install compiles the kernels (seconds; numba caches the result on disk, so later
   processes load it).
 """
 
 from __future__ import annotations
 
+import warnings
 from types import SimpleNamespace
 
-#: the accepted values of the env's ``kernels`` argument
-KERNELS = ("numpy", "numba")
+from .reference import NOT_POSITIVE_DEFINITE
 
-class _Kernels(SimpleNamespace):
-    """The kernel modules, by name; pickled and copied as a reference to :func:`load` (an env holding them can be
-    pickled or deep-copied like one on the numpy path)."""
+__all__ = ["KERNELS", "FUNCTIONS", "NOT_POSITIVE_DEFINITE", "Kernels", "load", "select"]
+
+#: the accepted values of the env's ``kernels`` argument
+KERNELS = ("auto", "numpy", "numba")
+
+#: the functions every implementation provides
+FUNCTIONS = ("pairs", "encode", "update_full", "update_schmidt", "predict_cov", "common_frame", "resolve_codes",
+             "score")
+
+
+
+class Kernels(SimpleNamespace):
+    """One implementation of :data:`FUNCTIONS`, and its ``name`` ("numpy" or "numba"). Pickled and copied as a
+    reference to :func:`load` of that name, so that an env holding it pickles like any other."""
 
     def __reduce__(self):
-        return load, ("numba",)
+        return load, (self.name,)
 
 
-_loaded: _Kernels | None = None
+_loaded: dict[str, Kernels] = {}
+_warned = False
 
 
-def load(kernels: str) -> SimpleNamespace | None:
-    """The compiled kernels for ``kernels="numba"``, None for ``"numpy"``.
+def _reference() -> Kernels:
+    from . import reference
 
-    Raises ValueError for any other value and ImportError (saying what to install) when numba is missing.
+    return Kernels(name="numpy", **{f: getattr(reference, f) for f in FUNCTIONS})
+
+
+def _compiled() -> Kernels:
+    from . import compiled
+
+    return Kernels(name="numba", **{f: getattr(compiled, f) for f in FUNCTIONS})
+
+
+def load(kernels: str = "auto") -> Kernels:
+    """The implementation named by ``kernels`` (one of :data:`KERNELS`), loaded once per process.
+
+    Raises ValueError for any other value, and ImportError (saying what to install) for ``"numba"`` where numba does
+    not import. ``"auto"`` falls back to the reference with a RuntimeWarning, once per process.
     """
-    global _loaded
+    global _warned
     if not isinstance(kernels, str) or kernels not in KERNELS:
         raise ValueError(f"kernels must be one of {list(KERNELS)}, got {kernels!r}")
-    if kernels == "numpy":
-        return None
-    if _loaded is None:
+    if kernels == "auto":
         try:
-            import numba  # noqa: F401
+            return load("numba")
         except ImportError as e:
-            raise ImportError(f'kernels="numba" needs numba, which does not import ({e}): pip install '
-                              f'"slam-gym[numba]" (or kernels="numpy")') from e
-        from . import ekf, pairs, resolve, scoring, sim
+            if not _warned:
+                _warned = True
+                warnings.warn(f"kernels='auto': numba does not import ({e}), so the env runs the numpy reference "
+                              "(slower, the same episodes to rounding); pip install numba", RuntimeWarning,
+                              stacklevel=2)
+            return load("numpy")
+    if kernels not in _loaded:
+        if kernels == "numba":
+            try:
+                import numba  # noqa: F401
+            except ImportError as e:
+                raise ImportError(f'kernels="numba" needs numba, which does not import ({e}): pip install numba '
+                                  '(a dependency of slam-gym), or kernels="numpy"') from e
+            _loaded[kernels] = _compiled()
+        else:
+            _loaded[kernels] = _reference()
+    return _loaded[kernels]
 
-        _loaded = _Kernels(ekf=ekf, pairs=pairs, resolve=resolve, scoring=scoring, sim=sim)
-    return _loaded
 
-
-def select(kernels) -> SimpleNamespace | None:
-    """The kernels object for the ``kernels`` argument of the lower-level pieces (the back-end, the simulator,
-    :func:`slam_gym.observation.encode_observation`): None or ``"numpy"`` -> None, ``"numba"`` -> :func:`load`
-    ``("numba")``, and that object itself; anything else raises ValueError."""
-    if kernels is None or isinstance(kernels, _Kernels):
+def select(kernels=None) -> Kernels:
+    """The implementation for the ``kernels`` argument of the lower-level pieces (the back-end, the simulator,
+    :func:`slam_gym.observation.encode_observation`): None -> :func:`load` ``("auto")``, a name -> :func:`load` of
+    it, a :class:`Kernels` object -> itself; anything else raises ValueError."""
+    if isinstance(kernels, Kernels):
         return kernels
+    if kernels is None:
+        return load("auto")
     if isinstance(kernels, str):
         return load(kernels)
     raise ValueError(f"kernels must be one of {list(KERNELS)} (or None), got {kernels!r}")

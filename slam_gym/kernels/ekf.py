@@ -1,10 +1,12 @@
 """numba kernels of the EKF's update and of the prediction's covariance propagation (``kernels="numba"``).
 
-:func:`update_full` is the full-gain Joseph update of :meth:`slam_gym.backend.EkfSlamBackend._update`,
-:func:`update_schmidt` its ``restrict=True`` (Schmidt "consider" gain) path and :func:`predict_cov` the covariance
-part of :meth:`~slam_gym.backend.EkfSlamBackend._predict`. They compute what the numpy code computes, through the
-same sparsity (each measurement's Jacobian touches 5 state entries), with their own small Cholesky factorisation
-and triangular solves in place of LAPACK's; see :mod:`slam_gym.kernels` for how far the two agree.
+:func:`update_full` is the full-gain Joseph update :func:`slam_gym.kernels.reference.update_full`,
+:func:`update_schmidt` the Schmidt ("consider") update :func:`~slam_gym.kernels.reference.update_schmidt` and
+:func:`predict_cov` the prediction's covariance :func:`~slam_gym.kernels.reference.predict_cov`. They compute what
+the reference computes, through the same sparsity (each measurement's Jacobian touches 5 state entries), with their
+own small Cholesky factorisation and triangular solves; the two dense (d, d) x (d, m) products of the full update
+go to BLAS (``np.dot``), as in the reference, so that the kernel is never slower than the reference where the map is
+large. See :mod:`slam_gym.kernels` for how far the two agree.
 
 Shapes: d state entries, k >= 1 measurements, m = 2k measurement rows. ``idx`` (k, 5) holds each measurement's state
 indices [pose 3 (the current pose or a clone), landmark 2], ``H`` (k, 2, 5) its Jacobian over those entries, so the
@@ -21,8 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-#: status of an update whose innovation covariance S is not positive definite (nothing was changed)
-NOT_POSITIVE_DEFINITE = 1
+from .reference import NOT_POSITIVE_DEFINITE
 
 
 @njit(cache=True, error_model="numpy")
@@ -120,20 +121,11 @@ def _solve_spd(L, B):
 
 @njit(cache=True, error_model="numpy")
 def update_full(x, P, idx, H, nu, R):
-    """Full-gain EKF update in Joseph form, as :meth:`slam_gym.backend.EkfSlamBackend._update` (``restrict=False``).
+    """Full-gain EKF update in Joseph form, :func:`slam_gym.kernels.reference.update_full` (its docstring states the
+    equations): x (d,), P (d, d) exactly symmetric (only read), idx (k, 5), H (k, 2, 5), nu (m,), R (2, 2).
 
-    Parameters: x (d,) state mean, P (d, d) exactly symmetric covariance (only read), idx (k, 5), H (k, 2, 5),
-    nu (m,) innovations (measurement j's two at 2j, 2j+1), R (2, 2) one measurement's noise.
-
-    With M^T = H P, S = H P H^T + blockdiag(R) = L L^T and K^T = S^-1 M^T (m, d):
-
-        x+ = x + nu K^T
-        B  = P - K M^T                         (= (I - K H) P)
-        P+ = B - (B H^T - K blockdiag(R)) K^T  (= (I - K H) P (I - K H)^T + K blockdiag(R) K^T)
-        P+ <- (P+ + P+^T) / 2
-
-    Returns (x+, P+, status): new arrays, never the inputs (P may be held read-only elsewhere). When status is not 0
-    the arrays are empty and nothing was computed past the factorisation.
+    Returns (x+, P+, status): new arrays; empty ones and :data:`NOT_POSITIVE_DEFINITE` where S is not positive
+    definite. The one (d, 2m) x (2m, d) product C = [K, G] [M, K]^T goes to BLAS.
     """
     k = idx.shape[0]
     d = P.shape[0]
@@ -143,47 +135,42 @@ def update_full(x, P, idx, H, nu, R):
     if not ok:
         return np.empty(0), np.empty((0, 0)), NOT_POSITIVE_DEFINITE
     Kt = _solve_spd(L, Mt)  # (m, d) = K^T
-    x_new = np.empty(d)
-    for c in range(d):
-        s = x[c]
-        for i in range(m):
-            s += nu[i] * Kt[i, c]
-        x_new[c] = s
-    # B = P - K M^T, row r: P[r] - sum_i K[r, i] M^T[i]
-    B = np.empty((d, d))
+    x_new = x + np.dot(nu, Kt)
+    # X = [K, G] (d, 2m), G = B H^T - K blockdiag(R) from the columns idx of B = P - K M^T
+    X = np.empty((d, 2 * m))
+    Bj = np.empty(5)
     for r in range(d):
-        for c in range(d):
-            B[r, c] = P[r, c]
         for i in range(m):
-            a = Kt[i, r]
-            for c in range(d):
-                B[r, c] -= a * Mt[i, c]
-    # G = B H^T - K blockdiag(R) (d, m): each measurement's 5 columns of B times its H^T
-    G = np.empty((d, m))
-    for r in range(d):
+            X[r, i] = Kt[i, r]
         for j in range(k):
+            for b in range(5):
+                c = idx[j, b]
+                s = P[r, c]
+                for i in range(m):
+                    s -= Kt[i, r] * Mt[i, c]
+                Bj[b] = s
             for v in range(2):
                 s = 0.0
                 for b in range(5):
-                    s += B[r, idx[j, b]] * H[j, v, b]
-                G[r, 2 * j + v] = s - (Kt[2 * j, r] * R[0, v] + Kt[2 * j + 1, r] * R[1, v])
-    # P+ = B - G K^T, in B's storage (G holds everything of B it needs), then symmetrised
+                    s += Bj[b] * H[j, v, b]
+                X[r, m + 2 * j + v] = s - (Kt[2 * j, r] * R[0, v] + Kt[2 * j + 1, r] * R[1, v])
+    Y = np.empty((2 * m, d))  # [M, K]^T
+    Y[:m] = Mt
+    Y[m:] = Kt
+    C = np.dot(X, Y)  # BLAS
+    # P+ = P - (C + C^T) / 2, in C's storage
     for r in range(d):
-        for i in range(m):
-            a = G[r, i]
-            for c in range(d):
-                B[r, c] -= a * Kt[i, c]
-    for r in range(d):
+        C[r, r] = P[r, r] - C[r, r]
         for c in range(r + 1, d):
-            s = (B[r, c] + B[c, r]) * 0.5
-            B[r, c] = s
-            B[c, r] = s
-    return x_new, B, 0
+            s = (C[r, c] + C[c, r]) * 0.5
+            C[r, c] = P[r, c] - s
+            C[c, r] = P[c, r] - s
+    return x_new, C, 0
 
 
 @njit(cache=True, error_model="numpy")
 def update_schmidt(x, P, idx, H, nu, R):
-    """Schmidt ("consider") EKF update, as :meth:`slam_gym.backend.EkfSlamBackend._update` (``restrict=True``): the
+    """Schmidt ("consider") EKF update, as :func:`slam_gym.kernels.reference.update_schmidt`: the
     gain K = M S^-1 is kept only on the rows ``rows`` of the measured landmarks (the sorted distinct idx[:, 3:5]).
 
     With K_r = (S^-1 M^T[:, rows])^T (r, m), T = K_r M^T (r, d) and W = K_r S K_r^T (r, r), the Joseph form

@@ -1,10 +1,9 @@
 """numba kernels of the association problem's pairs and of the observation (``kernels="numba"``).
 
-:func:`pairs_current` is :meth:`slam_gym.backend.EkfSlamBackend.problem` for its common case: every pending
-measurement taken from the current pose, the range-bearing sensor at the pose origin (:func:`slam_gym.models.
-range_bearing`, eq. 50). :func:`encode` is :func:`slam_gym.observation.encode_observation` without its last two entries.
-Both compute what the numpy code computes, element by element; see :mod:`slam_gym.kernels` for how far the two
-agree.
+:func:`pairs_current` is :func:`slam_gym.kernels.reference.pairs` for its common case: every pending measurement taken
+from the current pose, the range-bearing sensor at the pose origin (:func:`slam_gym.models.range_bearing`, eq. 50).
+:func:`encode` is :func:`slam_gym.kernels.reference.encode`. Both compute what the reference computes, element by
+element; see :mod:`slam_gym.kernels` for how far the two agree.
 """
 
 from __future__ import annotations
@@ -24,19 +23,9 @@ def _wrap(a):
 
 
 @njit(cache=True, error_model="numpy")
-def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect):
-    """Predicted measurements, Jacobians, innovation covariances and squared Mahalanobis distances of every
-    (pending measurement, landmark) pair, all measurements from the current pose (state entries 0-2).
-
-    Parameters: x (d,) state mean, P (d, d) joint covariance, lm_idx (L, 2) state indices of the landmarks,
-    pz (n, 2) pending measurements, R (2, 2), the sensor's field of view (max_range, min_range, half_fov) and
-    the constant detection probability p_detect. L >= 1 and n >= 1.
-
-    Returns lm_mean (L, 2), p_d (L,) (p_detect where the landmark is predicted in view, else 0), Pmm (L, 2, 2)
-    landmark blocks of P, and the problem's per-pair arrays z_pred (n, L, 2), H_pose (n, L, 2, 3),
-    H_lm (n, L, 2, 2), S (n, L, 2, 2) = H P H^T + R, innov (n, L, 2) (bearing wrapped) and d2 (n, L) (inf where S
-    is not positive definite).
-    """
+def pairs_current(x, P, lm_idx, pz, R):
+    """:func:`slam_gym.kernels.reference.pairs` with every measurement from the current pose (state entries 0-2) and
+    the range-bearing sensor, L >= 1 landmarks and n >= 1 measurements; the same returns."""
     L = lm_idx.shape[0]
     n = pz.shape[0]
     zp = np.empty((L, 2))
@@ -44,8 +33,6 @@ def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect)
     Hm = np.empty((L, 2, 2))
     Sp = np.empty((L, 2, 2))
     Pmm = np.empty((L, 2, 2))
-    lm_mean = np.empty((L, 2))
-    p_d = np.empty(L)
     H = np.zeros((2, 5))  # [H_x, H_m] of one landmark
     H[1, 2] = -1.0
     idx = np.empty(5, np.int64)
@@ -58,10 +45,6 @@ def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect)
         r = math.sqrt(q)
         zp[j, 0] = r
         zp[j, 1] = _wrap(math.atan2(dy, dx) - x[2])
-        lm_mean[j, 0], lm_mean[j, 1] = x[lm_idx[j, 0]], x[lm_idx[j, 1]]
-        # SensorGeometry.contains (a NaN range is out of view)
-        in_view = r <= max_range and abs(zp[j, 1]) <= half_fov and (min_range <= 0.0 or r >= min_range)
-        p_d[j] = p_detect if in_view else 0.0
         h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
         Hm[j, 0, 0], Hm[j, 0, 1], Hm[j, 1, 0], Hm[j, 1, 1] = h00, h01, h10, h11
         Hx[j, 0, 0], Hx[j, 0, 1], Hx[j, 1, 0], Hx[j, 1, 1] = -h00, -h01, -h10, -h11
@@ -100,7 +83,7 @@ def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect)
             v0 = pz[i, 0] - zp[j, 0]
             v1 = _wrap(pz[i, 1] - zp[j, 1])
             innov[i, j, 0], innov[i, j, 1] = v0, v1
-            # nu^T S^-1 nu with the closed-form 2x2 inverse, as the numpy code
+            # nu^T S^-1 nu with the closed-form 2x2 inverse (reference.mahalanobis)
             a, b, c, e = Sp[j, 0, 0], Sp[j, 0, 1], Sp[j, 1, 0], Sp[j, 1, 1]
             det = a * e - b * c
             if det > 0:
@@ -108,7 +91,7 @@ def pairs_current(x, P, lm_idx, pz, R, max_range, min_range, half_fov, p_detect)
                 d2[i, j] = v0 * (v0 * (e * inv_det) - v1 * ((b + c) * inv_det)) + v1 * v1 * (a * inv_det)
             else:
                 d2[i, j] = np.inf
-    return lm_mean, p_d, Pmm, z_pred, H_pose, H_lm, S, innov, d2
+    return zp, Pmm, z_pred, H_pose, H_lm, S, innov, d2
 
 
 @njit(cache=True, error_model="numpy")
@@ -123,11 +106,8 @@ def _clip(v, lo, hi):
 
 @njit(cache=True, error_model="numpy")
 def encode(z, z_age, can_defer, d2, gate, innovation, S, confirmed, M, K, big):
-    """The padded arrays of :func:`slam_gym.observation.encode_observation`: per slot (the first M pending measurements)
-    the gated landmarks by increasing d2 (ties: lower column first), the first K kept.
-
-    Returns meas, meas_mask, cand_cols, cand_innov, cand_S, cand_d2, cand_confirmed, cand_mask, action_mask.
-    """
+    """:func:`slam_gym.kernels.reference.encode`: per slot (the first M pending measurements) the gated landmarks by
+    increasing d2 (ties: lower column first), the first K kept; the same returns."""
     n = min(z.shape[0], M)
     L = confirmed.shape[0]
     meas = np.zeros((M, 3), np.float32)

@@ -1,8 +1,8 @@
 """numba kernel of the env's rules for Gym actions (``kernels="numba"``).
 
-:func:`resolve_codes` is :meth:`slam_gym.env.SlamGymEnv._resolve` for an action array that has passed its checks
-(shape, integer dtype, codes in range): codes to decisions, then the deferral limit and one landmark per frame.
-Integer logic and comparisons only, so its results are exactly the numpy code's (tested).
+:func:`resolve_codes` is :func:`slam_gym.kernels.reference.resolve_codes` for an action array that has passed the
+env's checks (shape, integer dtype, codes in range): codes to decisions, then the deferral limit and one landmark per
+frame. Integer logic and comparisons only, so its results are exactly the reference's (tested).
 """
 
 from __future__ import annotations
@@ -24,14 +24,14 @@ def _before(a, ia, b, ib):
 
 
 @njit(cache=True, error_model="numpy")
-def resolve_codes(codes, n, cand_cols, landmark_ids, can_defer, z_frame, d2, frame_key, new, clutter, defer):
+def resolve_codes(codes, n, cand_cols, landmark_ids, can_defer, z_frame, d2, new, clutter, defer):
     """Decisions (n,) from the codes (m,) of the first m = len(codes) slots, and the counts (invalid, forced,
     conflicts).
 
     Code c < K picks the slot's candidate column cand_cols[i, c] (an empty one, -1, is ``invalid``: CLUTTER),
     K is NEW, K + 1 CLUTTER, K + 2 DEFER; rows past the slots are CLUTTER. DEFER where ``can_defer`` is False ->
-    CLUTTER (``forced``). Of the rows naming one landmark (in one frame, when ``frame_key``), the one of smallest d2
-    keeps it, the first on ties, and the others -> CLUTTER (``conflicts``).
+    CLUTTER (``forced``). Of the rows naming one landmark in one frame, the one of smallest d2 keeps it, the first on
+    ties, and the others -> CLUTTER (``conflicts``). As :func:`slam_gym.kernels.reference.resolve_codes`.
     """
     K = cand_cols.shape[1]
     m = codes.shape[0]
@@ -61,17 +61,12 @@ def resolve_codes(codes, n, cand_cols, landmark_ids, can_defer, z_frame, d2, fra
             d[i] = clutter
             counts[1] += 1
     if k > 1:
-        max_id = 0
-        for j in range(landmark_ids.shape[0]):
-            max_id = max(max_id, landmark_ids[j])
-        keys = np.empty(k, np.int64)
-        for a in range(k):
-            keys[a] = z_frame[lm[a]] * (max_id + 1) + d[lm[a]] if frame_key else d[lm[a]]
         lose = np.zeros(k, np.bool_)  # a row loses its landmark when another row of its key sorts before it
         for a in range(k):
             va = d2[lm[a], cols[a]]
             for b in range(k):
-                if b != a and keys[b] == keys[a] and _before(d2[lm[b], cols[b]], b, va, a):
+                if (b != a and d[lm[b]] == d[lm[a]] and z_frame[lm[b]] == z_frame[lm[a]]
+                        and _before(d2[lm[b], cols[b]], b, va, a)):
                     lose[a] = True
                     break
         for a in range(k):

@@ -1,7 +1,7 @@
 """numba kernel of the env's scoring of decisions against truth (``kernels="numba"``).
 
-:func:`score` is the per-decision part of :meth:`slam_gym.env.SlamGymEnv._score`: integer logic only, so its
-results are exactly the numpy code's (tested).
+:func:`score` is :func:`slam_gym.kernels.reference.score`: integer logic only, so its results are exactly the
+reference's (tested).
 """
 
 from __future__ import annotations
@@ -12,20 +12,8 @@ from numba import njit
 
 @njit(cache=True, error_model="numpy")
 def score(origin, d, table, truth_pad, defer, new):
-    """Correctness of each decided measurement, and the counts the metrics take.
-
-    origin (n,) truth of each pending measurement (>= 0 a landmark index); d (n,) decisions (landmark ids >= 0,
-    ``new``, CLUTTER, ``defer``); table: True at the truth indices a live map landmark was started from, False at its
-    last entry (looked up by false returns); truth_pad: the truth of each landmark id, then ORIGIN_CLUTTER at the two
-    last entries (looked up by NEW and CLUTTER, which are -1 and -2).
-
-    A decision is correct when it names the landmark started from the measurement's origin, when it is NEW for a
-    landmark return whose landmark the map lacks, or when it is CLUTTER for a false return.
-
-    Returns correct (k,) bool over the decided measurements (DEFER left out) and counts (7,): landmark returns,
-    correct ones among them, correct decisions, NEW on false returns, mapped landmark returns, missed mapped ones,
-    and the missed mapped ones associated with another landmark (a wrong association, not a NEW or CLUTTER).
-    """
+    """Correctness of each decided measurement (DEFER left out) and the counts (7,) the metrics take, as
+    :func:`slam_gym.kernels.reference.score` (its docstring states the rules)."""
     n = d.shape[0]
     k = 0
     for i in range(n):

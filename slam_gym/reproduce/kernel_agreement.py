@@ -1,9 +1,10 @@
-"""How far ``kernels="numba"`` and the default numpy code agree over whole episodes (a check, not a test).
+"""How far the default path (``kernels="auto"``: the compiled kernels where numba imports) and the numpy reference
+(``kernels="numpy"``) agree over whole episodes (a check, not a test).
 
 Runs each agent on each simulated MDA env for seeds 0..N-1 under both settings, through
 :func:`slam_gym.evaluation.run_episode` (which hands truth to an agent with ``uses_truth`` only), and records, per
 (env, agent): the episodes whose decisions are identical at every step, the largest difference of the final state
-mean, and the largest difference of the metric columns. The kernels agree with numpy to rounding at each step
+mean, and the largest difference of the metric columns. The kernels agree with the reference to rounding at each step
 (``tests/test_kernels*.py``); this measures how often rounding tips a decision over a whole episode. Writes
 ``kernel_agreement.csv`` and ``kernel_agreement.md``.
 """
@@ -55,7 +56,9 @@ def add_options(p) -> None:
 def run(out_dir: Path, quick: bool, *, command: str | None = None, episodes: int, steps, agents) -> dict:
     from ..kernels import load as load_kernels
 
-    load_kernels("numba")  # an ImportError names the extra that installs numba
+    if load_kernels("auto").name != "numba":
+        print("kernels='auto' runs the numpy reference here (numba does not import): both sides are the reference",
+              file=sys.stderr)
     names = list(agents or (["nn"] if quick else ["oracle", "nn", "jcbb", "mda"]))
     if steps is None and quick:
         steps = 6
@@ -66,7 +69,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, episodes: int
                 same, dx, dm = 0, 0.0, 0.0
                 for seed in range(episodes):
                     da, xa, ma = episode(env_id, agent, seed, steps, "numpy")
-                    db, xb, mb = episode(env_id, agent, seed, steps, "numba")
+                    db, xb, mb = episode(env_id, agent, seed, steps, "auto")
                     if len(da) == len(db) and all(np.array_equal(p, q) for p, q in zip(da, db)):
                         same += 1
                         dx = max(dx, float(np.max(np.abs(xa - xb))))
@@ -88,7 +91,8 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, episodes: int
                            [[r["env"], r["agent"], f"{r['identical']}/{r['episodes']}", f"{r['max_dx']:.1e}",
                              f"{r['max_metric_diff']:.1e}"] for r in rows])
     length = "each env's own length" if steps is None else f"{steps} steps"
-    body = (f"# numba kernels against numpy over whole episodes\n\nSeeds 0-{episodes - 1}, {length}; an episode is "
+    body = (f"# The default path (kernels='auto', here {load_kernels('auto').name}) against the numpy reference over "
+            f"whole episodes\n\nSeeds 0-{episodes - 1}, {length}; an episode is "
             "identical when every step's decisions are (kernel_agreement.csv).\n\n" + table + "\n")
     write_markdown(out / "kernel_agreement.md", body, command or "")
     print(body)
@@ -96,5 +100,6 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, episodes: int
 
 
 ENTRY = Entry(name="kernels", kind="bench", run=run, add_options=add_options, has_plot=False,
-              description="whether kernels='numba' plays the same episodes as numpy (decisions, state, metrics)",
+              description="whether the default kernels play the same episodes as the numpy reference (decisions, "
+                          "state, metrics)",
               sizes={"episodes": (5, 1)})
