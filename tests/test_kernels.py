@@ -139,7 +139,7 @@ def test_observation_kernel_equals_the_numpy_observation(calls):
 
 
 def test_observation_kernel_on_ties_unbounded_gates_overflow_and_nan(calls):
-    env = gym.make("SlamGym/MdaDense-v0", episode_steps=60).unwrapped
+    env = gym.make("SlamGym/MdaDense-v0", episode_steps=60, kernels="numpy").unwrapped
     env.reset(seed=5)
     oracle = agents.make("oracle")
     for _ in range(50):
@@ -327,6 +327,7 @@ def test_action_rules_kernel_equals_the_numpy_rules(calls):
             ref = env._resolve(p, a)
             env._kern = KERN
             fast = env._resolve(p, a)
+            env._kern = REF
             assert fast[0].dtype == ref[0].dtype and np.array_equal(fast[0], ref[0])
             assert fast[1] == ref[1]
             for key in seen:

@@ -87,15 +87,17 @@ def load(kernels: str = "auto") -> Kernels:
     if not isinstance(kernels, str) or kernels not in KERNELS:
         raise ValueError(f"kernels must be one of {list(KERNELS)}, got {kernels!r}")
     if kernels == "auto":
-        try:
-            return load("numba")
-        except ImportError as e:
-            if not _warned:
-                _warned = True
-                warnings.warn(f"kernels='auto': numba does not import ({e}), so the env runs the numpy reference "
-                              "(slower, the same episodes to rounding); pip install numba", RuntimeWarning,
-                              stacklevel=2)
-            return load("numpy")
+        if "auto" not in _loaded:
+            try:
+                _loaded["auto"] = load("numba")
+            except ImportError as e:
+                _loaded["auto"] = load("numpy")
+                if not _warned:
+                    _warned = True
+                    warnings.warn(f"kernels='auto': numba does not import ({e}), so the env runs the numpy "
+                                  "reference (slower, the same episodes to rounding); pip install numba",
+                                  RuntimeWarning, stacklevel=2)
+        return _loaded["auto"]
     if kernels not in _loaded:
         if kernels == "numba":
             try:
