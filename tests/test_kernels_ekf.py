@@ -189,6 +189,7 @@ def test_cholesky_and_solve_of_the_kernel():
         np.testing.assert_allclose(L, np.linalg.cholesky(S), rtol=1e-10, atol=1e-12)
         B = rng.normal(size=(m, 5))
         np.testing.assert_allclose(ekf._solve_spd(L, B), np.linalg.solve(S, B), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ekf._lower_inverse(L) @ L, np.eye(m), rtol=0, atol=1e-9)
         S[m - 1, m - 1] = -1.0
         assert not ekf._cholesky(S)[1]
 

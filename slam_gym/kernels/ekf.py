@@ -120,6 +120,22 @@ def _solve_spd(L, B):
 
 
 @njit(cache=True, error_model="numpy")
+def _lower_inverse(L):
+    """L^-1 of a lower-triangular L with a positive diagonal, column by column by forward substitution:
+    X[i, c] = ([i = c] - sum_{c<=p<i} L[i, p] X[p, c]) / L[i, i] (zeros above the diagonal)."""
+    m = L.shape[0]
+    X = np.zeros((m, m))
+    for c in range(m):
+        X[c, c] = 1.0 / L[c, c]
+        for i in range(c + 1, m):
+            t = 0.0
+            for p in range(c, i):
+                t -= L[i, p] * X[p, c]
+            X[i, c] = t / L[i, i]
+    return X
+
+
+@njit(cache=True, error_model="numpy")
 def update_full(x, P, idx, H, nu, R):
     """Full-gain EKF update in Joseph form, :func:`slam_gym.kernels.reference.update_full` (its docstring states the
     equations): x (d,), P (d, d) exactly symmetric (only read), idx (k, 5), H (k, 2, 5), nu (m,), R (2, 2).
@@ -134,25 +150,30 @@ def update_full(x, P, idx, H, nu, R):
     L, ok = _cholesky(S)
     if not ok:
         return np.empty(0), np.empty((0, 0)), NOT_POSITIVE_DEFINITE
-    Kt = _solve_spd(L, Mt)  # (m, d) = K^T
+    Linv = _lower_inverse(L)
+    Kt = np.dot(Linv.T, np.dot(Linv, Mt))  # (m, d) = K^T = S^-1 M^T = L^-T L^-1 M^T, BLAS
     x_new = x + np.dot(nu, Kt)
-    # X = [K, G] (d, 2m), G = B H^T - K blockdiag(R) from the columns idx of B = P - K M^T
+    # the columns idx of B = P - K M^T (d, 5k), BLAS, then X = [K, G] (d, 2m) with G = B H^T - K blockdiag(R)
+    n5 = 5 * k
+    Mi = np.empty((m, n5))
+    Bi = np.empty((d, n5))
+    for j in range(k):
+        for b in range(5):
+            c = idx[j, b]
+            for i in range(m):
+                Mi[i, 5 * j + b] = Mt[i, c]
+            for r in range(d):
+                Bi[r, 5 * j + b] = P[r, c]
+    Bi -= np.dot(Kt.T, Mi)
     X = np.empty((d, 2 * m))
-    Bj = np.empty(5)
     for r in range(d):
         for i in range(m):
             X[r, i] = Kt[i, r]
         for j in range(k):
-            for b in range(5):
-                c = idx[j, b]
-                s = P[r, c]
-                for i in range(m):
-                    s -= Kt[i, r] * Mt[i, c]
-                Bj[b] = s
             for v in range(2):
                 s = 0.0
                 for b in range(5):
-                    s += Bj[b] * H[j, v, b]
+                    s += Bi[r, 5 * j + b] * H[j, v, b]
                 X[r, m + 2 * j + v] = s - (Kt[2 * j, r] * R[0, v] + Kt[2 * j + 1, r] * R[1, v])
     Y = np.empty((2 * m, d))  # [M, K]^T
     Y[:m] = Mt
