@@ -2,7 +2,8 @@
 
 :func:`encode_observation` turns an :class:`~slam_gym.problem.AssociationProblem` into the padded arrays with masks
 that :class:`~slam_gym.env.SlamGymEnv` documents (Observation Space), through the env's kernels
-(:mod:`slam_gym.kernels`: the numpy reference or the compiled kernel, the same values); :func:`observation_space` is the ``Dict`` space they belong to.
+(:mod:`slam_gym.kernels`: the numpy reference or the compiled kernel, the same values); :func:`observation_space` is
+the ``Dict`` space they belong to.
 """
 
 from __future__ import annotations

@@ -12,8 +12,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-__all__ = ["NOT_POSITIVE_DEFINITE", "pairs", "mahalanobis", "encode", "update_full", "update_schmidt", "predict_cov", "clutter_returns",
-           "fold_and_shuffle", "common_frame", "resolve_codes", "deferral_limit", "one_landmark_per_frame", "score"]
+__all__ = ["NOT_POSITIVE_DEFINITE", "pairs", "mahalanobis", "encode", "update_full", "update_schmidt", "predict_cov",
+           "clutter_returns", "fold_and_shuffle", "common_frame", "resolve_codes", "deferral_limit",
+           "one_landmark_per_frame", "score"]
 
 
 #: status of an EKF update whose innovation covariance is not positive definite (nothing was changed)

@@ -1,8 +1,9 @@
 """numba kernel of the simulator's common frame (``kernels="numba"``).
 
-:func:`common_frame` is :func:`slam_gym.kernels.reference.common_frame`, the simulator's frame in its common case (no
-moving object, noise added after the detection draw), on random draws made by the caller from the env's generator. Every value is computed by the same floating-point operations
-in the same order, so the frames, and so the worlds an episode sees, are identical under either setting (tested).
+:func:`common_frame` is :func:`slam_gym.kernels.reference.common_frame`, the simulator's frame in its common case
+(no moving object, noise added after the detection draw), on random draws made by the caller from the env's
+generator. Every value is computed by the same floating-point operations in the same order, so the frames, and so
+the worlds an episode sees, are identical under either setting (tested).
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@
    time per step ~ a n^b over the sizes n.
 
 The oracle's own decision time and the observation encoding are included; one untimed episode first compiles (or
-loads) the kernels of each setting. Each figure of part 1 is the best of ``--repeat`` rounds of ``--episodes``
+loads) the compiled kernels. Each figure of part 1 is the best of ``--repeat`` rounds of ``--episodes``
 episodes, by wall clock and by the process's CPU time (on a machine shared with other work the CPU figure is the
 steadier one; the targets are read against it). Writes ``bench_env.csv``, ``bench_env_dense.csv`` and
 ``bench_env.md``.
@@ -126,7 +126,8 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, episodes: int
                 continue
             for k in settings:
                 for gym_actions in (False, True):
-                    runs = [bench(env_id, episodes, {**kw, "kernels": k}, gym_actions, warm_up=(i == 0))
+                    compiled = load_kernels(k).name != "numpy"  # (only compiled kernels need a warm-up)
+                    runs = [bench(env_id, episodes, {**kw, "kernels": k}, gym_actions, warm_up=(i == 0 and compiled))
                             for i in range(repeat)]
                     row = dict(env=env_id, kernels=k, path="codes" if gym_actions else "Decisions",
                                steps=runs[0][2], steps_per_s=max(r[0] for r in runs),
@@ -155,8 +156,8 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, episodes: int
           f">= {r['target']:,}: {_against(r['cpu_steps_per_s'], r['target'])}" if r["target"] else ""]
          for r in rows])
     body = (f"# Env speed with the oracle agent\n\nOne process, one BLAS thread; best of {repeat} round(s) of "
-            f"{episodes} episode(s) each, after one untimed episode through the timed path (bench_env.csv). The "
-            "targets hold for the default path (kernels='auto').\n\n" + table + "\n")
+            f"{episodes} episode(s) each, after one untimed episode through the timed path for compiled kernels "
+            "(bench_env.csv). The targets hold for the default path (kernels='auto').\n\n" + table + "\n")
     if skipped:
         body += "\nSkipped: " + "; ".join(skipped) + "\n"
     if dense:
