@@ -1,4 +1,4 @@
-"""The compiled EKF kernels (slam_gym.kernels.ekf) against the numpy back-end, which is the reference: the update
+"""The compiled EKF kernels (slam_gym.kernels.ekf) against the numpy reference (slam_gym.kernels.reference): the update
 (full gain and Schmidt), its errors, the prediction's covariance, and whole episodes with kernels="numba"."""
 
 import numpy as np
@@ -21,9 +21,10 @@ TOL = dict(rtol=1e-12, atol=1e-12)  # the states below are unit-scale: relative,
 @pytest.fixture
 def calls(monkeypatch):
     """Counts of the kernels' calls, so that a comparison cannot pass by both sides taking the numpy path."""
+    kern = load("numba")
     counts = {}
     for name in ("update_full", "update_schmidt", "predict_cov"):
-        fn = getattr(ekf, name)
+        fn = getattr(kern, name)
 
         def counted(*args, _fn=fn, _name=name):
             counts[_name] = counts.get(_name, 0) + 1
@@ -31,7 +32,7 @@ def calls(monkeypatch):
                 counts["from_clone"] = counts.get("from_clone", 0) + 1
             return _fn(*args)
 
-        monkeypatch.setattr(ekf, name, counted)
+        monkeypatch.setattr(kern, name, counted)
     return counts
 
 
@@ -188,6 +189,7 @@ def test_cholesky_and_solve_of_the_kernel():
         np.testing.assert_allclose(L, np.linalg.cholesky(S), rtol=1e-10, atol=1e-12)
         B = rng.normal(size=(m, 5))
         np.testing.assert_allclose(ekf._solve_spd(L, B), np.linalg.solve(S, B), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ekf._lower_inverse(L) @ L, np.eye(m), rtol=0, atol=1e-9)
         S[m - 1, m - 1] = -1.0
         assert not ekf._cholesky(S)[1]
 

@@ -34,7 +34,7 @@ class RecordedEnv(SlamGymEnv):
     """
 
     def __init__(self, make_source: Callable[[Scenario, int | None], RecordedSource], scenario: Scenario, *,
-                 render_mode: str | None = None, expose_truth: bool = False, kernels: str = "numpy",
+                 render_mode: str | None = None, expose_truth: bool = False, kernels: str = "auto",
                  gospa_c: float | None = None, false_return_rate: float | None = None, p_detect_fn=None,
                  data_pinned: bool | None = None, **overrides):
         load_kernels(kernels)  # the keywords are checked before the log is read

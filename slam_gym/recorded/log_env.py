@@ -55,7 +55,7 @@ class RecordedLogEnv(RecordedEnv):
 
     def __init__(self, log: RecordedLog | str | None = None, motion_model=None, sensor_model=None, *, data_dir=None,
                  allow_import: bool = False, render_mode: str | None = None, expose_truth: bool = False,
-                 kernels: str = "numpy", **keywords):
+                 kernels: str = "auto", **keywords):
         if not isinstance(allow_import, bool):
             raise ValueError(f"allow_import must be a bool, got {allow_import!r}")
         pinned = None

@@ -186,7 +186,7 @@ class MrclamEnv(RecordedEnv):
     """
 
     def __init__(self, dataset: int = 7, robot: int = 1, render_mode: str | None = None, expose_truth: bool = False,
-                 data_dir=None, gospa_c: float = 1.0, kernels: str = "numpy", allow_unpinned: bool = False,
+                 data_dir=None, gospa_c: float = 1.0, kernels: str = "auto", allow_unpinned: bool = False,
                  false_return_rate: float | None = None, p_detect_fn=None, **overrides):
         if not isinstance(allow_unpinned, bool):
             raise ValueError(f"allow_unpinned must be a bool, got {allow_unpinned!r}")

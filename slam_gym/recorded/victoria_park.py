@@ -145,7 +145,7 @@ class VictoriaParkEnv(RecordedEnv):
     """
 
     def __init__(self, render_mode: str | None = None, expose_truth: bool = False, data_dir=None,
-                 kernels: str = "numpy", gospa_c: float | None = None, false_return_rate: float | None = None,
+                 kernels: str = "auto", gospa_c: float | None = None, false_return_rate: float | None = None,
                  p_detect_fn=None, **overrides):
         def make_source(sc, max_frames):
             return VictoriaParkSource(datasets.load_victoria_park(data_dir), sc, max_frames)
