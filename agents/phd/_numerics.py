@@ -7,11 +7,7 @@ oracle), which import them from here, and are not part of the package's API. Eve
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-
-from agents.phd._small import cholesky3, lower3
 
 __all__ = ["inv2", "symmetrize", "log0", "log1m", "logsumexp", "quad", "cholesky_or_none", "is_pd"]
 
@@ -61,12 +57,6 @@ def logsumexp(a: np.ndarray, axis=None) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
         return np.sum(a, axis=axis) - np.inf  # log of an empty sum
-    if axis is None and a.size <= 16:
-        # a few numbers (mixture weights): Python floats, the same max-shifted sum as below
-        v = a.ravel().tolist()
-        top = max(v)
-        if math.isfinite(top):
-            return np.float64(top + math.log(sum(math.exp(x - top) for x in v)))
     amax = a.max(axis=axis, keepdims=True)
     amax = np.where(np.isfinite(amax), amax, 0.0)
     out = log0(np.exp(a - amax).sum(axis=axis, keepdims=True)) + amax
@@ -87,4 +77,4 @@ def cholesky_or_none(S: np.ndarray) -> np.ndarray | None:
 
 def is_pd(P: np.ndarray) -> bool:
     """Whether the Cholesky factorisation of a 3x3 covariance (its lower triangle, as LAPACK reads it) succeeds."""
-    return np.isfinite(P).all() and cholesky3(lower3(P.tolist())) is not None
+    return bool(np.isfinite(P).all()) and cholesky_or_none(P) is not None

@@ -18,16 +18,9 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from agents.phd._numerics import is_pd, log0
-from agents.phd.gmphd import (
-    GaussianMixtureMap,
-    birth_components,
-    detection_probability,
-    map_estimate,
-    phd_update,
-    prune_and_merge,
-    update_activity,
-)
-from agents.phd.proposal import IPL_MIN_TOLERANCE, importance_density, sample_importance
+from agents.phd.gmphd import GaussianMixtureMap, map_estimate
+from agents.phd.proposal import IPL_MIN_TOLERANCE, importance_density
+from agents.phd.kernels import load as load_kernels
 from agents.phd.resampling import effective_sample_size, normalize_log_weights, systematic_resample
 from slam_gym.models import velocity_motion
 from slam_gym.problem import CLUTTER, NEW
@@ -136,11 +129,7 @@ class PhdSettings:
 
 
 #: Named variants: PHD-SLAM 1.0 samples from the motion model (Gamma = 0, L = 0); 2.0b uses the best assignment only
-#: (Gamma = 1 in all, as the spec says: the IPL proposal of that one assignment, without the all-missed component that
-#: PHD 3.0 appends). With the all-missed component kept (``append_all_missed=True``) 2.0b can fall back to the prior
-#: when its one assignment is wrong, and it measured far better than the paper's 2.0b on the synthetic world (5.39 m
-#: over 100 runs against the paper's 29.69 m; without it 24.86 m over 100 runs, 27 of them diverging), so that
-#: fallback is what the paper's 2.0b lacks.
+#: (Gamma = 1), without the all-missed component that PHD 3.0 appends (``append_all_missed=True`` adds it back).
 VARIANTS: dict[str, dict] = {
     "phd1": {"max_hypotheses": 0, "ipl_iterations": 0},
     "phd2b": {"max_hypotheses": 1, "append_all_missed": False},
@@ -173,16 +162,20 @@ class PhdSlam:
     motion : ``predict(pose (3,), control (2,), dt) -> (pose (3,), F_x (3, 3), F_u (3, 2))``, the motion model
         (default: the velocity model of eq. 49, :func:`slam_gym.models.velocity_motion`)
 
+    kernels : ``"auto"`` (default: the compiled kernels where numba imports), ``"numba"`` or ``"numpy"`` (the
+        reference), see :mod:`agents.phd.kernels`
+
     Use ``reset(start_pose, rng)`` then ``step(controls, dts, z)`` once per measurement frame.
     """
 
-    def __init__(self, settings: PhdSettings | None = None, motion=None):
+    def __init__(self, settings: PhdSettings | None = None, motion=None, kernels: str = "auto"):
         self.settings = PhdSettings() if settings is None else settings
         if not isinstance(self.settings, PhdSettings):
             raise ValueError(f"settings must be a PhdSettings, got {type(self.settings).__name__}")
         if motion is not None and not callable(motion):
             raise ValueError(f"motion must be callable (pose, control, dt) -> (pose, F_x, F_u), got {motion!r}")
         self._motion = velocity_motion if motion is None else motion
+        self._k = load_kernels(kernels)
         s = self.settings
         self._R = s.R
         self._Q_u = s.Q_u
@@ -320,11 +313,11 @@ class PhdSlam:
     # ---------------------------------------------------------------------------------------------------------
     def _step_particle(self, p: _Particle, controls: np.ndarray, dts: np.ndarray, z: np.ndarray) -> float:
         """Steps a-g for one particle, in place on its record; returns its log-weight increment."""
-        s = self.settings
+        s, k = self.settings, self._k
         # (a) births from last step's unused measurements, placed with the previous pose
         gm = p.gm
         if p.birth_z.shape[0]:
-            bm, bP, blw = birth_components(p.pose, p.birth_z, self._R, self._log_birth)
+            bm, bP, blw = k.birth_components(p.pose, p.birth_z, self._R, self._log_birth)
             nb = bm.shape[0]
             bids = np.arange(self._next_id, self._next_id + nb, dtype=np.int64)
             births = GaussianMixtureMap.trusted(blw, bm, bP, np.ones(nb, dtype=bool), bids)
@@ -332,7 +325,7 @@ class PhdSlam:
             self._born.append((bids, p.birth_from))
             gm = GaussianMixtureMap.concatenate(gm, births)
         # (a) pose prediction: P += Q_n once, then x = f(x, u), P = F_x P F_x^T + F_u Q_u F_u^T per control
-        x_pred, P_pred = predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
+        x_pred, P_pred = k.predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
         prior_ok = controls.shape[0] > 0 and is_pd(P_pred)
 
         act = gm.active.nonzero()[0]
@@ -344,7 +337,7 @@ class PhdSlam:
             x = x_pred.copy()  # first frame (or a degenerate prior): no sampling
         elif s.max_hypotheses > 0 and act.size:
             # (b-e) multi-hypothesis importance density, sample, weight correction
-            pd_pred = detection_probability(x_pred, a_means, s.p_detect, s.max_range, s.half_fov)
+            pd_pred = k.detection_probability(x_pred, a_means, s.p_detect, s.max_range, s.half_fov)
             dens = importance_density(
                 x_pred,
                 P_pred,
@@ -362,8 +355,9 @@ class PhdSlam:
                 joint=s.ipl_joint_update,
                 gate=s.gate,
                 append_all_missed=s.append_all_missed,
+                kernels=k,
             )
-            x, t, log_corr = sample_importance(dens, self._rng)
+            x, t, log_corr = k.sample_importance(dens, self._rng)
             p.n_components = dens.mu.shape[0]
             if (dens.assoc[t] >= 0).any():
                 hyp = dens.assoc[t]
@@ -372,8 +366,8 @@ class PhdSlam:
             x = x_pred + np.linalg.cholesky(P_pred) @ self._rng.standard_normal(3)
 
         # (f) GM-PHD update at the sampled pose; p_D at each component mean seen from that pose
-        pd = detection_probability(x, gm.means, s.p_detect, s.max_range, s.half_fov)
-        up = phd_update(gm, x, z, self._R, pd, s.clutter_intensity, s.gate)
+        pd = k.detection_probability(x, gm.means, s.p_detect, s.max_range, s.half_fov)
+        up = k.phd_update(gm, x, z, self._R, pd, s.clutter_intensity, s.gate)
 
         # association of each measurement, in component ids
         n = z.shape[0]
@@ -393,8 +387,8 @@ class PhdSlam:
         p.association_means = assoc_means
 
         # (g) reduction and activity at the new pose
-        gm = prune_and_merge(up.gm, self._log_prune, s.merge_threshold)
-        gm = update_activity(gm, x, s.max_range + s.range_buffer, s.half_fov + s.angle_buffer, self._log_map)
+        gm = k.prune_and_merge(up.gm, self._log_prune, s.merge_threshold)
+        gm = k.update_activity(gm, x, s.max_range + s.range_buffer, s.half_fov + s.angle_buffer, self._log_map)
 
         p.pose = x
         p.cov = np.zeros((3, 3))  # after sampling the pose covariance is zero
@@ -419,8 +413,6 @@ def predict_pose(
     pose (3,), cov (3, 3), controls (s, 2), dts (s,), Q_u (2, 2), Q_n (3, 3), ``motion(pose, u, dt) -> (pose, F_x,
     F_u)``; returns the predicted pose (3,) and covariance (3, 3).
     """
-    if motion is velocity_motion and controls.shape[0]:
-        return _predict_velocity(pose, cov, controls, dts, Q_u, Q_n)
     x, P = pose, cov
     if controls.shape[0]:
         P = P + Q_n
@@ -429,64 +421,3 @@ def predict_pose(
             P = F_x @ P @ F_x.T + F_u @ Q_u @ F_u.T
         P = 0.5 * (P + P.T)
     return x, P
-
-
-_EPS = float(np.finfo(float).eps)
-
-
-def _predict_velocity(pose, cov, controls, dts, Q_u, Q_n) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`predict_pose` with :func:`slam_gym.models.velocity_motion`, in Python floats.
-
-    The same formulas as ``velocity_motion`` (``sinc`` as ``np.sinc`` evaluates it, the series of ``_dsinc`` below
-    |a| < 1e-3) and the covariance products written out for ``F_x = [[1, 0, a], [0, 1, b], [0, 0, 1]]`` and
-    ``F_u = [[f00, f01], [f10, f11], [0, dt]]``: on one 3x3 covariance numpy's call overhead costs more than the
-    arithmetic. Agrees with the general path to rounding (tested).
-    """
-    x, y, th = pose.tolist()
-    P = (cov + Q_n).tolist()
-    (q00, q01), (q10, q11) = Q_u.tolist()
-    for (v, w), dt in zip(controls.tolist(), dts.tolist()):
-        half = 0.5 * w * dt
-        c = th + half
-        ys = math.pi * (half / math.pi)  # np.sinc(half / pi) = sin(ys) / ys, ys = eps at 0
-        if ys == 0.0:
-            ys = _EPS
-        s = math.sin(ys) / ys
-        if abs(half) < 1e-3:
-            ds = -half / 3.0 + half**3 / 30.0
-        else:
-            ds = (half * math.cos(half) - math.sin(half)) / half**2
-        cos_c, sin_c = math.cos(c), math.sin(c)
-        vts = v * dt * s
-        x, y, th = x + vts * cos_c, y + vts * sin_c, th + w * dt
-        a, b = -vts * sin_c, vts * cos_c  # F_x[0, 2], F_x[1, 2]
-        k = v * dt * 0.5 * dt
-        f00, f01 = dt * s * cos_c, k * (ds * cos_c - s * sin_c)
-        f10, f11 = dt * s * sin_c, k * (ds * sin_c + s * cos_c)
-        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
-        # A = F_x P (rows), then F_x P F_x^T
-        a00, a01, a02 = p00 + a * p20, p01 + a * p21, p02 + a * p22
-        a10, a11, a12 = p10 + b * p20, p11 + b * p21, p12 + b * p22
-        # B = F_u Q_u (rows); F_u Q_u F_u^T = B F_u^T
-        b00, b01 = f00 * q00 + f01 * q10, f00 * q01 + f01 * q11
-        b10, b11 = f10 * q00 + f11 * q10, f10 * q01 + f11 * q11
-        b20, b21 = dt * q10, dt * q11
-        P = [
-            [
-                (a00 + a * a02) + (b00 * f00 + b01 * f01),
-                (a01 + b * a02) + (b00 * f10 + b01 * f11),
-                a02 + b01 * dt,
-            ],
-            [
-                (a10 + a * a12) + (b10 * f00 + b11 * f01),
-                (a11 + b * a12) + (b10 * f10 + b11 * f11),
-                a12 + b11 * dt,
-            ],
-            [
-                (p20 + a * p22) + (b20 * f00 + b21 * f01),
-                (p21 + b * p22) + (b20 * f10 + b21 * f11),
-                p22 + b21 * dt,
-            ],
-        ]
-    Pa = np.array(P)
-    return np.array([x, y, th]), 0.5 * (Pa + Pa.T)

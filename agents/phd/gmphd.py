@@ -163,35 +163,9 @@ def birth_components(
     """
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     n = z.shape[0]
-    if 0 < n <= _BIRTH_FLOAT_MAX:
-        m, P = _birth_floats(np.asarray(pose, dtype=float), z, np.asarray(R, dtype=float))
-        return m, P, np.full(n, float(log_weight))
     m, _, G = inverse_range_bearing(np.asarray(pose, dtype=float), z)
     P = symmetrize(G @ R @ G.swapaxes(1, 2))
     return m, P, np.full(n, float(log_weight))
-
-
-_BIRTH_FLOAT_MAX = 8  # the few births of a step are cheaper in Python floats than in numpy calls
-
-
-def _birth_floats(pose, z, R):
-    """Means and covariances of :func:`birth_components` in Python floats: the formulas of
-    :func:`slam_gym.models.inverse_range_bearing`, ``G = [[c, -r s], [s, r c]]`` and ``sym(G R G^T)``."""
-    px, py, th = pose.tolist()
-    (r00, r01), (r10, r11) = R.tolist()
-    means, covs = [], []
-    for r, b in z.tolist():
-        ang = th + b
-        c, s = math.cos(ang), math.sin(ang)
-        means.append((px + r * c, py + r * s))
-        g00, g01, g10, g11 = c, -r * s, s, r * c
-        h00, h01 = g00 * r00 + g01 * r10, g00 * r01 + g01 * r11  # G R
-        h10, h11 = g10 * r00 + g11 * r10, g10 * r01 + g11 * r11
-        p00, p01 = h00 * g00 + h01 * g01, h00 * g10 + h01 * g11  # G R G^T
-        p10, p11 = h10 * g00 + h11 * g01, h10 * g10 + h11 * g11
-        off = 0.5 * (p01 + p10)
-        covs.append(((p00, off), (off, p11)))
-    return np.array(means), np.array(covs)
 
 
 # --------------------------------------------------------------------------------------------------------------

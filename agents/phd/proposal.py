@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
 from agents.phd._numerics import cholesky_or_none, inv2, log0, log1m, logsumexp, quad, symmetrize
-from agents.phd._small import cholesky3, full3, is_pd3, kl3, logpdf3, lower3, sym3
 from agents.phd.gmphd import GATE_CHI2_2DOF, LOG_2PI
 from agents.phd.murty import murty
 from slam_gym.models import range_bearing, wrap_angle
@@ -41,6 +41,8 @@ __all__ = [
     "importance_density",
     "sample_importance",
     "gaussian_logpdf",
+    "check_ipl_tolerance",
+    "IPL_MIN_TOLERANCE",
 ]
 
 
@@ -255,10 +257,7 @@ def ipl_moments(
     Within an iteration the linearisation point is fixed, so the linearised measurements are linear-Gaussian and
     conditionally independent: the sequence of 2-D updates equals one joint update with the stacked measurement
     (``joint=True``: one batched solve of size 2k per hypothesis instead of k sequential steps). The two agree to
-    rounding (tested to 1e-10); the partitioned form is Algorithm 1 as published, the joint form is faster in numpy
-    for the few landmarks of a frame. Up to ``IPL_SCALAR_MAX_HYPOTHESES`` hypotheses (with a symmetric ``P_pred``)
-    the partitioned form runs one hypothesis at a time in Python floats (:func:`_ipl_one`), the same arithmetic
-    without numpy's per-call overhead (tested against the vectorised loop to 1e-10).
+    rounding (tested to 1e-10); the partitioned form is Algorithm 1 as published.
 
     Parameters
     ----------
@@ -275,17 +274,12 @@ def ipl_moments(
     -------
     mu : (T, 3), Sigma : (T, 3, 3), n_iter : (T,) iterations whose result was kept
     """
-    if not (tol == 0.0 or tol >= IPL_MIN_TOLERANCE):
-        raise ValueError(f"ipl_moments: tol must be 0 (no early stop) or at least {IPL_MIN_TOLERANCE:g} (a smaller "
-                         f"KL divergence is rounding), got {tol!r}")
+    check_ipl_tolerance(tol)
     assoc = np.asarray(assoc, dtype=np.int64)
     T = assoc.shape[0]
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     x_pred = np.asarray(x_pred, dtype=float)
     P_pred = np.asarray(P_pred, dtype=float)
-    if not joint and 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and _is_symmetric3(P_pred):
-        # a few hypotheses: one at a time in Python floats, the same steps (numpy's call overhead would dominate)
-        return _ipl_scalar(x_pred, P_pred, np.asarray(means, dtype=float), covs, z, assoc, R, int(iterations), tol)
     xbar = np.tile(x_pred, (T, 1))  # linearisation density, one per hypothesis
     Pbar = np.tile(P_pred, (T, 1, 1))
     n_iter = np.zeros(T, dtype=np.int64)
@@ -331,122 +325,16 @@ def ipl_moments(
     return xbar, Pbar, n_iter
 
 
-_atan2 = math.atan2
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi  # angles wrapped inline as (a + pi) % 2pi - pi, the formula of wrap_angle
-
-#: At most this many hypotheses go through the per-hypothesis float loop of :func:`_ipl_one` (and of
-#: :func:`_mixture_terms_one`); more are run vectorised over hypotheses. The float loop costs about 2 us per
-#: (iteration, assigned component) and hypothesis, the vectorised one about 25 numpy calls per (iteration,
-#: component) for all hypotheses together; on a 10-component scene with 5 iterations they break even near 24
-#: hypotheses (measured on the 2-core development machine).
-IPL_SCALAR_MAX_HYPOTHESES = 16
-
 #: The smallest positive KL tolerance of the IPL: the KL of two 3-D Gaussians sums terms of order 1 (the trace is
 #: about 3), so its rounding error is some 1e-15; a threshold below 1e-12 would compare rounding.
 IPL_MIN_TOLERANCE = 1e-12
 
 
-def _ipl_one(x_pred, P_pred, pairs, R, iterations, tol, prior_pd):
-    """Algorithm 1 for one hypothesis in Python floats: the same steps as the vectorised :func:`ipl_moments` loop.
-
-    x_pred (3,) floats, P_pred a symmetric 6-tuple (see :mod:`agents.phd._small`), ``pairs`` the assigned
-    (component, measurement) pairs in component order as ``(m_x, m_y, c00, c01, c10, c11, z_r, z_b)`` (component
-    mean and covariance, measurement), R the 2x2 as nested lists. Returns mu (3,), Sigma (6-tuple), iterations kept.
-    """
-    r00, r01 = R[0]
-    r10, r11 = R[1]
-    xp0, xp1, xp2 = x_pred
-    xbar, Pbar = (xp0, xp1, xp2), P_pred
-    kept = 0
-    if not pairs:  # nothing assigned: nothing to linearise, the prior with 0 iterations
-        return xbar, Pbar, kept
-    for _ in range(iterations):
-        l0, l1, l2 = xbar  # linearisation point of this iteration
-        s00, s01, s02, s11, s12, s22 = P_pred  # restart from the prior (Algorithm 1 line 3)
-        e0, e1, e2 = xp0 - l0, xp1 - l1, xp2 - l2  # mu - xbar
-        try:
-            for mx, my, c00, c01, c10, c11, zr, zb in pairs:
-                # h(m, xbar) and its Jacobians: H_m = [[a, c], [e, f]], H_x = [[-a, -c, 0], [-e, -f, -1]]
-                dx, dy = mx - l0, my - l1
-                q = dx * dx + dy * dy
-                rng = math.sqrt(q)
-                a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
-                nu_r = zr - rng  # z - h(m, xbar), bearing wrapped
-                b = (_atan2(dy, dx) + _PI) % _TWO_PI - _PI - l2  # wrap(wrap(atan2) - heading), as in wrap_angle
-                b = (b + _PI) % _TWO_PI - _PI
-                nu_b = (zb - b + _PI) % _TWO_PI - _PI
-                # (42b) folded noise H_m P_i H_m^T + R
-                g00, g01 = a * c00 + c * c10, a * c01 + c * c11
-                g10, g11 = e * c00 + f * c10, e * c01 + f * c11
-                n00, n01 = g00 * a + g01 * c + r00, g00 * e + g01 * f + r01
-                n10, n11 = g10 * a + g11 * c + r10, g10 * e + g11 * f + r11
-                # Sigma_xz = Sigma H^T (43d), columns u (range) and v (bearing)
-                u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
-                v0, v1, v2 = -(s00 * e + s01 * f + s02), -(s01 * e + s11 * f + s12), -(s02 * e + s12 * f + s22)
-                # Sigma_zz = H Sigma H^T + folded noise (43c), inverted by the adjugate
-                S00 = -(a * u0 + c * u1) + n00
-                S01 = -(a * v0 + c * v1) + n01
-                S10 = -(e * u0 + f * u1 + u2) + n10
-                S11 = -(e * v0 + f * v1 + v2) + n11
-                det = S00 * S11 - S01 * S10
-                i00, i01, i10, i11 = S11 / det, -S01 / det, -S10 / det, S00 / det
-                # K = Sigma_xz S^-1
-                k00, k01 = u0 * i00 + v0 * i10, u0 * i01 + v0 * i11
-                k10, k11 = u1 * i00 + v1 * i10, u1 * i01 + v1 * i11
-                k20, k21 = u2 * i00 + v2 * i10, u2 * i01 + v2 * i11
-                # z - mu_z (43b) and mu += K (z - mu_z), tracked as mu - xbar
-                w_r = nu_r - (-(a * e0 + c * e1))
-                w_b = nu_b - (-(e * e0 + f * e1 + e2))
-                e0, e1, e2 = e0 + (k00 * w_r + k01 * w_b), e1 + (k10 * w_r + k11 * w_b), e2 + (k20 * w_r + k21 * w_b)
-                # Sigma -= K Sigma_xz^T, symmetrised (Algorithm 1 line 7)
-                t01 = s01 - (k00 * u1 + k01 * v1)
-                t10 = s01 - (k10 * u0 + k11 * v0)
-                t02 = s02 - (k00 * u2 + k01 * v2)
-                t20 = s02 - (k20 * u0 + k21 * v0)
-                t12 = s12 - (k10 * u2 + k11 * v2)
-                t21 = s12 - (k20 * u1 + k21 * v1)
-                s00 = s00 - (k00 * u0 + k01 * v0)
-                s11 = s11 - (k10 * u1 + k11 * v1)
-                s22 = s22 - (k20 * u2 + k21 * v2)
-                s01, s02, s12 = 0.5 * (t01 + t10), 0.5 * (t02 + t20), 0.5 * (t12 + t21)
-        except ZeroDivisionError:  # numpy gives inf / nan here, which fails the Cholesky check below
-            break  # keep the previous iterate
-        Sig = (s00, s01, s02, s11, s12, s22)
-        if not is_pd3(Sig):
-            break  # failed Cholesky: keep the previous iterate and stop
-        mu = (l0 + e0, l1 + e1, l2 + e2)
-        kl = kl3(mu, Sig, xbar, Pbar) if prior_pd else None
-        xbar, Pbar = mu, Sig
-        kept += 1
-        if kl is not None and tol > 0.0 and kl < tol:
-            break
-    return xbar, Pbar, kept
-
-
-def _is_symmetric3(P: np.ndarray) -> bool:
-    """Whether a 3x3 array is exactly symmetric (the float paths keep only its upper triangle)."""
-    return P[0, 1] == P[1, 0] and P[0, 2] == P[2, 0] and P[1, 2] == P[2, 1]
-
-
-def _ipl_scalar(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol):
-    """:func:`ipl_moments` for a few hypotheses, one at a time in Python floats (:func:`_ipl_one`)."""
-    T = assoc.shape[0]
-    P6 = sym3(P_pred)
-    prior_pd = is_pd3(P6)
-    x0 = x_pred.tolist()
-    Rl = np.asarray(R, dtype=float).tolist()
-    ml, cl, zl = means.tolist(), np.asarray(covs, dtype=float).reshape(-1, 4).tolist(), z.tolist()
-    mu = np.empty((T, 3))
-    Sig = np.empty((T, 3, 3))
-    n_iter = np.zeros(T, dtype=np.int64)
-    for t, a in enumerate(assoc.tolist()):
-        pairs = [(*ml[i], *cl[i], *zl[j]) for i, j in enumerate(a) if j >= 0]
-        m, S, k = _ipl_one(x0, P6, pairs, Rl, iterations, tol, prior_pd)
-        mu[t] = m
-        Sig[t] = full3(S)
-        n_iter[t] = k
-    return mu, Sig, n_iter
+def check_ipl_tolerance(tol: float) -> None:
+    """ValueError unless the IPL's KL tolerance is 0 (no early stop) or at least :data:`IPL_MIN_TOLERANCE`."""
+    if not (tol == 0.0 or tol >= IPL_MIN_TOLERANCE):
+        raise ValueError(f"ipl_moments: tol must be 0 (no early stop) or at least {IPL_MIN_TOLERANCE:g} (a smaller "
+                         f"KL divergence is rounding), got {tol!r}")
 
 
 def _partitioned_update(mu, Sig, lin, Hx, Rn, nu0, assigned):
@@ -520,16 +408,6 @@ def mixture_log_weights(
     log_pd, log_miss = log0(p_d), log1m(p_d)
     detected = assoc >= 0
     out = np.where(detected, 0.0, (log_miss + log_weights)[None, :]).sum(axis=1)
-    if 0 < T <= IPL_SCALAR_MAX_HYPOTHESES and all(map(_is_symmetric3, Sigma)):
-        # a few hypotheses: the detected terms in Python floats, as in _ipl_scalar (same arithmetic as below)
-        Rl = np.asarray(R, dtype=float).tolist()
-        ml, cl, zl = means.tolist(), np.asarray(covs, dtype=float).reshape(-1, 4).tolist(), z.tolist()
-        base = (log_pd + log_weights).tolist()
-        log_lc = math.log(clutter_intensity)
-        for t, (a, m, S) in enumerate(zip(assoc.tolist(), mu.tolist(), Sigma)):
-            pairs = [(*ml[i], *cl[i], *zl[j], base[i]) for i, j in enumerate(a) if j >= 0]
-            out[t] += _mixture_terms_one(m, sym3(S), pairs, Rl, log_lc)
-        return out
     tt, ii = np.nonzero(detected)
     if tt.size:
         z_hat, Hx, Hm = _measure_pairs(mu[tt], means[ii])
@@ -541,44 +419,6 @@ def mixture_log_weights(
         term = log_pd[ii] + log_weights[ii] - math.log(clutter_intensity) - 0.5 * (2.0 * LOG_2PI + np.log(S_det) + d)
         out += np.bincount(tt, weights=term, minlength=T)
     return out
-
-
-def _mixture_terms_one(mu, Sig, pairs, R, log_lc) -> float:
-    """The detected terms of eq. (44) for one hypothesis in Python floats: ``sum_{i -> j} [log p_D,i + eta_i -
-    log lambda_c + log N(z_j; h(m_i, mu), S_i)]``, ``S_i = H_x Sigma H_x^T + H_m P_i H_m^T + R`` at mu.
-
-    mu (3,) floats, Sig a symmetric 6-tuple, ``pairs`` as for :func:`_ipl_one` with ``log p_D,i + eta_i`` appended.
-    """
-    r00, r01 = R[0]
-    r10, r11 = R[1]
-    l0, l1, l2 = mu
-    s00, s01, s02, s11, s12, s22 = Sig
-    total = 0.0
-    try:
-        for mx, my, c00, c01, c10, c11, zr, zb, base in pairs:
-            dx, dy = mx - l0, my - l1  # h(m, mu) and its Jacobians, as in _ipl_one
-            q = dx * dx + dy * dy
-            rng = math.sqrt(q)
-            a, c, e, f = dx / rng, dy / rng, -dy / q, dx / q
-            nu_r = zr - rng
-            b = (_atan2(dy, dx) + _PI) % _TWO_PI - _PI - l2
-            b = (b + _PI) % _TWO_PI - _PI
-            nu_b = (zb - b + _PI) % _TWO_PI - _PI
-            g00, g01 = a * c00 + c * c10, a * c01 + c * c11
-            g10, g11 = e * c00 + f * c10, e * c01 + f * c11
-            u0, u1, u2 = -(s00 * a + s01 * c), -(s01 * a + s11 * c), -(s02 * a + s12 * c)
-            v0, v1, v2 = -(s00 * e + s01 * f + s02), -(s01 * e + s11 * f + s12), -(s02 * e + s12 * f + s22)
-            S00 = -(a * u0 + c * u1) + (g00 * a + g01 * c + r00)
-            S01 = -(a * v0 + c * v1) + (g00 * e + g01 * f + r01)
-            S10 = -(e * u0 + f * u1 + u2) + (g10 * a + g11 * c + r10)
-            S11 = -(e * v0 + f * v1 + v2) + (g10 * e + g11 * f + r11)
-            det = S00 * S11 - S01 * S10
-            d = (nu_r * (S11 * nu_r - S01 * nu_b) + nu_b * (S00 * nu_b - S10 * nu_r)) / det
-            log_det = math.log(det) if det > 0.0 else (-math.inf if det == 0.0 else math.nan)
-            total += base - log_lc - 0.5 * (2.0 * LOG_2PI + log_det + d)
-    except ZeroDivisionError:  # a component at the pose itself (numpy: inf / nan)
-        return math.nan
-    return total
 
 
 @dataclass(frozen=True, eq=False)
@@ -620,21 +460,24 @@ def importance_density(
     joint: bool = False,
     gate: float = GATE_CHI2_2DOF,
     append_all_missed: bool = True,
+    kernels=None,
 ) -> ImportanceDensity:
     """Steps b-e up to the mixture: cost matrix, Gamma best hypotheses, IPL moments and eq. (44) weights.
 
     With ``append_all_missed`` (the paper's Gamma = Gamma~ + 1) one more component is appended: the prior
     ``N(x_pred, P_pred)`` with the all-missed weight ``sum_i [log(1 - p_D,i) + eta_i]`` ("treat every measurement
     as clutter"). Components are over the map components given (pass the active ones); p_d (J,) is p_D at each
-    component mean seen from the predicted pose.
+    component mean seen from the predicted pose. ``kernels``: the step functions of :func:`agents.phd.kernels.load`
+    for the cost matrix, the IPL and the weights (None: this module's numpy functions).
     """
     means = np.asarray(means, dtype=float).reshape(-1, 2)
     z = np.asarray(z, dtype=float).reshape(-1, 2)
     J = means.shape[0]
-    L = association_log_likelihoods(x_pred, P_pred, means, covs, log_weights, p_d, z, R, clutter_intensity, gate)
+    k = _NUMPY_STEPS if kernels is None else kernels
+    L = k.association_log_likelihoods(x_pred, P_pred, means, covs, log_weights, p_d, z, R, clutter_intensity, gate)
     assoc, _ = rank_hypotheses(L, z.shape[0], max_hypotheses, min_log_ratio)
-    mu, Sigma, n_iter = ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
-    lw = mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
+    mu, Sigma, n_iter = k.ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
+    lw = k.mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
     if append_all_missed or assoc.shape[0] == 0:
         miss = float((log1m(p_d) + log_weights).sum())
         mu = np.concatenate([mu, x_pred[None]])
@@ -648,6 +491,11 @@ def importance_density(
     else:  # every weight zero (degenerate): fall back to equal weights
         lw = np.full(lw.shape, -np.log(lw.size))
     return ImportanceDensity(mu, Sigma, lw, assoc, n_iter, np.asarray(x_pred, float), np.asarray(P_pred, float))
+
+
+#: this module's own step functions, the ``kernels=None`` of :func:`importance_density`
+_NUMPY_STEPS = SimpleNamespace(association_log_likelihoods=association_log_likelihoods, ipl_moments=ipl_moments,
+                               mixture_log_weights=mixture_log_weights)
 
 
 def sample_importance(density: ImportanceDensity, rng: np.random.Generator) -> tuple[np.ndarray, int, float]:
@@ -666,44 +514,6 @@ def sample_importance(density: ImportanceDensity, rng: np.random.Generator) -> t
     w = np.exp(density.log_weights)
     cdf = np.cumsum(w)
     t = int(min(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"), w.size - 1))
-    T = w.size
-    if T > SAMPLE_SCALAR_MAX_COMPONENTS:
-        return _sample_importance_batched(density, rng, t)
-    # A few components: Cholesky factors and log densities of 3x3 covariances in Python floats (numpy's per-call
-    # overhead would dominate); the same arithmetic as the batched path below, which also reads only the lower
-    # triangle of each covariance.
-    factors = [cholesky3(lower3(S)) for S in density.Sigma.tolist()]
-    Lc = factors[t]
-    if Lc is None:
-        x = density.x_pred.copy()
-    else:
-        l00, l10, l11, l20, l21, l22 = Lc
-        e0, e1, e2 = rng.standard_normal(3).tolist()
-        m0, m1, m2 = density.mu[t].tolist()
-        x = np.array([m0 + l00 * e0, m1 + (l10 * e0 + l11 * e1), m2 + (l20 * e0 + l21 * e1 + l22 * e2)])
-    xl = x.tolist()
-    L_prior = cholesky3(lower3(density.P_pred.tolist()))
-    if L_prior is None:
-        return x, t, 0.0  # degenerate prior (e.g. P_pred = 0 at the first step): proposal = prior point mass
-    prior = logpdf3(xl, density.x_pred.tolist(), L_prior)  # (47)
-    log_comp = [
-        lw + logpdf3(xl, m, L) if L is not None else -math.inf
-        for lw, m, L in zip(density.log_weights.tolist(), density.mu.tolist(), factors)
-    ]
-    top = max(log_comp)
-    if not (math.isfinite(prior) and math.isfinite(top)):
-        return x, t, 0.0
-    prop = top + math.log(sum(math.exp(v - top) for v in log_comp))  # (48)
-    return x, t, prior - prop
-
-
-#: At most this many mixture components take the Python-float path of :func:`sample_importance` (faster than the
-#: batched numpy path up to at least 32 components on the development machine; the default Gamma is 51).
-SAMPLE_SCALAR_MAX_COMPONENTS = 64
-
-
-def _sample_importance_batched(density: ImportanceDensity, rng: np.random.Generator, t: int):
-    """The draw after the component choice, with numpy on the (T, 3, 3) stack (many components)."""
     Lc = cholesky_or_none(density.Sigma[t])
     if Lc is None:
         x = density.x_pred.copy()
