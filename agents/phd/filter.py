@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from agents.phd._numerics import is_pd, log0
+from agents.phd._numerics import log0
 from agents.phd.gmphd import GaussianMixtureMap, map_estimate
 from agents.phd.proposal import IPL_MIN_TOLERANCE, importance_density
 from agents.phd.kernels import load as load_kernels
@@ -25,7 +25,7 @@ from agents.phd.resampling import effective_sample_size, normalize_log_weights, 
 from slam_gym.models import velocity_motion
 from slam_gym.problem import CLUTTER, NEW
 
-__all__ = ["PhdSettings", "PhdSlam", "VARIANTS", "predict_pose"]
+__all__ = ["PhdSettings", "PhdSlam", "VARIANTS"]
 
 
 @dataclass(frozen=True)
@@ -326,7 +326,7 @@ class PhdSlam:
             gm = GaussianMixtureMap.concatenate(gm, births)
         # (a) pose prediction: P += Q_n once, then x = f(x, u), P = F_x P F_x^T + F_u Q_u F_u^T per control
         x_pred, P_pred = k.predict_pose(p.pose, p.cov, controls, dts, self._Q_u, self._Q_n, self._motion)
-        prior_ok = controls.shape[0] > 0 and is_pd(P_pred)
+        prior_ok = controls.shape[0] > 0 and k.is_pd(P_pred)
 
         act = gm.active.nonzero()[0]
         a_means = gm.means[act]
@@ -379,10 +379,10 @@ class PhdSlam:
             assoc[hyp[ii]] = a_ids[ii]
             assoc_means[hyp[ii]] = a_means[ii]
         elif n and act.size:
-            k = np.argmax(up.log_assoc, axis=0)
-            win = up.log_assoc[k, np.arange(n)] > up.log_clutter
-            assoc[win] = a_ids[k[win]]
-            assoc_means[win] = a_means[k[win]]
+            best = np.argmax(up.log_assoc, axis=0)
+            win = up.log_assoc[best, np.arange(n)] > up.log_clutter
+            assoc[win] = a_ids[best[win]]
+            assoc_means[win] = a_means[best[win]]
         p.association = assoc
         p.association_means = assoc_means
 
@@ -396,28 +396,3 @@ class PhdSlam:
         p.birth_z = z[up.unused]
         p.birth_from = up.unused.nonzero()[0]
         return log_corr + up.log_likelihood
-
-
-def predict_pose(
-    pose: np.ndarray,
-    cov: np.ndarray,
-    controls: np.ndarray,
-    dts: np.ndarray,
-    Q_u: np.ndarray,
-    Q_n: np.ndarray,
-    motion=velocity_motion,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Pose prediction of spec step a: ``P += Q_n`` once, then per control ``x = f(x, u)``,
-    ``P = F_x P F_x^T + F_u Q_u F_u^T`` (by default the velocity model, eq. 49). No controls: nothing changes.
-
-    pose (3,), cov (3, 3), controls (s, 2), dts (s,), Q_u (2, 2), Q_n (3, 3), ``motion(pose, u, dt) -> (pose, F_x,
-    F_u)``; returns the predicted pose (3,) and covariance (3, 3).
-    """
-    x, P = pose, cov
-    if controls.shape[0]:
-        P = P + Q_n
-        for u, dt in zip(controls, dts):
-            x, F_x, F_u = motion(x, u, dt)
-            P = F_x @ P @ F_x.T + F_u @ Q_u @ F_u.T
-        P = 0.5 * (P + P.T)
-    return x, P

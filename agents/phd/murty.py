@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["murty", "assignment_cost"]
+__all__ = ["murty", "assignment_cost", "child_lower_bounds"]
 
 
 @dataclass
@@ -67,8 +67,27 @@ def assignment_cost(cost: np.ndarray, assignment: np.ndarray) -> float:
     return float(cost[np.arange(cost.shape[0]), assignment].sum())
 
 
+def child_lower_bounds(matrix: np.ndarray, rows: np.ndarray, cols: np.ndarray, a: np.ndarray, cost: np.ndarray,
+                       c: float) -> np.ndarray:
+    """Lower bounds (q,) on the cost of each child of a cell whose best assignment a (n,) costs c.
+
+    Child k forbids (r_k, a[r_k]) and fixes r_0..r_{k-1}: its cost is at least the cost of the cell's fixed rows,
+    plus those of r_0..r_{k-1}, plus the cheapest other column of r_k, plus the row minima of r_{k+1}... (each row at
+    its cheapest column, ignoring that columns are exclusive). ``matrix`` (n, m) holds the cell's forbidden entries,
+    rows (q,) its free rows, cols (p,) its free columns (ascending), cost (n, m) the original costs.
+    """
+    sub = matrix[np.ix_(rows, cols)]
+    row_min = sub.min(axis=1)
+    sub[np.arange(rows.size), np.searchsorted(cols, a[rows])] = np.inf
+    alt_min = sub.min(axis=1)
+    row_cost = cost[rows, a[rows]]
+    fixed = (c - row_cost.sum()) + np.concatenate([[0.0], np.cumsum(row_cost)[:-1]])
+    rest = np.concatenate([np.cumsum(row_min[::-1])[::-1][1:], [0.0]])
+    return fixed + alt_min + rest
+
+
 def murty(
-    cost: np.ndarray, max_count: int, min_log_ratio: float | None = None
+    cost: np.ndarray, max_count: int, min_log_ratio: float | None = None, lower_bounds=child_lower_bounds
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``max_count`` best assignments of a cost matrix, best first.
 
@@ -79,6 +98,8 @@ def murty(
     min_log_ratio : float <= 0 or None. Keep the k-th assignment only while ``cost_1 - cost_k >= min_log_ratio``
         (``log gamma_k - log gamma_1`` with ``gamma = exp(-cost)``); the first one below is not kept and ends the
         enumeration. None: no such limit.
+    lower_bounds : the children's cost bounds that skip hopeless children under ``min_log_ratio``
+        (:func:`child_lower_bounds` or a compiled function with its interface)
 
     Returns
     -------
@@ -126,18 +147,9 @@ def murty(
         rows, cols, a = node.free_rows, node.free_cols, node.assignment
         if min_log_ratio is not None and rows.size:
             # Children that cannot reach the cutoff cost c_1 - min_log_ratio are never kept: skip them unsolved.
-            # Lower bound of child k = cost of its fixed rows + best alternative of r_k + row minima of r_{k+1}...
-            # (each row at its cheapest column, ignoring that columns are exclusive).
-            whole = rows.size == n and cols.size == m  # the root cell: no sub-matrix to gather
-            sub = node.matrix.copy() if whole else node.matrix[np.ix_(rows, cols)]
-            row_min = sub.min(axis=1)
-            sub[np.arange(rows.size), np.searchsorted(cols, a[rows])] = np.inf
-            alt_min = sub.min(axis=1)
-            row_cost = cost[rows, a[rows]]
-            fixed = (c - row_cost.sum()) + np.concatenate([[0.0], np.cumsum(row_cost)[:-1]])
-            rest = np.concatenate([np.cumsum(row_min[::-1])[::-1][1:], [0.0]])
             cutoff = out_cost[0] - min_log_ratio
-            hopeless = fixed + alt_min + rest > cutoff + 1e-9 * (1.0 + abs(cutoff))
+            bound = lower_bounds(node.matrix, rows, cols, a, cost, c)
+            hopeless = bound > cutoff + 1e-9 * (1.0 + abs(cutoff))
         else:
             hopeless = np.zeros(rows.size, dtype=bool)
         todo = (~hopeless).nonzero()[0].tolist()

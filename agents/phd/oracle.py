@@ -7,7 +7,7 @@ clutter, misdetections and the association problem drop out: every particle keep
 
 Per particle and step (the order of ``../shared/specs/phd-slam-3.md`` where it applies):
 
-1. pose prediction as in PHD-SLAM (:func:`agents.phd.filter.predict_pose`);
+1. pose prediction as in PHD-SLAM (:func:`agents.phd.motion.predict_pose`);
 2. the measurements of landmarks already in the particle's map form the one known hypothesis; its proposal moments
    come from the partitioned IPL (:func:`agents.phd.proposal.ipl_moments`, Algorithm 1); a pose is sampled from it
    (the predicted mean if that Cholesky factorisation fails; the motion model when no mapped landmark is observed);
@@ -35,7 +35,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agents.phd._numerics import cholesky_or_none, inv2, is_pd, symmetrize
-from agents.phd.filter import PhdSettings, predict_pose
+from agents.phd.filter import PhdSettings
+from agents.phd.motion import predict_pose
 from agents.phd.gmphd import LOG_2PI, birth_components
 from agents.phd.proposal import gaussian_logpdf, ipl_moments
 from agents.phd.resampling import effective_sample_size, normalize_log_weights, systematic_resample

@@ -39,6 +39,7 @@ __all__ = [
     "mixture_log_weights",
     "ImportanceDensity",
     "importance_density",
+    "mixture_density",
     "sample_importance",
     "gaussian_logpdf",
     "check_ipl_tolerance",
@@ -468,16 +469,38 @@ def importance_density(
     ``N(x_pred, P_pred)`` with the all-missed weight ``sum_i [log(1 - p_D,i) + eta_i]`` ("treat every measurement
     as clutter"). Components are over the map components given (pass the active ones); p_d (J,) is p_D at each
     component mean seen from the predicted pose. ``kernels``: the step functions of :func:`agents.phd.kernels.load`
-    for the cost matrix, the IPL and the weights (None: this module's numpy functions).
+    for the cost matrix, the ranking, the IPL, the weights and the mixture (None: this module's numpy functions).
     """
     means = np.asarray(means, dtype=float).reshape(-1, 2)
     z = np.asarray(z, dtype=float).reshape(-1, 2)
-    J = means.shape[0]
     k = _NUMPY_STEPS if kernels is None else kernels
     L = k.association_log_likelihoods(x_pred, P_pred, means, covs, log_weights, p_d, z, R, clutter_intensity, gate)
-    assoc, _ = rank_hypotheses(L, z.shape[0], max_hypotheses, min_log_ratio)
+    assoc, _ = k.rank_hypotheses(L, z.shape[0], max_hypotheses, min_log_ratio)
     mu, Sigma, n_iter = k.ipl_moments(x_pred, P_pred, means, covs, z, assoc, R, iterations, tol, joint)
     lw = k.mixture_log_weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, clutter_intensity)
+    return k.mixture_density(x_pred, P_pred, mu, Sigma, lw, assoc, n_iter, log_weights, p_d, append_all_missed)
+
+
+def mixture_density(
+    x_pred: np.ndarray,
+    P_pred: np.ndarray,
+    mu: np.ndarray,
+    Sigma: np.ndarray,
+    lw: np.ndarray,
+    assoc: np.ndarray,
+    n_iter: np.ndarray,
+    log_weights: np.ndarray,
+    p_d: np.ndarray,
+    append_all_missed: bool,
+) -> ImportanceDensity:
+    """The mixture (41) of the hypotheses' components mu (T, 3), Sigma (T, 3, 3) with unnormalised log weights lw
+    (T,) (eq. 44), assoc (T, J), n_iter (T,).
+
+    With ``append_all_missed``, or when there is no hypothesis, the prior ``N(x_pred, P_pred)`` is appended with the
+    all-missed weight ``sum_i [log(1 - p_D,i) + eta_i]`` over the J components (log_weights, p_d). The weights are
+    normalised by their log-sum-exp; where every weight is 0 (degenerate) they are all equal.
+    """
+    J = assoc.shape[1]
     if append_all_missed or assoc.shape[0] == 0:
         miss = float((log1m(p_d) + log_weights).sum())
         mu = np.concatenate([mu, x_pred[None]])
@@ -494,8 +517,9 @@ def importance_density(
 
 
 #: this module's own step functions, the ``kernels=None`` of :func:`importance_density`
-_NUMPY_STEPS = SimpleNamespace(association_log_likelihoods=association_log_likelihoods, ipl_moments=ipl_moments,
-                               mixture_log_weights=mixture_log_weights)
+_NUMPY_STEPS = SimpleNamespace(association_log_likelihoods=association_log_likelihoods,
+                               rank_hypotheses=rank_hypotheses, ipl_moments=ipl_moments,
+                               mixture_log_weights=mixture_log_weights, mixture_density=mixture_density)
 
 
 def sample_importance(density: ImportanceDensity, rng: np.random.Generator) -> tuple[np.ndarray, int, float]:

@@ -6,8 +6,10 @@ timing, so only the filter's ``step`` is timed (all particles, estimate, resampl
 is the agent's own (``agent.filter`` of the ``--variant`` agent, with the paper's settings: ``env_models=False``),
 restarted for each repeat. Each N is run ``--repeats`` times on the same frames and the best repeat is reported (the
 least disturbed by whatever else runs on the machine), as wall and CPU milliseconds per step, with the mean over
-repeats. One BLAS thread. The target: N = 1 at most 1 ms per step on the 2-core machine (the authors' C code:
-0.14 ms). Writes ``bench_phd.csv``, ``bench_phd.md`` and, unless ``--no-profile``, ``profile.txt``.
+repeats. One BLAS thread. Each phd3 figure is printed beside its target (:data:`TARGETS_MS`: CPU ms per step on the
+2-core machine, issue 16; the authors' C code, compiled as a MEX file, on a machine of the same kind: 0.44 ms at
+N = 1 and 3.86 ms at N = 10). Writes ``bench_phd.csv``, ``bench_phd.md`` and, unless ``--no-profile``,
+``profile.txt``.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from .common import ints_arg, markdown_table, one_blas_thread, positive_int, wri
 __all__ = ["ENTRY", "run", "synthetic_frames", "phd_filter", "time_filter", "profile"]
 
 ENV_ID = "SlamGym/PhdSynthetic-v0"
+#: phd3's targets, CPU ms per step by N (best repeat, one BLAS thread, the 2-core machine)
+TARGETS_MS = {1: 0.3, 10: 2.5, 100: 25.0}
 FILTER_SEED = 2  #: seed of the filter's generator
 
 
@@ -82,6 +86,13 @@ def profile(f, frames, start, top: int = 25) -> str:
 
 
 
+def _against(cpu_ms: float, target: float | None) -> str:
+    """A figure beside its target: ``<= 0.3: met`` or ``<= 0.3: missed by 40%``; ``-`` without a target."""
+    if target is None:
+        return "-"
+    return f"<= {target:g}: " + ("met" if cpu_ms <= target else f"missed by {100.0 * (cpu_ms / target - 1.0):.0f}%")
+
+
 def add_options(p) -> None:
     p.add_argument("--steps", type=positive_int, default=None, help="frames to time")
     p.add_argument("--particles", type=ints_arg, default=None, help="comma-separated N values")
@@ -105,18 +116,21 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, steps: int, p
             res = np.array([time_filter(f, frames, start) for _ in range(repeats)])
             best = res[np.argmin(res[:, 1])]
             mean = res.mean(axis=0)
+            target = TARGETS_MS.get(N) if variant == "phd3" else None
             rows.append(dict(variant=variant, particles=N, steps=len(frames), measurements_per_step=n_meas,
                              repeats=repeats, wall_ms_best=best[0], cpu_ms_best=best[1], wall_ms_mean=mean[0],
-                             cpu_ms_mean=mean[1]))
-            print(f"{N:>5}{best[0]:>9.3f} ({mean[0]:.3f}){best[1]:>9.3f} ({mean[1]:.3f})", flush=True)
+                             cpu_ms_mean=mean[1], target_cpu_ms="" if target is None else target))
+            print(f"{N:>5}{best[0]:>9.3f} ({mean[0]:.3f}){best[1]:>9.3f} ({mean[1]:.3f})  {_against(best[1], target)}",
+                  flush=True)
         if not no_profile:
             prof = profile(phd_filter(variant, profile_particles, problem), frames, start)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "bench_phd.csv", rows)
-    table = markdown_table(["N", "wall ms/step (mean)", "CPU ms/step (mean)"],
+    table = markdown_table(["N", "wall ms/step (mean)", "CPU ms/step (mean)", "CPU target"],
                            [[r["particles"], f"{r['wall_ms_best']:.3f} ({r['wall_ms_mean']:.3f})",
-                             f"{r['cpu_ms_best']:.3f} ({r['cpu_ms_mean']:.3f})"] for r in rows])
+                             f"{r['cpu_ms_best']:.3f} ({r['cpu_ms_mean']:.3f})",
+                             _against(r["cpu_ms_best"], r["target_cpu_ms"] or None)] for r in rows])
     body = (f"# PHD-SLAM filter step: {variant}\n\n{ENV_ID} seed 1, {len(frames)} steps ({n_meas:.1f} "
             f"measurements a step), the filter alone, best of {repeats} (mean in brackets), one BLAS thread "
             f"(bench_phd.csv).\n\n{table}\n")

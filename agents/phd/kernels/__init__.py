@@ -1,18 +1,19 @@
 """Compiled kernels of the PHD-SLAM filter: ``PhdSlam(settings, kernels="numba")``; the default ``"auto"`` takes
 them where numba imports.
 
-The numpy functions of :mod:`agents.phd.gmphd`, :mod:`agents.phd.proposal` and :func:`agents.phd.filter.predict_pose`
+The numpy functions of :mod:`agents.phd.gmphd`, :mod:`agents.phd.proposal` and :func:`agents.phd.motion.predict_pose`
 are the reference: each equation of the filter written once, in plain numpy. The kernels evaluate the same
 equations as numba loops, one (component, measurement) pair or one hypothesis at a time, behind the same
 interfaces:
 
-- :mod:`agents.phd.kernels.motion`: the pose prediction with the velocity model (step a);
+- :mod:`agents.phd.kernels.motion`: the pose prediction with the velocity model (step a) and whether its
+  covariance factorises;
 - :mod:`agents.phd.kernels.gmphd`: births (a), the detection probability, the GM-PHD update (f), pruning and
   merging, the activity marking (g);
-- :mod:`agents.phd.kernels.proposal`: the cost matrix (b), the partitioned IPL (d), the mixture weights and the
-  sampling with its weight correction (e).
+- :mod:`agents.phd.kernels.proposal`: the cost matrix (b), the reduction and bounds around Murty's ranking (c), the
+  partitioned IPL (d), the mixture weights, the mixture itself and the sampling with its weight correction (e).
 
-Murty's ranking (step c) runs scipy's assignment solver on either path, and anything outside what a kernel covers
+Murty's ranking runs scipy's assignment solver on either path, and anything outside what a kernel covers
 (another motion model, the joint IPL update) takes the numpy path. The two paths agree to rounding, not bit for
 bit: a kernel sums in its own order where numpy hands products to BLAS (the tests compare whole episodes).
 
@@ -30,18 +31,17 @@ __all__ = ["KERNELS", "STEPS", "load"]
 #: the accepted values of ``kernels``
 KERNELS = ("auto", "numpy", "numba")
 #: the filter's steps that a kernel set provides, by the names of the numpy reference functions
-STEPS = ("predict_pose", "birth_components", "detection_probability", "association_log_likelihoods",
-         "ipl_moments", "mixture_log_weights", "sample_importance", "phd_update", "prune_and_merge",
-         "update_activity")
+STEPS = ("predict_pose", "is_pd", "birth_components", "detection_probability", "association_log_likelihoods",
+         "rank_hypotheses", "ipl_moments", "mixture_log_weights", "mixture_density", "sample_importance",
+         "phd_update", "prune_and_merge", "update_activity")
 
 _loaded: dict[str, SimpleNamespace] = {}
 
 
 def _numpy() -> SimpleNamespace:
-    from agents.phd import filter as fil
-    from agents.phd import gmphd, proposal
+    from agents.phd import _numerics, gmphd, motion, proposal
 
-    mods = (fil, gmphd, proposal)
+    mods = (motion, _numerics, gmphd, proposal)
     return SimpleNamespace(name="numpy", **{s: next(getattr(m, s) for m in mods if hasattr(m, s)) for s in STEPS})
 
 

@@ -63,11 +63,43 @@ def _in_fov(pose, means, max_range, half_fov):
     return out
 
 
+@njit(cache=True, error_model="numpy")
+def _p_d(pose, means, p_detect, max_range, half_fov):
+    inside = _in_fov(pose, means, max_range, half_fov)
+    out = np.zeros(inside.size)
+    for i in range(inside.size):
+        if inside[i]:
+            out[i] = p_detect
+    return out
+
+
 def detection_probability(pose, means, p_detect, max_range, half_fov):
     """:func:`agents.phd.gmphd.detection_probability`."""
-    inside = _in_fov(np.asarray(pose, dtype=float), np.asarray(means, dtype=float).reshape(-1, 2), float(max_range),
-                     float(half_fov))
-    return np.where(inside, float(p_detect), 0.0)
+    return _p_d(np.asarray(pose, dtype=float), np.asarray(means, dtype=float).reshape(-1, 2), float(p_detect),
+                float(max_range), float(half_fov))
+
+
+@njit(cache=True, error_model="numpy")
+def _empty_map(size):
+    """Uninitialised arrays of a map of ``size`` components (log weights, means, covariances, active flags set to
+    True, ids)."""
+    return (np.empty(size), np.empty((size, 2)), np.empty((size, 2, 2)), np.ones(size, np.bool_),
+            np.empty(size, np.int64))
+
+
+@njit(cache=True, error_model="numpy")
+def _copy_passive(lw, means, covs, active, ids, o_lw, o_m, o_P, o_act, o_id):
+    """Copy the passive components, in order, to the head of the output arrays; returns how many."""
+    k = 0
+    for i in range(lw.shape[0]):
+        if not active[i]:
+            o_lw[k] = lw[i]
+            o_m[k] = means[i]
+            o_P[k] = covs[i]
+            o_act[k] = False
+            o_id[k] = ids[i]
+            k += 1
+    return k
 
 
 @njit(cache=True, error_model="numpy")
@@ -163,20 +195,8 @@ def _update(lw, means, covs, active, ids, pose, z, R, p_d, log_lc, gate):
         for j in range(n):
             n_det += gated[a, j]
     size = (J - Ja) + Ja + n_det
-    o_lw = np.empty(size)
-    o_m = np.empty((size, 2))
-    o_P = np.empty((size, 2, 2))
-    o_act = np.ones(size, np.bool_)
-    o_id = np.empty(size, np.int64)
-    k = 0
-    for i in range(J):
-        if not active[i]:
-            o_lw[k] = lw[i]
-            o_m[k] = means[i]
-            o_P[k] = covs[i]
-            o_act[k] = False
-            o_id[k] = ids[i]
-            k += 1
+    o_lw, o_m, o_P, o_act, o_id = _empty_map(size)
+    k = _copy_passive(lw, means, covs, active, ids, o_lw, o_m, o_P, o_act, o_id)
     for a in range(Ja):
         i = a_idx[a]
         pd = p_d[i]
@@ -284,20 +304,8 @@ def _prune_merge(lw, means, covs, active, ids, prune_log, merge_threshold):
         csum[c, 1, 1] += w[a] * (P[1, 1] + d1 * d1)
     n_pass = J - a_idx.size
     size = n_pass + C
-    o_lw = np.empty(size)
-    o_m = np.empty((size, 2))
-    o_P = np.empty((size, 2, 2))
-    o_act = np.ones(size, np.bool_)
-    o_id = np.empty(size, np.int64)
-    k = 0
-    for i in range(J):
-        if not active[i]:
-            o_lw[k] = lw[i]
-            o_m[k] = means[i]
-            o_P[k] = covs[i]
-            o_act[k] = False
-            o_id[k] = ids[i]
-            k += 1
+    o_lw, o_m, o_P, o_act, o_id = _empty_map(size)
+    k = _copy_passive(lw, means, covs, active, ids, o_lw, o_m, o_P, o_act, o_id)
     for c in range(C):
         o_lw[k] = a_lw[leaders[c]] + math.log(W[c])
         o_m[k] = mean[c]

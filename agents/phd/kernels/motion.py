@@ -1,9 +1,10 @@
 """Compiled pose prediction with the velocity motion model (numba), behind the interface of
-:func:`agents.phd.filter.predict_pose`.
+:func:`agents.phd.motion.predict_pose`.
 
 The model is :func:`slam_gym.models.velocity_motion` (eq. 49 in its sinc form) and the propagation that of
 ``predict_pose``: ``P += Q_n`` once, then per control ``x = f(x, u)``, ``P = F_x P F_x^T + F_u Q_u F_u^T``, and
-``P = (P + P^T) / 2`` at the end. Any other motion model takes the numpy path.
+``P = (P + P^T) / 2`` at the end. Any other motion model takes the numpy path. :func:`is_pd` tells whether the
+predicted covariance can be sampled from.
 """
 
 from __future__ import annotations
@@ -13,9 +14,11 @@ import math
 import numpy as np
 from numba import njit
 
+from agents.phd import motion as reference
+from agents.phd.kernels.small import cholesky3
 from slam_gym.models import velocity_motion
 
-__all__ = ["predict_pose"]
+__all__ = ["predict_pose", "is_pd"]
 
 
 @njit(cache=True, error_model="numpy")
@@ -63,12 +66,25 @@ def _predict(pose, cov, controls, dts, Q_u, Q_n):
 
 
 def predict_pose(pose, cov, controls, dts, Q_u, Q_n, motion=velocity_motion):
-    """:func:`agents.phd.filter.predict_pose` (another ``motion`` than the velocity model, or no control, takes
+    """:func:`agents.phd.motion.predict_pose` (another ``motion`` than the velocity model, or no control, takes
     the numpy path)."""
     if motion is not velocity_motion or controls.shape[0] == 0:
-        from agents.phd.filter import predict_pose as reference
-
-        return reference(pose, cov, controls, dts, Q_u, Q_n, motion)
+        return reference.predict_pose(pose, cov, controls, dts, Q_u, Q_n, motion)
     return _predict(np.asarray(pose, dtype=float), np.asarray(cov, dtype=float), np.asarray(controls, dtype=float),
                     np.asarray(dts, dtype=float).reshape(-1), np.asarray(Q_u, dtype=float),
                     np.asarray(Q_n, dtype=float))
+
+
+@njit(cache=True, error_model="numpy")
+def _is_pd(P):
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(P[i, j]):
+                return False
+    return cholesky3(P, np.empty((3, 3)))
+
+
+def is_pd(P):
+    """:func:`agents.phd._numerics.is_pd`: P (3, 3) finite and its Cholesky factorisation (of the lower triangle)
+    succeeds."""
+    return bool(_is_pd(np.asarray(P, dtype=float)))

@@ -1,11 +1,12 @@
 """Compiled steps of the multi-hypothesis importance density (numba), behind the interfaces of
 :mod:`agents.phd.proposal`.
 
-:func:`association_log_likelihoods` (eq. 29-31), :func:`ipl_moments` (Algorithm 1, the partitioned form; the joint
-form takes the numpy path), :func:`mixture_log_weights` (eq. 44) and :func:`sample_importance` (eq. 45, 47, 48)
-take and return what the numpy functions of the same names do and evaluate the same equations, one hypothesis and
-one (component, measurement) pair at a time. :func:`sample_importance` draws from the generator what the numpy
-function draws, in the same order.
+:func:`association_log_likelihoods` (eq. 29-31), :func:`rank_hypotheses` (the reduction around Murty's algorithm and
+the bounds that skip its hopeless children), :func:`ipl_moments` (Algorithm 1, the partitioned form; the joint form
+takes the numpy path), :func:`mixture_log_weights` (eq. 44), :func:`mixture_density` (the mixture 41 with its
+all-missed component) and :func:`sample_importance` (eq. 45, 47, 48) take and return what the numpy functions of the
+same names do and evaluate the same equations, one hypothesis and one (component, measurement) pair at a time.
+:func:`sample_importance` draws from the generator what the numpy function draws, in the same order.
 """
 
 from __future__ import annotations
@@ -16,16 +17,19 @@ import numpy as np
 from numba import njit
 
 from agents.phd import proposal as reference
+from agents.phd.murty import murty
 from agents.phd.kernels.small import LOG_2PI, cholesky3, is_pd3, kl3, logpdf3, wrap
 
-__all__ = ["association_log_likelihoods", "ipl_moments", "mixture_log_weights", "sample_importance"]
+__all__ = ["association_log_likelihoods", "rank_hypotheses", "ipl_moments", "mixture_log_weights",
+           "mixture_density", "sample_importance"]
 
 
 @njit(cache=True, error_model="numpy")
 def _measure(x, m, H, twice):
     """h(m, x) = (range, bearing) of landmark m (2,) from pose x (3,), and H_m (2, 2) into H (H_x is
     ``[-H_m, (0, -1)^T]``). The bearing is ``wrap(atan2(dy, dx) - heading)``, or with ``twice``
-    ``wrap(wrap(atan2(dy, dx)) - heading)``, as :func:`agents.phd.proposal.measure_pairs` evaluates it."""
+    ``wrap(wrap(atan2(dy, dx)) - heading)``, as the numpy IPL and mixture weights measure pairs (from the origin,
+    the heading subtracted after)."""
     dx = m[0] - x[0]
     dy = m[1] - x[1]
     q = dx * dx + dy * dy
@@ -59,6 +63,20 @@ def _pose_cov(H, Sig, PHt, out):
 
 
 @njit(cache=True, error_model="numpy")
+def _scratch():
+    """Work arrays of one pair: H_m, two 2x2 terms and S (2, 2), Sigma H_x^T (3, 2)."""
+    return np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2)), np.empty((3, 2))
+
+
+@njit(cache=True, error_model="numpy")
+def _add3(A, B, C, out):
+    """out (2, 2) = (A + B) + C, in that order."""
+    for u in range(2):
+        for v in range(2):
+            out[u, v] = (A[u, v] + B[u, v]) + C[u, v]
+
+
+@njit(cache=True, error_model="numpy")
 def _quad_inv(S, n0, n1):
     """nu^T S^-1 nu (S^-1 by the adjugate) and det S, of a 2x2 S and nu = (n0, n1)."""
     det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
@@ -71,11 +89,7 @@ def _cost(pose, pose_cov, means, covs, log_weights, p_d, z, R, log_lc, gate):
     """L (J, n + J) of eq. (29)-(31)."""
     J, n = means.shape[0], z.shape[0]
     L = np.full((J, n + J), -np.inf)
-    H = np.empty((2, 2))
-    A = np.empty((2, 2))
-    B = np.empty((2, 2))
-    S = np.empty((2, 2))
-    PHt = np.empty((3, 2))
+    H, A, B, S, PHt = _scratch()
     for i in range(J):
         pd = p_d[i]
         L[i, n + i] = (math.log1p(-pd) if pd < 1.0 else -np.inf) + log_weights[i]
@@ -84,9 +98,7 @@ def _cost(pose, pose_cov, means, covs, log_weights, p_d, z, R, log_lc, gate):
         r, b = _measure(pose, means[i], H, False)
         _hph(H, covs[i], A)
         _pose_cov(H, pose_cov, PHt, B)
-        for u in range(2):
-            for v in range(2):
-                S[u, v] = (A[u, v] + B[u, v]) + R[u, v]  # S_i = H_m P_i H_m^T + H_x P_x H_x^T + R
+        _add3(A, B, R, S)  # S_i = H_m P_i H_m^T + H_x P_x H_x^T + R
         log_pd = math.log(pd) if pd > 0.0 else -np.inf
         det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
         row = ((log_pd + log_weights[i]) - log_lc) - 0.5 * (2.0 * LOG_2PI + np.log(det))
@@ -200,11 +212,7 @@ def _weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, log_lc):
     """log kappa_t (T,) of eq. (44)."""
     T, J = assoc.shape
     out = np.zeros(T)
-    H = np.empty((2, 2))
-    A = np.empty((2, 2))
-    B = np.empty((2, 2))
-    S = np.empty((2, 2))
-    PHt = np.empty((3, 2))
+    H, A, B, S, PHt = _scratch()
     for t in range(T):
         missed = 0.0
         for i in range(J):
@@ -219,9 +227,7 @@ def _weights(mu, Sigma, means, covs, log_weights, p_d, z, assoc, R, log_lc):
             r, b = _measure(mu[t], means[i], H, True)
             _pose_cov(H, Sigma[t], PHt, B)
             _hph(H, covs[i], A)
-            for u in range(2):
-                for v in range(2):
-                    S[u, v] = (B[u, v] + A[u, v]) + R[u, v]  # S_ti = H_x Sigma_t H_x^T + H_m P_i H_m^T + R
+            _add3(B, A, R, S)  # S_ti = H_x Sigma_t H_x^T + H_m P_i H_m^T + R
             d, det = _quad_inv(S, z[j, 0] - r, wrap(z[j, 1] - b))
             pd = p_d[i]
             log_pd = math.log(pd) if pd > 0.0 else -np.inf
@@ -287,3 +293,129 @@ def sample_importance(density, rng):
     x = density.mu[t] + L @ rng.standard_normal(3) if ok else density.x_pred.copy()
     return x, int(t), float(_correction(x, density.x_pred, density.P_pred, density.mu, density.Sigma,
                                         density.log_weights))
+
+
+@njit(cache=True, error_model="numpy")
+def _child_lower_bounds(matrix, rows, cols, a, cost, c):
+    """:func:`agents.phd.murty.child_lower_bounds`, a loop over the free rows."""
+    q = rows.size
+    row_min = np.empty(q)
+    alt_min = np.empty(q)
+    row_cost = np.empty(q)
+    total = 0.0
+    for k in range(q):
+        r = rows[k]
+        lo, alt = np.inf, np.inf
+        for j in cols:
+            v = matrix[r, j]
+            lo = min(lo, v)
+            if j != a[r]:
+                alt = min(alt, v)
+        row_min[k], alt_min[k] = lo, alt
+        row_cost[k] = cost[r, a[r]]
+        total += row_cost[k]
+    out = np.empty(q)
+    rest = 0.0
+    for k in range(q - 1, -1, -1):
+        out[k] = rest
+        rest += row_min[k]
+    fixed = c - total
+    for k in range(q):
+        out[k] = (fixed + alt_min[k]) + out[k]
+        fixed += row_cost[k]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _reduce(L, n):
+    """The rows with a finite measurement entry, the columns finite in one of them, Murty's cost matrix over them
+    (q, p + q) and the log-likelihood of the rows always missed."""
+    J = L.shape[0]
+    has = np.zeros(J, np.bool_)
+    used = np.zeros(n, np.bool_)
+    const = 0.0
+    for i in range(J):
+        for j in range(n):
+            if math.isfinite(L[i, j]):
+                has[i] = True
+                used[j] = True
+        if not has[i]:
+            const += L[i, n + i]
+    rows = np.flatnonzero(has)
+    cols = np.flatnonzero(used)
+    q, p = rows.size, cols.size
+    sub = np.full((q, p + q), np.inf)
+    for a in range(q):
+        for b in range(p):
+            sub[a, b] = -L[rows[a], cols[b]]
+        sub[a, p + a] = -L[rows[a], n + rows[a]]
+    return rows, cols, sub, const
+
+
+@njit(cache=True, error_model="numpy")
+def _expand(a, rows, cols, J):
+    """Hypotheses (T, J) from Murty's assignments (T, q) of the reduced matrix: its column < p is measurement
+    cols[column], the others missed (-1), and every row outside ``rows`` missed."""
+    T = a.shape[0]
+    p = cols.size
+    out = np.full((T, J), -1, np.int64)
+    for t in range(T):
+        for k in range(rows.size):
+            if a[t, k] < p:
+                out[t, rows[k]] = cols[a[t, k]]
+    return out
+
+
+def rank_hypotheses(L, n_meas, max_count, min_log_ratio):
+    """:func:`agents.phd.proposal.rank_hypotheses`: the reduction around Murty's algorithm and its children's cost
+    bounds compiled (the assignments themselves are scipy's, as on the numpy path)."""
+    L = np.asarray(L, dtype=float)
+    J, n = L.shape[0], int(n_meas)
+    if L.shape != (J, n + J) or max_count == 0:
+        return reference.rank_hypotheses(L, n_meas, max_count, min_log_ratio)  # its error, or no hypothesis
+    rows, cols, sub, const = _reduce(L, n)
+    if not math.isfinite(const):
+        return np.empty((0, J), dtype=np.int64), np.empty(0)
+    a, c = murty(sub, max_count, min_log_ratio, lower_bounds=_child_lower_bounds)
+    return _expand(a, rows, cols, J), const - c
+
+
+@njit(cache=True, error_model="numpy")
+def _mixture(x_pred, P_pred, mu, Sigma, lw, assoc, n_iter, log_weights, p_d, append):
+    """The arrays of :func:`agents.phd.proposal.mixture_density`."""
+    T, J = assoc.shape
+    if append or T == 0:
+        miss = 0.0
+        for i in range(J):
+            pd = p_d[i]
+            miss += (math.log1p(-pd) if pd < 1.0 else -np.inf) + log_weights[i]
+        m2 = np.empty((T + 1, 3))
+        S2 = np.empty((T + 1, 3, 3))
+        lw2 = np.empty(T + 1)
+        a2 = np.full((T + 1, J), -1, np.int64)
+        n2 = np.zeros(T + 1, np.int64)
+        m2[:T], S2[:T], lw2[:T], a2[:T], n2[:T] = mu, Sigma, lw, assoc, n_iter
+        m2[T], S2[T], lw2[T] = x_pred, P_pred, miss
+        mu, Sigma, lw, assoc, n_iter = m2, S2, lw2, a2, n2
+    top = -np.inf
+    for t in range(lw.size):
+        top = max(top, lw[t])
+    total = -np.inf
+    if math.isfinite(top):
+        s = 0.0
+        for t in range(lw.size):
+            s += math.exp(lw[t] - top)
+        total = math.log(s) + top
+    if math.isfinite(total):
+        out = lw - total
+    else:  # every weight zero (degenerate): equal weights
+        out = np.full(lw.size, -math.log(lw.size))
+    return mu, Sigma, out, assoc, n_iter
+
+
+def mixture_density(x_pred, P_pred, mu, Sigma, lw, assoc, n_iter, log_weights, p_d, append_all_missed):
+    """:func:`agents.phd.proposal.mixture_density`."""
+    x_pred, P_pred = np.asarray(x_pred, dtype=float), np.asarray(P_pred, dtype=float)
+    arrays = _mixture(x_pred, P_pred, mu, Sigma, lw, assoc, n_iter, np.asarray(log_weights, dtype=float),
+                      np.asarray(p_d, dtype=float), bool(append_all_missed))
+    return reference.ImportanceDensity(*arrays, x_pred, P_pred)

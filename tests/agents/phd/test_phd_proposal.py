@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-import agents.phd.proposal as proposal
-
+from agents.phd.kernels import load as load_kernels
 from agents.phd.proposal import (
     ImportanceDensity,
     association_log_likelihoods,
@@ -344,16 +343,18 @@ def test_ipl_joint_form_equals_partitioned(seed):
 
 
 @pytest.mark.parametrize("joint", [False, True])
-@pytest.mark.parametrize("scalar_max", [proposal.IPL_SCALAR_MAX_HYPOTHESES, 0])
-def test_ipl_all_missed_hypothesis_is_the_prior_at_once(joint, scalar_max, monkeypatch):
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+def test_ipl_all_missed_hypothesis_is_the_prior_at_once(joint, kernels):
     """Nothing assigned: nothing to linearise. Every path returns the prior itself with 0 iterations, whatever
     the tolerance (at tol 0 the KL of the prior against itself is a rounding residue of either sign, which once
     decided between 1 and 5 iterations by the CPU's BLAS kernel)."""
-    monkeypatch.setattr(proposal, "IPL_SCALAR_MAX_HYPOTHESES", scalar_max)
+    if kernels == "numba":
+        pytest.importorskip("numba")
+    ipl = load_kernels(kernels).ipl_moments
     x, P, means, covs, lw, p_d, z = scene(0)
     assoc = np.vstack([np.arange(len(means)) % len(z), np.full(len(means), -1)])
     for tol in (0.0, 1e-3):
-        mu, Sig, n_iter = ipl_moments(x, P, means, covs, z, assoc, R, 5, tol, joint=joint)
+        mu, Sig, n_iter = ipl(x, P, means, covs, z, assoc, R, 5, tol, joint=joint)
         np.testing.assert_array_equal(mu[1], x)
         np.testing.assert_array_equal(Sig[1], P)
         assert n_iter[1] == 0 and n_iter[0] >= 1
@@ -364,3 +365,6 @@ def test_ipl_refuses_a_tolerance_that_reads_rounding(tol):
     x, P, means, covs, lw, p_d, z = scene(0)
     with pytest.raises(ValueError, match="tol must be 0"):
         ipl_moments(x, P, means, covs, z, np.full((1, len(means)), -1), R, 5, tol)
+    pytest.importorskip("numba")
+    with pytest.raises(ValueError, match="tol must be 0"):
+        load_kernels("numba").ipl_moments(x, P, means, covs, z, np.full((1, len(means)), -1), R, 5, tol)
