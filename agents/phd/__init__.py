@@ -10,7 +10,9 @@ murty      Murty's ranked assignment (spec step c)
 gmphd      the GM-PHD map of one particle: birth, update, pruning and merging, activity, map estimate (a, f, g, h)
 proposal   cost matrix, partitioned IPL moments, the multi-hypothesis importance density and its weights (b, d, e)
 resampling effective sample size and systematic resampling (i)
+motion     the pose prediction (a)
 filter     ``PhdSlam`` and ``PhdSettings``: the whole filter for N particles (a-i)
+kernels    numba kernels of the steps above behind the same interfaces (the default where numba imports)
 """
 
 from agents.phd.filter import VARIANTS, PhdSettings, PhdSlam
