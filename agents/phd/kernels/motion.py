@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from agents.phd import motion as reference
-from agents.phd.kernels.small import cholesky3
+from agents.phd.kernels.small import cholesky3, finite3
 from slam_gym.models import velocity_motion
 
 __all__ = ["predict_pose", "is_pd"]
@@ -77,11 +77,7 @@ def predict_pose(pose, cov, controls, dts, Q_u, Q_n, motion=velocity_motion):
 
 @njit(cache=True, error_model="numpy")
 def _is_pd(P):
-    for i in range(3):
-        for j in range(3):
-            if not math.isfinite(P[i, j]):
-                return False
-    return cholesky3(P, np.empty((3, 3)))
+    return finite3(P) and cholesky3(P, np.empty((3, 3)))
 
 
 def is_pd(P):

@@ -66,12 +66,20 @@ def det3(S):
 
 
 @njit(cache=True, error_model="numpy")
-def is_pd3(S):
-    """Whether a symmetric 3x3 matrix is finite with positive leading minors (Sylvester's criterion)."""
+def finite3(S):
+    """Whether every entry of a 3x3 matrix is finite."""
     for i in range(3):
         for j in range(3):
             if not math.isfinite(S[i, j]):
                 return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def is_pd3(S):
+    """Whether a symmetric 3x3 matrix is finite with positive leading minors (Sylvester's criterion)."""
+    if not finite3(S):
+        return False
     return S[0, 0] > 0.0 and S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0] > 0.0 and det3(S) > 0.0
 
 
