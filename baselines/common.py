@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, ClassVar, Iterable
 
@@ -16,7 +17,7 @@ import torch
 from .features import RivalFeatureWrapper
 from .network import AssociationNet, obs_to_torch
 
-__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "Hyperparameters", "positive_int",
+__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "Hyperparameters", "TrainingConfig", "positive_int",
            "positive_number", "unit_interval", "EVAL_SEED_BASE",
            "TRAIN_SEED_LIMIT", "TEST_SEEDS"]
 
@@ -48,6 +49,35 @@ class Hyperparameters:
             v = getattr(self, name)
             if not ok(v):
                 raise ValueError(f"{type(self).__name__}.{name}: must be {what}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class TrainingConfig(Hyperparameters):
+    """The hyperparameters every training algorithm has (the algorithms' configs add their own after these).
+
+    Attributes
+    ----------
+    n_envs : envs played side by side
+    batch_size : observations per minibatch
+    eval_every : env steps between held-out evaluations (0: only at the end)
+    eval_episodes : held-out episodes per evaluation (seeds from EVAL_SEED_BASE)
+    net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks; ignored with an initial
+        checkpoint)
+    env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, kernels, ...)
+    """
+
+    n_envs: int = 4
+    batch_size: int = 32
+    eval_every: int = 5000
+    eval_episodes: int = 2
+    net: dict = field(default_factory=dict)
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.require(("n_envs", "batch_size", "eval_episodes"), positive_int, "an integer >= 1")
+        self.require(("eval_every",), lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+                     "an integer >= 0")
+        self.require(("net", "env_kwargs"), lambda v: isinstance(v, dict), "a mapping")
 
 
 def positive_int(v) -> bool:

@@ -12,7 +12,7 @@ after each iteration ``grad_steps`` minibatch steps of masked cross-entropy are 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .common import (EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, Hyperparameters, act_batch, evaluate_net, make_env,
+from .common import (EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, TrainingConfig, act_batch, evaluate_net, make_env,
                      positive_int, positive_number, stack_obs, trim, unit_interval)
 from .network import AssociationNet, NetConfig, load_checkpoint, obs_to_torch, save_checkpoint
 
@@ -28,16 +28,16 @@ __all__ = ["ImitationConfig", "train_imitation", "expert_codes", "BIRTH_RULES"]
 
 
 @dataclass(frozen=True)
-class ImitationConfig(Hyperparameters):
-    """Hyperparameters of :func:`train_imitation` (the YAML keys of ``baselines/hyperparams/imitation.yml``).
+class ImitationConfig(TrainingConfig):
+    """Hyperparameters of :func:`train_imitation` (the YAML keys of ``baselines/hyperparams/imitation.yml``): those
+    of :class:`baselines.common.TrainingConfig` (n_envs: envs played in lockstep, one batched forward per step;
+    batch_size: observations per minibatch; eval_every, eval_episodes, net, env_kwargs) and these.
 
     Attributes
     ----------
     total_steps : env steps in all (over all envs)
-    n_envs : envs played in lockstep (one batched forward per step)
     rollout_steps : steps per env per iteration
     grad_steps : minibatch updates per iteration
-    batch_size : env steps (observations) per minibatch
     lr : Adam learning rate
     buffer_size : observations kept (ring buffer)
     beta_start, beta_end, beta_decay_frac : expert-action probability schedule (DAgger)
@@ -46,18 +46,14 @@ class ImitationConfig(Hyperparameters):
         candidate, false returns included, as NN and JCBB do; "truth": the oracle's codes unchanged (CLUTTER for
         such false returns). One frame cannot tell a new landmark's first return from clutter, so a learner of the
         "truth" labels learns CLUTTER there and never builds a map (seen in a first run: assoc_tpr 0).
-    eval_every : env steps between held-out evaluations (0: only at the end)
-    eval_episodes : held-out episodes per evaluation (seeds from EVAL_SEED_BASE)
-    net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks)
-    env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, ...)
+        "defer": the two-frame expert of :mod:`baselines.deferral` (DEFER where one frame is ambiguous and the
+        next frame settles it).
     """
 
     algo: ClassVar[str] = "imitation"
     total_steps: int = 20000
-    n_envs: int = 4
     rollout_steps: int = 100
     grad_steps: int = 50
-    batch_size: int = 32
     lr: float = 1e-3
     buffer_size: int = 20000
     beta_start: float = 1.0
@@ -65,15 +61,10 @@ class ImitationConfig(Hyperparameters):
     beta_decay_frac: float = 0.5
     assoc_weight: float = 2.0
     birth_rule: str = "ungated_new"
-    eval_every: int = 5000
-    eval_episodes: int = 3
-    net: dict = field(default_factory=dict)
-    env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        self.require(("total_steps", "n_envs", "rollout_steps", "grad_steps", "batch_size", "buffer_size",
-                      "eval_episodes"), positive_int, "an integer >= 1")
-        self.require(("eval_every",), lambda v: isinstance(v, int) and v >= 0, "an integer >= 0")
+        super().__post_init__()
+        self.require(("total_steps", "rollout_steps", "grad_steps", "buffer_size"), positive_int, "an integer >= 1")
         self.require(("beta_start", "beta_end", "beta_decay_frac"), unit_interval, "in [0, 1]")
         self.require(("birth_rule",), lambda v: v in BIRTH_RULES, f"one of {BIRTH_RULES}")
         self.require(("lr", "assoc_weight"), positive_number, "a number > 0")

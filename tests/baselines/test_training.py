@@ -104,3 +104,45 @@ def test_unknown_hyperparameters_and_env_ids_are_refused():
 
 def test_learned_agents_are_registered():
     assert {"learned-imitation", "learned-ppo"} <= set(agents.names())
+
+
+def test_batched_distribution_matches_sb3_per_slot_distribution():
+    """log p(a), the entropy and the mode of the batched masked distribution equal sb3-contrib's per-slot one (M
+    MaskableCategorical objects) on random logits, masks and actions, within float32 rounding (1e-4 relative: the
+    sums run over 64 slots of terms up to ~10 in magnitude)."""
+    pytest.importorskip("sb3_contrib")
+    from sb3_contrib.common.maskable.distributions import MaskableMultiCategoricalDistribution
+
+    from baselines.ppo import BatchedMaskableDistribution
+
+    gen = torch.Generator().manual_seed(3)
+    B, M, O = 7, 64, 7
+    logits = torch.randn(B, M * O, generator=gen) * 3.0
+    masks = torch.rand(B, M, O, generator=gen) < 0.5
+    masks[..., O - 2] = True  # CLUTTER is always allowed, as in the env
+    masks = masks.reshape(B, M * O)
+    ref = MaskableMultiCategoricalDistribution([O] * M).proba_distribution(logits)
+    ref.apply_masking(masks)
+    new = BatchedMaskableDistribution([O] * M).proba_distribution(logits)
+    new.apply_masking(masks)
+    for _ in range(3):
+        actions = ref.sample()
+        np.testing.assert_allclose(new.log_prob(actions).numpy(), ref.log_prob(actions).numpy(), rtol=1e-4, atol=1e-3)
+        drawn = new.sample().reshape(B, M, 1)
+        assert bool(torch.gather(masks.reshape(B, M, O), -1, drawn).all())  # samples only allowed options
+    np.testing.assert_allclose(new.entropy().numpy(), ref.entropy().numpy(), rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(new.mode().numpy(), ref.mode().numpy())
+    # unmasked (masks None) as well
+    ref2 = MaskableMultiCategoricalDistribution([O] * M).proba_distribution(logits)
+    new2 = BatchedMaskableDistribution([O] * M).proba_distribution(logits)
+    a = ref2.sample()
+    np.testing.assert_allclose(new2.log_prob(a).numpy(), ref2.log_prob(a).numpy(), rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(new2.entropy().numpy(), ref2.entropy().numpy(), rtol=1e-4, atol=1e-4)
+
+
+def test_ppo_config_refuses_unknown_vec_env():
+    pytest.importorskip("sb3_contrib")
+    from baselines.ppo import PPOConfig
+
+    with pytest.raises(ValueError, match="vec_env"):
+        PPOConfig(vec_env="threads")
