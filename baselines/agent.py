@@ -15,7 +15,7 @@ import numpy as np
 from slam_gym.observation import encode_observation
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 
-from .features import RIVAL_KEY, rival_features
+from .features import ECHO_KEY, RIVAL_KEY, echo_features, rival_features
 
 __all__ = ["LearnedAgent", "ImitationAgent", "PPOAgent", "CHECKPOINT_DIR", "checkpoint_path"]
 
@@ -86,6 +86,8 @@ class LearnedAgent:
         self.assoc_bias = float(assoc_bias)
         self._bias = np.zeros(self.K + 3, dtype=np.float32)
         self._bias[: self.K] = self.assoc_bias
+        if backend == "numpy" and self.net.cfg.echo:
+            backend = self.backend = "torch"  # the numpy forward has no echo features (yet): play through torch
         self._numpy = NumpyPolicy(self.net.cfg, self.net.state_dict()) if backend == "numpy" else None
 
     def reset(self, seed: int | None = None) -> None:
@@ -104,6 +106,8 @@ class LearnedAgent:
 
         obs, cols = encode_observation(problem, self.M, self.K)
         obs[RIVAL_KEY] = rival_features(obs, cols)
+        if self.net.cfg.echo:
+            obs[ECHO_KEY] = echo_features(problem, self.M)
         if n == 0:
             return np.zeros((0, self.K + 3), dtype=np.float32), cols[:0]
         short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}

@@ -92,11 +92,11 @@ def unit_interval(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v <= 1.0
 
 
-def make_env(env_id: str, env_kwargs: dict | None = None, expose_truth: bool = False) -> gym.Env:
-    """The env id with the rival feature added (what the networks read)."""
+def make_env(env_id: str, env_kwargs: dict | None = None, expose_truth: bool = False, echo: bool = False) -> gym.Env:
+    """The env id with the rival feature added (what the networks read), and the echo feature with ``echo``."""
     import slam_gym  # noqa: F401  (registers the ids)
 
-    return RivalFeatureWrapper(gym.make(env_id, expose_truth=expose_truth, **(env_kwargs or {})))
+    return RivalFeatureWrapper(gym.make(env_id, expose_truth=expose_truth, **(env_kwargs or {})), echo=echo)
 
 
 def stack_obs(obs_list: list[dict]) -> dict:
@@ -130,7 +130,7 @@ def act_batch(net: AssociationNet, obs: dict, deterministic: bool = True, genera
 
 def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> dict:
     """Greedy play on held-out seeds; mean of the episode metrics (missed_assoc_pct, assoc_tpr, ...)."""
-    env = make_env(env_id, env_kwargs, expose_truth=True)
+    env = make_env(env_id, env_kwargs, expose_truth=True, echo=net.cfg.echo)
     rows = []
     was_training = net.training
     net.eval()
@@ -145,7 +145,7 @@ def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> d
             done = term or trunc
         m = info["episode_metrics"]
         rows.append({"missed_assoc_pct": m["missed_assoc_pct"], "assoc_tpr": m["assoc_tpr"],
-                     "assoc_tnr": m["assoc_tnr"], "return": ret})
+                     "assoc_tnr": m["assoc_tnr"], "return": ret, "n_deferred": m.get("n_deferred", 0)})
     env.close()
     net.train(was_training)
     return {f"eval_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}

@@ -66,6 +66,8 @@ class NumpyPolicy:
     """
 
     def __init__(self, cfg: NetConfig, state_dict: dict):
+        if cfg.echo:
+            raise ValueError("NumpyPolicy: NetConfig.echo networks are not supported (play them with backend='torch')")
         self.cfg = cfg
         p = {k: (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v)).astype(np.float64)
              for k, v in state_dict.items()}

@@ -15,9 +15,10 @@ from gymnasium import spaces
 
 from slam_gym.observation import encode_observation
 
-__all__ = ["rival_features", "RivalFeatureWrapper", "RIVAL_KEY", "CLAMP"]
+__all__ = ["rival_features", "echo_features", "RivalFeatureWrapper", "RIVAL_KEY", "ECHO_KEY", "CLAMP"]
 
 RIVAL_KEY = "cand_rival"
+ECHO_KEY = "meas_echo"
 CLAMP = 3  # rival counts are clipped to this and divided by it
 
 
@@ -44,21 +45,71 @@ def rival_features(obs: dict, cand_cols: np.ndarray) -> np.ndarray:
     return out
 
 
-class RivalFeatureWrapper(gym.ObservationWrapper):
-    """Adds ``cand_rival`` (M, K, 2) to a slam-gym observation (see :func:`rival_features`)."""
+def echo_features(problem, max_measurements: int) -> np.ndarray:
+    """(M, 2) float32: does a pending measurement of another frame land where this one does?
 
-    def __init__(self, env: gym.Env):
+    The two-frame compatibility test of MDA's track initiation (Wijesoma, Perera and Adams 2006, eq. 26-28; the
+    ``new_needs_second_frame`` option of :mod:`agents.mda`), for every pair of pending measurements of different
+    frames, label-free: each measurement i is turned into a point ``m_i = g(x_i, z_i)`` by the sensor's inverse model
+    from the pose mean of its own frame, with covariance ``C_i = G_x P_i G_x^T + G_z R G_z^T`` (``P_i`` its frame's
+    pose covariance), and the pair's distance is ``d2_ij = (m_i - m_j)^T (C_i + C_j)^-1 (m_i - m_j)`` (the poses'
+    cross-covariance is left out). Columns: the number of other-frame measurements with ``d2_ij <= gate`` (clipped
+    to CLAMP, over CLAMP) and the smallest ``d2_ij / gate`` (clipped to 2; 2 when there is none). A landmark's
+    first return has such an echo in the next frame; clutter does not.
+    """
+    M = max_measurements
+    out = np.zeros((M, 2), dtype=np.float32)
+    out[:, 1] = 2.0
+    n = min(problem.n_measurements, M)
+    if n < 2:
+        return out
+    frames = problem.z_frame[:n]
+    if np.all(frames == frames[0]):
+        return out
+    sm = problem.sensor_model
+    x, P, R = problem.state_mean, problem.state_cov, problem.R
+    m = np.empty((n, 2))
+    C = np.empty((n, 2, 2))
+    for f in np.unique(frames):
+        rows = np.flatnonzero(frames == f)
+        pi = problem.z_pose_index[rows[0]]
+        mf, Gx, Gz = sm.inverse(x[pi], problem.z[rows])
+        m[rows] = mf
+        C[rows] = Gx @ P[np.ix_(pi, pi)] @ np.swapaxes(Gx, 1, 2) + Gz @ R @ np.swapaxes(Gz, 1, 2)
+    other = frames[:, None] != frames[None, :]
+    dm = m[:, None, :] - m[None, :, :]
+    S = C[:, None] + C[None, :]
+    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    d2 = (S[..., 1, 1] * dm[..., 0] ** 2 - 2 * S[..., 0, 1] * dm[..., 0] * dm[..., 1]
+          + S[..., 0, 0] * dm[..., 1] ** 2) / np.where(det > 0, det, np.inf)
+    d2 = np.where(other & (det > 0), d2, np.inf)
+    out[:n, 0] = np.minimum(np.count_nonzero(d2 <= problem.gate, axis=1), CLAMP) / CLAMP
+    out[:n, 1] = np.minimum(d2.min(axis=1) / problem.gate, 2.0)
+    return out
+
+
+class RivalFeatureWrapper(gym.ObservationWrapper):
+    """Adds ``cand_rival`` (M, K, 2) to a slam-gym observation (see :func:`rival_features`), and with ``echo``
+    ``meas_echo`` (M, 2) (see :func:`echo_features`)."""
+
+    def __init__(self, env: gym.Env, echo: bool = False):
         super().__init__(env)
         base = env.unwrapped
         self._M, self._K = base.M, base.K
+        self.echo = bool(echo)
         space = dict(env.observation_space.spaces)
         space[RIVAL_KEY] = spaces.Box(0.0, 1.0, (self._M, self._K, 2), np.float32)
+        if self.echo:
+            space[ECHO_KEY] = spaces.Box(0.0, 2.0, (self._M, 2), np.float32)
         self.observation_space = spaces.Dict(space)
 
     def observation(self, observation):
-        _, cols = encode_observation(self.env.unwrapped.problem, self._M, self._K)
+        problem = self.env.unwrapped.problem
+        _, cols = encode_observation(problem, self._M, self._K)
         out = dict(observation)
         out[RIVAL_KEY] = rival_features(observation, cols)
+        if self.echo:
+            out[ECHO_KEY] = echo_features(problem, self._M)
         return out
 
     def action_masks(self) -> np.ndarray:

@@ -22,6 +22,7 @@ from torch import nn
 
 from .common import (EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, TrainingConfig, act_batch, evaluate_net, make_env,
                      positive_int, positive_number, stack_obs, trim, unit_interval)
+from .deferral import deferral_codes
 from .network import AssociationNet, NetConfig, load_checkpoint, obs_to_torch, save_checkpoint
 
 __all__ = ["ImitationConfig", "train_imitation", "expert_codes", "BIRTH_RULES"]
@@ -70,7 +71,7 @@ class ImitationConfig(TrainingConfig):
         self.require(("lr", "assoc_weight"), positive_number, "a number > 0")
 
 
-BIRTH_RULES = ("ungated_new", "truth")
+BIRTH_RULES = ("ungated_new", "truth", "defer")
 
 
 def expert_codes(obs: dict, truth_action: np.ndarray, birth_rule: str = "ungated_new") -> np.ndarray:
@@ -82,7 +83,7 @@ def expert_codes(obs: dict, truth_action: np.ndarray, birth_rule: str = "ungated
     truth_action : (..., M) the env's ``info["truth_action"]``
     """
     codes = np.array(truth_action, dtype=np.int64, copy=True)
-    if birth_rule == "ungated_new":
+    if birth_rule == "ungated_new":  # ("defer": the two-frame expert's codes have their own birth rule)
         K = obs["cand_mask"].shape[-1]
         ungated = (obs["cand_mask"].sum(-1) == 0) & (obs["meas_mask"] > 0)
         codes[ungated & (codes == K + 1)] = K
@@ -153,11 +154,14 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     log = CsvLog(out.with_suffix(".csv"))
-    envs = [make_env(env_id, cfg.env_kwargs, expose_truth=True) for _ in range(cfg.n_envs)]
     if init:
         net, _ = load_checkpoint(init)
         net.train()
+        echo = net.cfg.echo
     else:
+        echo = bool(cfg.net.get("echo", False))
+    envs = [make_env(env_id, cfg.env_kwargs, expose_truth=True, echo=echo) for _ in range(cfg.n_envs)]
+    if not init:
         net = AssociationNet(NetConfig.for_env(envs[0], **cfg.net))
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     buf = _Buffer(cfg.buffer_size)
@@ -169,11 +173,14 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
         episode += 1
         return s
 
+    def label(env, info) -> np.ndarray:
+        return deferral_codes(env) if cfg.birth_rule == "defer" else info["truth_action"]
+
     obs, labels = [], []
     for e in envs:
         o, info = e.reset(seed=next_seed())
         obs.append(o)
-        labels.append(info["truth_action"])
+        labels.append(label(e, info))
     steps = 0
     next_eval = cfg.eval_every or cfg.total_steps
     decay = max(1.0, cfg.beta_decay_frac * cfg.total_steps)
@@ -197,7 +204,7 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
                 n_rew += 1
                 if term or trunc:
                     o2, info = e.reset(seed=next_seed())
-                obs[j], labels[j] = o2, info["truth_action"]
+                obs[j], labels[j] = o2, label(e, info)
             steps += len(envs)
             bar.update(len(envs))
         net.train()

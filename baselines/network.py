@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from .features import RIVAL_KEY
+from .features import ECHO_KEY, RIVAL_KEY
 
 __all__ = ["NetConfig", "AssociationNet", "save_checkpoint", "load_checkpoint", "MASKED_LOGIT", "obs_to_torch"]
 
@@ -46,6 +46,8 @@ class NetConfig:
     gate : chi-square gate of d2 (features are scaled by it)
     range_scale : [m] scale of the range feature (the sensor's max range)
     max_deferral : [frames] scale of the age feature
+    echo : the measurement tokens also read the two-frame echo features (``meas_echo``,
+        :func:`baselines.features.echo_features`), which the two-frame expert's labels need
     """
 
     max_measurements: int = 64
@@ -56,8 +58,11 @@ class NetConfig:
     gate: float = 9.21
     range_scale: float = 20.0
     max_deferral: int = 2
+    echo: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.echo, bool):
+            raise ValueError(f"NetConfig.echo: must be True or False, got {self.echo!r}")
         for name in ("max_measurements", "n_candidates", "d_model", "n_heads", "n_blocks", "max_deferral"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= (0 if name == "max_deferral" else 1)):
@@ -80,6 +85,7 @@ class NetConfig:
 N_CAND_FEATURES = 10
 N_MEAS_FEATURES = 8
 N_GLOBAL_FEATURES = 6
+N_ECHO_FEATURES = 2
 
 
 def _mlp(n_in: int, d: int, n_out: int | None = None) -> nn.Sequential:
@@ -133,6 +139,8 @@ def measurement_features(obs: dict, cfg: NetConfig) -> tuple[torch.Tensor, torch
     f = torch.stack([meas[..., 0] / cfg.range_scale, torch.cos(meas[..., 1]), torch.sin(meas[..., 1]),
                      age / max(cfg.max_deferral, 1), (age == 0).float(), n_cand / cfg.n_candidates, best,
                      obs["action_mask"][..., -1]], dim=-1)
+    if cfg.echo:
+        f = torch.cat([f, obs[ECHO_KEY]], dim=-1)
     f = f * obs["meas_mask"].unsqueeze(-1)
     n_meas = obs["meas_mask"].sum(-1, keepdim=True)
     g = torch.cat([torch.log(obs["pose_std"].clamp_min(1e-6)) / 5.0, torch.log1p(obs["map_size"]) / 5.0,
@@ -204,7 +212,7 @@ class AssociationNet(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         self.cand_in = _mlp(N_CAND_FEATURES, d)
-        self.meas_in = _mlp(N_MEAS_FEATURES + N_GLOBAL_FEATURES, d)
+        self.meas_in = _mlp(N_MEAS_FEATURES + N_ECHO_FEATURES * cfg.echo + N_GLOBAL_FEATURES, d)
         self.glob_in = _mlp(N_GLOBAL_FEATURES, d)
         self.special = nn.Parameter(torch.randn(3, d) * 0.1)  # NEW, CLUTTER, DEFER
         self.meas_to_opt = nn.Linear(d, d)

@@ -246,17 +246,17 @@ class PPOConfig(TrainingConfig):
 class _EnvFactory:
     """A picklable env constructor (SubprocVecEnv sends it to the worker): the env id, monitored, rival feature."""
 
-    def __init__(self, env_id: str, env_kwargs: dict):
-        self.env_id, self.env_kwargs = env_id, dict(env_kwargs)
+    def __init__(self, env_id: str, env_kwargs: dict, echo: bool = False):
+        self.env_id, self.env_kwargs, self.echo = env_id, dict(env_kwargs), bool(echo)
 
     def __call__(self) -> gym.Env:
         import slam_gym  # noqa: F401  (registers the ids in the worker)
 
-        return RivalFeatureWrapper(Monitor(gym.make(self.env_id, **self.env_kwargs)))
+        return RivalFeatureWrapper(Monitor(gym.make(self.env_id, **self.env_kwargs)), echo=self.echo)
 
 
 def make_vec_env(env_id: str, n_envs: int, env_kwargs: dict | None = None, seed: int = 0,
-                 gamma: float = 0.9, vec_env: str = "subproc") -> VecNormalize:
+                 gamma: float = 0.9, vec_env: str = "subproc", echo: bool = False) -> VecNormalize:
     """n_envs monitored envs with the rival feature, rewards normalised (VecNormalize).
 
     ``vec_env="subproc"``: one process per env (SB3's ``SubprocVecEnv``, started by forkserver where the platform
@@ -265,7 +265,7 @@ def make_vec_env(env_id: str, n_envs: int, env_kwargs: dict | None = None, seed:
     """
     if vec_env not in VEC_ENVS:
         raise ValueError(f"make_vec_env: vec_env must be one of {VEC_ENVS}, got {vec_env!r}")
-    factories = [_EnvFactory(env_id, env_kwargs or {}) for _ in range(n_envs)]
+    factories = [_EnvFactory(env_id, env_kwargs or {}, echo) for _ in range(n_envs)]
     venv = SubprocVecEnv(factories) if vec_env == "subproc" else DummyVecEnv(factories)
     venv.seed(seed)
     # rewards are sums over a frame's measurements (tens per step): scale them for the critic
@@ -316,13 +316,15 @@ def build_ppo(env_id: str, cfg: PPOConfig, seed: int = 0, init: str | None = Non
               distribution: str = "batched") -> MaskablePPO:
     """The MaskablePPO model of :func:`train_ppo` on its vectorised envs (``model.get_env()``), not yet trained:
     the network warm-started from ``init`` when given."""
-    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs, seed, cfg.gamma, cfg.vec_env)
     net_kwargs = dict(cfg.net)
     init_net = None
     if init:
         init_net, _ = load_checkpoint(init)
         c = dataclasses.asdict(init_net.cfg)
-        net_kwargs = {k: c[k] for k in ("d_model", "n_heads", "n_blocks", "gate", "range_scale", "max_deferral")}
+        net_kwargs = {k: c[k] for k in ("d_model", "n_heads", "n_blocks", "gate", "range_scale", "max_deferral",
+                                        "echo")}
+    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs, seed, cfg.gamma, cfg.vec_env,
+                        echo=bool(net_kwargs.get("echo", False)))
     else:
         probe = make_env(env_id, cfg.env_kwargs)
         sc = probe.unwrapped.scenario
