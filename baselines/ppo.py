@@ -323,14 +323,14 @@ def build_ppo(env_id: str, cfg: PPOConfig, seed: int = 0, init: str | None = Non
         c = dataclasses.asdict(init_net.cfg)
         net_kwargs = {k: c[k] for k in ("d_model", "n_heads", "n_blocks", "gate", "range_scale", "max_deferral",
                                         "echo")}
-    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs, seed, cfg.gamma, cfg.vec_env,
-                        echo=bool(net_kwargs.get("echo", False)))
     else:
         probe = make_env(env_id, cfg.env_kwargs)
         sc = probe.unwrapped.scenario
         probe.close()
         net_kwargs = {"gate": float(sc.gate), "range_scale": float(sc.max_range), "max_deferral": int(sc.max_deferral),
                       **net_kwargs}
+    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs, seed, cfg.gamma, cfg.vec_env,
+                        echo=bool(net_kwargs.get("echo", False)))
     model = MaskablePPO(
         MaskableAssociationPolicy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
         learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,

@@ -1,20 +1,21 @@
 # Imitation of the two-frame expert (baselines.deferral: birth_rule "defer"), with the echo features (net.echo).
 # Keys: the fields of baselines.imitation.ImitationConfig. Use with --hyperparams baselines/hyperparams/imitation_defer.yml.
-# Sized for one process on the shared 2-core machine (< 40 min a run).
+# Sized for one process on the shared 2-core machine at load ~10 (< 40 min a run: about 3 min per 1,000 steps at
+# clutter 0.1 there).
 SlamGym/MdaDense-v0:
-  total_steps: 16000
+  total_steps: 8000
   n_envs: 4
   rollout_steps: 50
   grad_steps: 25
   batch_size: 16
   lr: 0.001
-  buffer_size: 16000
+  buffer_size: 8000
   beta_start: 1.0
   beta_end: 0.0
   beta_decay_frac: 0.4
   assoc_weight: 2.0
   birth_rule: defer
-  eval_every: 0
+  eval_every: 4000
   eval_episodes: 1
   net: {d_model: 32, n_heads: 4, n_blocks: 1, echo: true}
   env_kwargs: {clutter_density: 0.1, episode_steps: 300}

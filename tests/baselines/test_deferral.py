@@ -137,3 +137,21 @@ def test_learning_works_a_policy_learns_to_defer_where_the_expert_does(tmp_path)
     assert table[1].sum() > 100 and table[0].sum() > 100  # both kinds are common in this scenario
     assert table[1, 1] >= 0.9 * table[1].sum()
     assert table[0, 1] <= 0.05 * table[0].sum()
+
+
+def test_deferral_profile_counts_every_deferral_once_by_truth_and_kind():
+    from baselines.deferral import TRUTH_CLASSES, deferral_profile
+
+    class DeferAll:  # defers every measurement it may, once (age 0), then calls it clutter
+        def reset(self, seed=None):
+            pass
+
+        def act(self, problem):
+            return np.where(problem.can_defer & (problem.z_age == 0), DEFER, CLUTTER)
+
+    prof = deferral_profile(DeferAll(), "SlamGym/MdaCircle-v0", [3], {"episode_steps": 12, "clutter_density": 0.01})
+    assert prof["deferred"] > 0 and prof["decisions"] >= prof["deferred"]
+    assert prof["decisions"] - prof["deferred"] < prof["decisions"] / 4  # only the last frame's are not deferred
+    assert sum(prof["by_truth"].values()) == prof["deferred"] == sum(prof["by_kind"].values())
+    assert set(prof["by_truth"]) == set(TRUTH_CLASSES)
+    assert prof["by_truth"]["clutter"] > 0
