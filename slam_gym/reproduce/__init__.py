@@ -27,8 +27,7 @@ __all__ = ["Entry", "KINDS", "entries", "names", "get", "run", "main"]
 _MODULES = {
     "reproduce": ("mda_fig7", "mda_fig9", "mda_fig10", "ip_examples", "phd_tables", "real_data", "fig7_diagnosis",
                   "agent_comparison"),
-    "bench": ("bench_env", "bench_agents", "bench_phd", "bench_leaderboard", "bench_training", "kernel_agreement",
-              "phd_equivalence"),
+    "bench": ("bench_env", "bench_agents", "bench_phd", "bench_leaderboard", "kernel_agreement", "phd_equivalence"),
 }
 KINDS = tuple(_MODULES)
 _WHAT = {"reproduce": "reproduction", "bench": "benchmark"}

@@ -1,4 +1,4 @@
-"""Training speed of MaskablePPO with the shipped policy (``baselines.ppo.MaskableAssociationPolicy``): env steps
+"""``slam-gym bench-training`` (``python -m baselines.bench_training``): training speed of MaskablePPO with the shipped policy (``baselines.ppo.MaskableAssociationPolicy``): env steps
 per second of a whole run (rollouts and updates together), and CPU time per env step.
 
 Each configuration builds the model (:func:`baselines.ppo.build_ppo`) from the env's ``ppo.yml`` hyperparameters,
@@ -7,7 +7,8 @@ with ``total_timesteps`` and the configuration's distribution and vectorised-env
 process's ``time.process_time`` plus the env worker processes' user + system time (``/proc/PID/stat``, read before
 and after ``learn`` while they live), so it counts all the work, wherever it ran. A configuration is
 ``DISTRIBUTION/VEC_ENV``: ``batched`` or ``per_slot`` (sb3-contrib's one Categorical per slot), ``subproc`` or
-``dummy``. Needs the ``learn`` extra.
+``dummy``. Needs the ``learn`` extra. It lives in ``baselines`` (a ``slam_gym.commands`` entry point), not among
+the ``slam-gym bench`` entries, because the harness imports no baselines.
 """
 
 from __future__ import annotations
@@ -15,17 +16,22 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from . import Entry
-from .common import markdown_table, one_blas_thread, parse_kv, write_markdown
+import argparse
+import shlex
+import sys
 
-__all__ = ["ENTRY", "run", "time_training", "parse_config"]
+from slam_gym.reproduce.common import markdown_table, one_blas_thread, parse_kv, write_markdown
+
+__all__ = ["run", "time_training", "parse_config", "cli"]
+
+DEFAULT_STEPS = 2048
 
 TARGET_STEPS_PER_S = 200.0  # issue 17: a whole MaskablePPO run with the shipped policy on the 2-core machine
 
 
 def parse_config(text: str) -> tuple[str, str]:
     """``"batched/subproc"`` -> ``("batched", "subproc")``; a ValueError naming the bad part otherwise."""
-    from baselines.ppo import DISTRIBUTIONS, VEC_ENVS
+    from .ppo import DISTRIBUTIONS, VEC_ENVS
 
     dist, sep, vec = text.partition("/")
     if not sep or dist not in DISTRIBUTIONS or vec not in VEC_ENVS:
@@ -57,8 +63,8 @@ def time_training(env_id: str, steps: int, distribution: str, vec_env: str, env_
     """One timed ``model.learn(steps)``: wall and CPU seconds, env steps per second and CPU ms per step."""
     import torch
 
-    from baselines.ppo import PPOConfig, build_ppo
-    from baselines.train import load_hyperparams
+    from .ppo import PPOConfig, build_ppo
+    from .train import load_hyperparams
 
     hp = load_hyperparams("ppo", env_id)
     hp.update(total_timesteps=steps, vec_env=vec_env, eval_every=0)
@@ -85,14 +91,15 @@ def time_training(env_id: str, steps: int, distribution: str, vec_env: str, env_
 
 def add_options(p) -> None:
     p.add_argument("--env", default="SlamGym/MdaCircle-v0", help="env id with an entry in baselines/hyperparams/ppo.yml")
-    p.add_argument("--steps", type=int, default=None, help="env steps per configuration")
+    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"env steps per configuration ({DEFAULT_STEPS})")
     p.add_argument("--configs", nargs="+", default=["batched/subproc", "batched/dummy", "per_slot/dummy"],
                    help="DISTRIBUTION/VEC_ENV, each timed in turn")
     p.add_argument("--n-envs", type=int, default=None, help="envs (default: the YAML's)")
     p.add_argument("--env-kwarg", action="append", default=None, metavar="KEY=VALUE", help="scenario parameter")
+    p.add_argument("--out", type=Path, default=Path("results/bench-training"), help="output folder")
 
 
-def run(out_dir: Path, quick: bool, *, command: str | None = None, env, steps, configs, n_envs, env_kwarg) -> dict:
+def run(out_dir: Path, *, command: str | None = None, env, steps, configs, n_envs, env_kwarg) -> dict:
     import os
 
     import pandas as pd
@@ -124,6 +131,23 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, steps, c
     return {"table": df}
 
 
-ENTRY = Entry(name="training", kind="bench", run=run, add_options=add_options, has_plot=False,
-              description="MaskablePPO env steps per second with the shipped policy (rollouts + updates)",
-              sizes={"steps": (2048, 128)})
+def cli(argv: list[str], prog: str = "slam-gym bench-training") -> int:
+    """The command line: parse ``argv`` and run (the ``slam_gym.commands`` entry point)."""
+    p = argparse.ArgumentParser(prog=prog, description="MaskablePPO env steps per second with the shipped policy "
+                                "(rollouts + updates) and CPU time per step")
+    add_options(p)
+    args = p.parse_args(argv)
+    if args.steps < 1:
+        p.error(f"--steps: must be an integer >= 1, got {args.steps}")
+    try:
+        for c in args.configs:
+            parse_config(c)
+    except ValueError as exc:
+        p.error(str(exc))
+    run(args.out, command=prog + " " + " ".join(shlex.quote(a) for a in argv), env=args.env, steps=args.steps,
+        configs=args.configs, n_envs=args.n_envs, env_kwarg=args.env_kwarg)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(cli(sys.argv[1:], prog="python -m baselines.bench_training"))
