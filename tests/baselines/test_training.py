@@ -146,3 +146,19 @@ def test_ppo_config_refuses_unknown_vec_env():
 
     with pytest.raises(ValueError, match="vec_env"):
         PPOConfig(vec_env="threads")
+
+
+def test_bench_training_writes_its_page(tmp_path):
+    """64 steps of the training benchmark (batched distribution, envs in process): a CSV and a stamped page."""
+    pytest.importorskip("sb3_contrib")
+    import pandas as pd
+
+    from baselines.bench_training import cli, parse_config
+
+    with pytest.raises(ValueError, match="--configs"):
+        parse_config("batched")
+    assert cli(["--steps", "64", "--configs", "batched/dummy", "--out", str(tmp_path)]) == 0
+    df = pd.read_csv(tmp_path / "bench_training.csv")
+    assert list(df.config) == ["batched/dummy"] and int(df.env_steps[0]) >= 64
+    assert df.cpu_ms_per_step[0] > 0 and df.steps_per_s[0] > 0
+    assert (tmp_path / "bench_training.md").read_text().startswith("Command: `slam-gym bench-training --steps 64")
