@@ -43,6 +43,8 @@ class ImitationConfig(TrainingConfig):
     buffer_size : observations kept (ring buffer)
     beta_start, beta_end, beta_decay_frac : expert-action probability schedule (DAgger)
     assoc_weight : loss weight of the slots whose label is a candidate landmark (the ones missed_assoc_pct counts)
+    new_weight : loss weight of the slots labelled NEW (with the two-frame expert at clutter 0.1, about 1 in 60 of
+        the decided first returns is a new landmark: at weight 1 a learner calls them all CLUTTER and never maps)
     birth_rule : "ungated_new" (default): the expert starts a landmark (NEW) from every measurement without a gated
         candidate, false returns included, as NN and JCBB do; "truth": the oracle's codes unchanged (CLUTTER for
         such false returns). One frame cannot tell a new landmark's first return from clutter, so a learner of the
@@ -61,6 +63,7 @@ class ImitationConfig(TrainingConfig):
     beta_end: float = 0.0
     beta_decay_frac: float = 0.5
     assoc_weight: float = 2.0
+    new_weight: float = 1.0
     birth_rule: str = "ungated_new"
 
     def __post_init__(self):
@@ -68,7 +71,7 @@ class ImitationConfig(TrainingConfig):
         self.require(("total_steps", "rollout_steps", "grad_steps", "buffer_size"), positive_int, "an integer >= 1")
         self.require(("beta_start", "beta_end", "beta_decay_frac"), unit_interval, "in [0, 1]")
         self.require(("birth_rule",), lambda v: v in BIRTH_RULES, f"one of {BIRTH_RULES}")
-        self.require(("lr", "assoc_weight"), positive_number, "a number > 0")
+        self.require(("lr", "assoc_weight", "new_weight"), positive_number, "a number > 0")
 
 
 BIRTH_RULES = ("ungated_new", "truth", "defer")
@@ -116,7 +119,8 @@ class _Buffer:
         return {k: v[idx] for k, v in self.data.items()}
 
 
-def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float) -> tuple[torch.Tensor, dict]:
+def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float,
+                   new_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
     """Masked cross-entropy of the labels over the used slots; returns the loss and accuracy statistics."""
     K = net.cfg.n_candidates
     n = max(1, int(batch["meas_mask"].sum(1).max()))
@@ -129,7 +133,7 @@ def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float) -> tup
     used = used & allowed
     ce = nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1), reduction="none")
     ce = ce.reshape(labels.shape)
-    w = torch.where(labels < K, assoc_weight, 1.0) * used
+    w = torch.where(labels < K, assoc_weight, torch.where(labels == K, new_weight, 1.0)) * used
     loss = (ce * w).sum() / w.sum().clamp_min(1.0)
     with torch.no_grad():
         pred = logits.argmax(-1)
@@ -210,7 +214,7 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
         net.train()
         stats = []
         for _ in range(cfg.grad_steps):
-            loss, st = imitation_loss(net, buf.sample(rng, cfg.batch_size), cfg.assoc_weight)
+            loss, st = imitation_loss(net, buf.sample(rng, cfg.batch_size), cfg.assoc_weight, cfg.new_weight)
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), 1.0)
