@@ -51,8 +51,8 @@ from slam_gym.oracle import oracle_decisions
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 from slam_gym.sources import ORIGIN_MOVING
 
-__all__ = ["DeferralRule", "deferral_decisions", "decision_codes", "deferral_codes", "deferral_profile", "DEFER_KINDS",
-           "TRUTH_CLASSES"]
+__all__ = ["DeferralRule", "DeferralExpert", "deferral_decisions", "decision_codes", "deferral_codes", "deferral_profile",
+           "DEFER_KINDS", "TRUTH_CLASSES"]
 
 #: the kinds of one-frame ambiguity, as :func:`deferral_decisions` reports them (``kind`` codes 1, 2, 3; 0: none)
 DEFER_KINDS = ("two_gates", "no_gate", "moving_in_gate")
@@ -183,3 +183,22 @@ def deferral_profile(agent, env_id: str, seeds, env_kwargs: dict | None = None) 
             done = term or trunc
     env.close()
     return out
+
+
+class DeferralExpert:
+    """The two-frame expert as an agent (``uses_truth``: the harness hands it truth, as the ``oracle`` agent): the
+    upper bound that a policy imitating it can reach, and what deferring exactly there buys over the one-frame
+    oracle."""
+
+    name = "deferral-expert"
+    uses_truth = True
+
+    def __init__(self, rule: DeferralRule = DeferralRule()):
+        self.rule = rule
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, problem: AssociationProblem, truth) -> np.ndarray:
+        origin, lm_truth = truth
+        return deferral_decisions(problem, origin, lm_truth, self.rule)[0]

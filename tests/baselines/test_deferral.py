@@ -155,3 +155,15 @@ def test_deferral_profile_counts_every_deferral_once_by_truth_and_kind():
     assert sum(prof["by_truth"].values()) == prof["deferred"] == sum(prof["by_kind"].values())
     assert set(prof["by_truth"]) == set(TRUTH_CLASSES)
     assert prof["by_truth"]["clutter"] > 0
+
+
+def test_the_expert_plays_as_an_agent_and_defers():
+    import slam_gym
+    from baselines.deferral import DeferralExpert
+
+    kw = {"episode_steps": 20, "clutter_density": 0.01}
+    df = slam_gym.evaluate(DeferralExpert(), "SlamGym/MdaCircle-v0", [4], **kw)
+    oracle = slam_gym.evaluate("oracle", "SlamGym/MdaCircle-v0", [4], **kw)
+    assert df.n_deferred[0] > 0 and oracle.n_deferred[0] == 0
+    # the expert's decisions are truth wherever it decides: it calls no false return a landmark
+    assert df.assoc_tnr[0] == pytest.approx(1.0)
