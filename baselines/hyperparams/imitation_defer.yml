@@ -21,19 +21,20 @@ SlamGym/MdaDense-v0:
   env_kwargs: {clutter_density: 0.1, episode_steps: 300}
 
 SlamGym/MdaDynamic-v0:
-  total_steps: 16000
+  total_steps: 6000
   n_envs: 4
   rollout_steps: 50
   grad_steps: 25
   batch_size: 16
   lr: 0.001
-  buffer_size: 16000
+  buffer_size: 6000
   beta_start: 1.0
   beta_end: 0.0
   beta_decay_frac: 0.4
   assoc_weight: 2.0
+  new_weight: 20.0
   birth_rule: defer
-  eval_every: 0
+  eval_every: 3000
   eval_episodes: 1
   net: {d_model: 32, n_heads: 4, n_blocks: 1, echo: true}
   env_kwargs: {episode_steps: 300}

@@ -167,3 +167,17 @@ def test_the_expert_plays_as_an_agent_and_defers():
     assert df.n_deferred[0] > 0 and oracle.n_deferred[0] == 0
     # the expert's decisions are truth wherever it decides: it calls no false return a landmark
     assert df.assoc_tnr[0] == pytest.approx(1.0)
+
+
+def test_every_imitation_defer_yaml_entry_is_a_valid_config():
+    import yaml
+
+    import slam_gym
+    from baselines.imitation import ImitationConfig
+    from baselines.train import HYPERPARAMS_DIR
+
+    table = yaml.safe_load((HYPERPARAMS_DIR / "imitation_defer.yml").read_text())
+    for env_id, hp in table.items():
+        assert env_id in slam_gym.env_ids()
+        cfg = ImitationConfig.from_dict(hp)
+        assert cfg.birth_rule == "defer" and cfg.net.get("echo") is True
