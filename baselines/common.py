@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, ClassVar, Iterable
 
@@ -16,7 +17,7 @@ import torch
 from .features import RivalFeatureWrapper
 from .network import AssociationNet, obs_to_torch
 
-__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "Hyperparameters", "positive_int",
+__all__ = ["make_env", "stack_obs", "trim", "evaluate_net", "CsvLog", "Hyperparameters", "TrainingConfig", "positive_int",
            "positive_number", "unit_interval", "EVAL_SEED_BASE",
            "TRAIN_SEED_LIMIT", "TEST_SEEDS"]
 
@@ -50,6 +51,35 @@ class Hyperparameters:
                 raise ValueError(f"{type(self).__name__}.{name}: must be {what}, got {v!r}")
 
 
+@dataclass(frozen=True)
+class TrainingConfig(Hyperparameters):
+    """The hyperparameters every training algorithm has (the algorithms' configs add their own after these).
+
+    Attributes
+    ----------
+    n_envs : envs played side by side
+    batch_size : observations per minibatch
+    eval_every : env steps between held-out evaluations (0: only at the end)
+    eval_episodes : held-out episodes per evaluation (seeds from EVAL_SEED_BASE)
+    net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks; ignored with an initial
+        checkpoint)
+    env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, kernels, ...)
+    """
+
+    n_envs: int = 4
+    batch_size: int = 32
+    eval_every: int = 5000
+    eval_episodes: int = 2
+    net: dict = field(default_factory=dict)
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.require(("n_envs", "batch_size", "eval_episodes"), positive_int, "an integer >= 1")
+        self.require(("eval_every",), lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+                     "an integer >= 0")
+        self.require(("net", "env_kwargs"), lambda v: isinstance(v, dict), "a mapping")
+
+
 def positive_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= 1
 
@@ -62,11 +92,11 @@ def unit_interval(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v <= 1.0
 
 
-def make_env(env_id: str, env_kwargs: dict | None = None, expose_truth: bool = False) -> gym.Env:
-    """The env id with the rival feature added (what the networks read)."""
+def make_env(env_id: str, env_kwargs: dict | None = None, expose_truth: bool = False, echo: bool = False) -> gym.Env:
+    """The env id with the rival feature added (what the networks read), and the echo feature with ``echo``."""
     import slam_gym  # noqa: F401  (registers the ids)
 
-    return RivalFeatureWrapper(gym.make(env_id, expose_truth=expose_truth, **(env_kwargs or {})))
+    return RivalFeatureWrapper(gym.make(env_id, expose_truth=expose_truth, **(env_kwargs or {})), echo=echo)
 
 
 def stack_obs(obs_list: list[dict]) -> dict:
@@ -100,7 +130,7 @@ def act_batch(net: AssociationNet, obs: dict, deterministic: bool = True, genera
 
 def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> dict:
     """Greedy play on held-out seeds; mean of the episode metrics (missed_assoc_pct, assoc_tpr, ...)."""
-    env = make_env(env_id, env_kwargs, expose_truth=True)
+    env = make_env(env_id, env_kwargs, expose_truth=True, echo=net.cfg.echo)
     rows = []
     was_training = net.training
     net.eval()
@@ -115,7 +145,7 @@ def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> d
             done = term or trunc
         m = info["episode_metrics"]
         rows.append({"missed_assoc_pct": m["missed_assoc_pct"], "assoc_tpr": m["assoc_tpr"],
-                     "assoc_tnr": m["assoc_tnr"], "return": ret})
+                     "assoc_tnr": m["assoc_tnr"], "return": ret, "n_deferred": m.get("n_deferred", 0)})
     env.close()
     net.train(was_training)
     return {f"eval_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}

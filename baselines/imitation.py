@@ -12,7 +12,7 @@ after each iteration ``grad_steps`` minibatch steps of masked cross-entropy are 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -20,66 +20,61 @@ import numpy as np
 import torch
 from torch import nn
 
-from .common import (EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, Hyperparameters, act_batch, evaluate_net, make_env,
+from .common import (EVAL_SEED_BASE, TRAIN_SEED_LIMIT, CsvLog, TrainingConfig, act_batch, evaluate_net, make_env,
                      positive_int, positive_number, stack_obs, trim, unit_interval)
+from .deferral import deferral_codes
 from .network import AssociationNet, NetConfig, load_checkpoint, obs_to_torch, save_checkpoint
 
 __all__ = ["ImitationConfig", "train_imitation", "expert_codes", "BIRTH_RULES"]
 
 
 @dataclass(frozen=True)
-class ImitationConfig(Hyperparameters):
-    """Hyperparameters of :func:`train_imitation` (the YAML keys of ``baselines/hyperparams/imitation.yml``).
+class ImitationConfig(TrainingConfig):
+    """Hyperparameters of :func:`train_imitation` (the YAML keys of ``baselines/hyperparams/imitation.yml``): those
+    of :class:`baselines.common.TrainingConfig` (n_envs: envs played in lockstep, one batched forward per step;
+    batch_size: observations per minibatch; eval_every, eval_episodes, net, env_kwargs) and these.
 
     Attributes
     ----------
     total_steps : env steps in all (over all envs)
-    n_envs : envs played in lockstep (one batched forward per step)
     rollout_steps : steps per env per iteration
     grad_steps : minibatch updates per iteration
-    batch_size : env steps (observations) per minibatch
     lr : Adam learning rate
     buffer_size : observations kept (ring buffer)
     beta_start, beta_end, beta_decay_frac : expert-action probability schedule (DAgger)
     assoc_weight : loss weight of the slots whose label is a candidate landmark (the ones missed_assoc_pct counts)
+    new_weight : loss weight of the slots labelled NEW (with the two-frame expert at clutter 0.1, about 1 in 60 of
+        the decided first returns is a new landmark: at weight 1 a learner calls them all CLUTTER and never maps)
     birth_rule : "ungated_new" (default): the expert starts a landmark (NEW) from every measurement without a gated
         candidate, false returns included, as NN and JCBB do; "truth": the oracle's codes unchanged (CLUTTER for
         such false returns). One frame cannot tell a new landmark's first return from clutter, so a learner of the
         "truth" labels learns CLUTTER there and never builds a map (seen in a first run: assoc_tpr 0).
-    eval_every : env steps between held-out evaluations (0: only at the end)
-    eval_episodes : held-out episodes per evaluation (seeds from EVAL_SEED_BASE)
-    net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks)
-    env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, ...)
+        "defer": the two-frame expert of :mod:`baselines.deferral` (DEFER where one frame is ambiguous and the
+        next frame settles it).
     """
 
     algo: ClassVar[str] = "imitation"
     total_steps: int = 20000
-    n_envs: int = 4
     rollout_steps: int = 100
     grad_steps: int = 50
-    batch_size: int = 32
     lr: float = 1e-3
     buffer_size: int = 20000
     beta_start: float = 1.0
     beta_end: float = 0.0
     beta_decay_frac: float = 0.5
     assoc_weight: float = 2.0
+    new_weight: float = 1.0
     birth_rule: str = "ungated_new"
-    eval_every: int = 5000
-    eval_episodes: int = 3
-    net: dict = field(default_factory=dict)
-    env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        self.require(("total_steps", "n_envs", "rollout_steps", "grad_steps", "batch_size", "buffer_size",
-                      "eval_episodes"), positive_int, "an integer >= 1")
-        self.require(("eval_every",), lambda v: isinstance(v, int) and v >= 0, "an integer >= 0")
+        super().__post_init__()
+        self.require(("total_steps", "rollout_steps", "grad_steps", "buffer_size"), positive_int, "an integer >= 1")
         self.require(("beta_start", "beta_end", "beta_decay_frac"), unit_interval, "in [0, 1]")
         self.require(("birth_rule",), lambda v: v in BIRTH_RULES, f"one of {BIRTH_RULES}")
-        self.require(("lr", "assoc_weight"), positive_number, "a number > 0")
+        self.require(("lr", "assoc_weight", "new_weight"), positive_number, "a number > 0")
 
 
-BIRTH_RULES = ("ungated_new", "truth")
+BIRTH_RULES = ("ungated_new", "truth", "defer")
 
 
 def expert_codes(obs: dict, truth_action: np.ndarray, birth_rule: str = "ungated_new") -> np.ndarray:
@@ -91,7 +86,7 @@ def expert_codes(obs: dict, truth_action: np.ndarray, birth_rule: str = "ungated
     truth_action : (..., M) the env's ``info["truth_action"]``
     """
     codes = np.array(truth_action, dtype=np.int64, copy=True)
-    if birth_rule == "ungated_new":
+    if birth_rule == "ungated_new":  # ("defer": the two-frame expert's codes have their own birth rule)
         K = obs["cand_mask"].shape[-1]
         ungated = (obs["cand_mask"].sum(-1) == 0) & (obs["meas_mask"] > 0)
         codes[ungated & (codes == K + 1)] = K
@@ -124,7 +119,8 @@ class _Buffer:
         return {k: v[idx] for k, v in self.data.items()}
 
 
-def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float) -> tuple[torch.Tensor, dict]:
+def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float,
+                   new_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
     """Masked cross-entropy of the labels over the used slots; returns the loss and accuracy statistics."""
     K = net.cfg.n_candidates
     n = max(1, int(batch["meas_mask"].sum(1).max()))
@@ -137,7 +133,7 @@ def imitation_loss(net: AssociationNet, batch: dict, assoc_weight: float) -> tup
     used = used & allowed
     ce = nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1), reduction="none")
     ce = ce.reshape(labels.shape)
-    w = torch.where(labels < K, assoc_weight, 1.0) * used
+    w = torch.where(labels < K, assoc_weight, torch.where(labels == K, new_weight, 1.0)) * used
     loss = (ce * w).sum() / w.sum().clamp_min(1.0)
     with torch.no_grad():
         pred = logits.argmax(-1)
@@ -162,11 +158,14 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     log = CsvLog(out.with_suffix(".csv"))
-    envs = [make_env(env_id, cfg.env_kwargs, expose_truth=True) for _ in range(cfg.n_envs)]
     if init:
         net, _ = load_checkpoint(init)
         net.train()
+        echo = net.cfg.echo
     else:
+        echo = bool(cfg.net.get("echo", False))
+    envs = [make_env(env_id, cfg.env_kwargs, expose_truth=True, echo=echo) for _ in range(cfg.n_envs)]
+    if not init:
         net = AssociationNet(NetConfig.for_env(envs[0], **cfg.net))
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     buf = _Buffer(cfg.buffer_size)
@@ -178,11 +177,14 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
         episode += 1
         return s
 
+    def label(env, info) -> np.ndarray:
+        return deferral_codes(env) if cfg.birth_rule == "defer" else info["truth_action"]
+
     obs, labels = [], []
     for e in envs:
         o, info = e.reset(seed=next_seed())
         obs.append(o)
-        labels.append(info["truth_action"])
+        labels.append(label(e, info))
     steps = 0
     next_eval = cfg.eval_every or cfg.total_steps
     decay = max(1.0, cfg.beta_decay_frac * cfg.total_steps)
@@ -206,13 +208,13 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
                 n_rew += 1
                 if term or trunc:
                     o2, info = e.reset(seed=next_seed())
-                obs[j], labels[j] = o2, info["truth_action"]
+                obs[j], labels[j] = o2, label(e, info)
             steps += len(envs)
             bar.update(len(envs))
         net.train()
         stats = []
         for _ in range(cfg.grad_steps):
-            loss, st = imitation_loss(net, buf.sample(rng, cfg.batch_size), cfg.assoc_weight)
+            loss, st = imitation_loss(net, buf.sample(rng, cfg.batch_size), cfg.assoc_weight, cfg.new_weight)
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), 1.0)
