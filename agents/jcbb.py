@@ -37,33 +37,8 @@ tree runs over the *confirmed* landmarks only (the map the pose is estimated fro
 touches that landmark alone), and the measurements it leaves unpaired then go to gated tentative landmarks, nearest
 first (:func:`agents._common.pair_tentative`; nn has the same setting).
 
-Measured on MdaDense-v0 (``slam-gym reproduce mda-fig7-diagnosis``, 8 runs x 300 steps, seeds 0-7, 99 % gate) at
-clutter density 0.03 m^-2 with ``"together"``: 53 % of JCBB's pairings with tentative landmarks were with clutter
-returns (950 of 1787), against 0.5 % with confirmed ones (43 of 9108); JCBB chose a hypothesis with more pairings
-than the true one in 108 of 300 frames per run. Those pairings cost true ones in two ways. (1) A tentative landmark
-born from clutter next to a mapped one competes for that landmark's return: either pairing gives the same count, and
-the broad tentative one the smaller joint NIS, so it wins; after ``confirm_after`` such frames it is a confirmed
-duplicate that keeps taking returns (missed "to another landmark": 0.40 percentage points, as for nn, whose
-Mahalanobis nearest neighbour prefers the broad landmark the same way; 0.06 with ``"after"``). (2) Of the 26 true
-returns left unassociated although their landmark was gated and free, 20 lost to a hypothesis holding a
-clutter-tentative pairing (in 11 the true pairings together with JCBB's false ones failed the joint test, so a
-hypothesis with as many or more pairings holding the false ones won). Missed associations [%], mean of the 8 runs,
-nn / jcbb with "together" and with "after": 0.0025: 1.19 / 1.30 and 1.20 / 1.39; 0.03: 1.72 / 1.86 and 1.45 / 1.47;
-0.1: 3.12 / 4.06 and 2.78 / 2.78. The rule helps nn as much as JCBB, so it is no reason for JCBB to beat nn: at 0.03
-over 32 runs (seeds 0-31) the paired difference JCBB - nn is +0.13 (standard error 0.05) with "together" for both
-and +0.08 (0.03) with "after" for both (``slam-gym reproduce mda-fig7 --densities 0.03 --runs 32 [--tentative
-after]``); over 64 runs with "together", +0.15 (0.03) on 300 steps and +0.10 (0.04) on the whole 900-step path.
-
-Why JCBB does not beat nn here: clutter seldom lands in a confirmed landmark's gate (expected clutter returns per
-gate per frame, pi * gate * sqrt(det S) * density * r: 0.001 at 0.0025 m^-2, 0.016 at 0.03, 0.05 at 0.1), so nearest
-neighbour is rarely fooled and joint compatibility has little to correct, while the joint test costs JCBB true
-pairings of its own: with a consistent filter (oracle, mean of 8 runs per density: pose NEES 2.4-3.2 for 3 dof,
-landmark NEES 1.5-2.2 for 2, true-hypothesis NIS per dof 0.96-0.98) the true hypothesis fails the 99 % joint test in
-0.2-0.5 % of frames (0.06-0.12 points of missed associations), and a hypothesis that passes at its full size can
-still be out of reach because a prefix in the tree's measurement order fails its own, smaller threshold (10 of the
-26 returns above; 5 more were lost to a rejected true hypothesis). Both are the algorithm as published, kept as
-such. About 1 % of the returns of mapped landmarks (the oracle's own missed associations: 0.98-1.13 %) fall outside
-the 99 % gate for every agent.
+What these rules do on MdaDense (how often tentative pairings are with clutter, why JCBB does not beat nn
+there) is measured in docs/results/association-agents.md (``slam-gym reproduce mda-fig7-diagnosis``).
 """
 
 from __future__ import annotations
