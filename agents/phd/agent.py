@@ -27,9 +27,10 @@ each measurement, and its env decisions are those of :func:`slam_gym.oracle.orac
 
 Settings
 --------
-Keyword arguments of the agents (``agents.make("phd3", n_particles=10)``): every field of
-:class:`~agents.phd.filter.PhdSettings` (defaults: the paper's synthetic-world values, with the variant's overrides),
-plus ``resample`` (False: never resample, the paper's Table I), ``match_distance`` [m] and ``env_models``; see
+Keyword arguments of the agents (``agents.make("phd3", n_particles=10)``): ``settings``, the name of a preset of
+:mod:`agents.phd.presets` (``"synthetic"``, the default; ``"victoria-park"``: PHD-SLAM 3.0's Victoria Park
+settings; ``"mrclam"``: the MRCLAM camera's), then every field of :class:`~agents.phd.filter.PhdSettings` (they
+override the preset; defaults: the paper's synthetic-world values, with the variant's overrides), plus ``resample`` (False: never resample, the paper's Table I), ``match_distance`` [m] and ``env_models``; see
 :class:`PhdAgentSettings`. With ``env_models`` (the default) the filter takes what the env declares about its models
 from the first problem: the motion model (``problem.motion_model``), R, Q (``control_noise_std``), the clutter
 density and the field of view; on ``SlamGym/PhdSynthetic-v0`` these are the paper's values, so nothing changes
@@ -50,6 +51,7 @@ import numpy as np
 
 from agents.phd.filter import PhdSettings, PhdSlam
 from agents.phd.oracle import OracleRbpf
+from agents.phd.presets import SETTINGS_PRESETS, preset
 from slam_gym.oracle import oracle_decisions
 from slam_gym.models import RangeBearingSensor, VelocityMotion
 from slam_gym.problem import CLUTTER, NEW, AssociationProblem
@@ -98,21 +100,29 @@ class PhdAgentSettings:
         m = self.match_distance
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m < math.inf:
             raise ValueError(f"PhdAgentSettings.match_distance must be a finite number >= 0 [m], got {m!r}")
-        if not self.resample and self.filter.resample_ess_fraction != 0.0:
-            object.__setattr__(self, "filter", replace(self.filter, resample_ess_fraction=0.0))
+        f = self.filter
+        if not self.resample and (f.resample_ess_fraction != 0.0 or f.resample_ess_threshold is not None):
+            object.__setattr__(self, "filter", replace(f, resample_ess_fraction=0.0, resample_ess_threshold=None))
 
     @classmethod
-    def for_variant(cls, variant: str, **overrides) -> PhdAgentSettings:
-        """Settings of a variant (``phd1``, ``phd2b``, ``phd3``) from keyword overrides of the agent and filter fields.
+    def for_variant(cls, variant: str, settings: str | None = None, **overrides) -> PhdAgentSettings:
+        """Settings of a variant (``phd1``, ``phd2b``, ``phd3``) from a named preset of :mod:`agents.phd.presets`
+        (``settings``; None: the synthetic world's) and keyword overrides of the agent and filter fields (they win
+        over the preset).
 
-        Unknown names are refused (ValueError). ``resample=False`` sets ``resample_ess_fraction`` to 0 (giving both
-        is refused).
+        Unknown names are refused (ValueError). ``resample=False`` sets ``resample_ess_fraction`` to 0 and
+        ``resample_ess_threshold`` to None (giving it with either is refused).
         """
         agent_keys = {f.name for f in fields(cls)} - {"filter"}
         mine = {k: overrides.pop(k) for k in list(overrides) if k in agent_keys}
-        if mine.get("resample") is False and "resample_ess_fraction" in overrides:
-            raise ValueError("give either resample=False or resample_ess_fraction, not both")
-        return cls(filter=PhdSettings.variant(variant, **overrides), **mine)
+        if mine.get("resample") is False and {"resample_ess_fraction", "resample_ess_threshold"} & set(overrides):
+            raise ValueError("give either resample=False or resample_ess_fraction / resample_ess_threshold, not both")
+        if settings is not None and not isinstance(settings, str):
+            raise ValueError(f"settings must be a preset name, one of {sorted(SETTINGS_PRESETS)}, got {settings!r}")
+        base = preset(settings) if settings is not None else {}
+        if mine.get("resample") is False:
+            base.pop("resample_ess_threshold", None)
+        return cls(filter=PhdSettings.variant(variant, **{**base, **overrides}), **mine)
 
 
 def env_decisions(

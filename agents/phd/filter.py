@@ -32,7 +32,9 @@ from agents.phd.resampling import effective_sample_size, normalize_log_weights, 
 from slam_gym.models import velocity_motion
 from slam_gym.problem import CLUTTER, NEW
 
-__all__ = ["PhdSettings", "PhdSlam", "VARIANTS", "predict_pose"]
+__all__ = ["PhdSettings", "PhdSlam", "VARIANTS", "P_DETECT_MODELS", "predict_pose"]
+
+P_DETECT_MODELS = ("constant", "linear")  #: the p_D models of :attr:`PhdSettings.p_detect_model`
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class PhdSettings:
     pose_noise_var: tuple[float, float, float] = (1e-9, 1e-9, 1e-18)  #: diag Q_n [m^2, m^2, rad^2], once per prediction
     measurement_noise_std: tuple[float, float] = (0.8, math.radians(0.3))  #: sqrt diag R [m], [rad]
     p_detect: float = 0.95  #: p_D inside the field of view (0 outside)
+    p_detect_model: str = "constant"  #: "constant": p_D = p_detect in view; "linear": p_detect (1 - r / max_range)
     clutter_intensity: float = 5.0 / (0.5 * math.pi * 150.0**2)  #: lambda_c, a per-area density [1/m^2]
     birth_weight: float = 1e-6  #: P_B, weight of a new component
     gate: float = 41.4465  #: squared Mahalanobis gate (strict <)
@@ -64,6 +67,7 @@ class PhdSettings:
     range_buffer: float = 10.0  #: active-component buffer beyond max_range [m]
     angle_buffer: float = math.radians(10.0)  #: active-component buffer beyond half_fov [rad]
     resample_ess_fraction: float = 0.2  #: resample when ESS <= this * N
+    resample_ess_threshold: float | None = None  #: resample when ESS <= this (a count); replaces the fraction if given
 
     def __post_init__(self):
         def bad(name, why):
@@ -82,6 +86,11 @@ class PhdSettings:
         for name in ("append_all_missed", "ipl_joint_update"):
             if not isinstance(getattr(self, name), bool):
                 bad(name, "must be a bool")
+        if self.p_detect_model not in P_DETECT_MODELS:
+            bad("p_detect_model", f"must be one of {P_DETECT_MODELS}")
+        t = self.resample_ess_threshold
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.0 <= t < math.inf):
+            bad("resample_ess_threshold", "must be None or a finite number >= 0")
         for name, size, strict in (
             ("control_noise_std", 2, True),
             ("pose_noise_var", 3, False),
@@ -191,6 +200,7 @@ class PhdSlam:
         self._log_prune = _log(s.prune_weight)
         self._log_map = _log(s.map_weight)
         self._log_ratio = _log(s.hypothesis_ratio) if s.hypothesis_ratio > 0 else None
+        self._pd_linear = s.p_detect_model == "linear"
         self._particles: list[_Particle] = []
         self._log_weights = np.empty(0)
         self._rng: np.random.Generator | None = None
@@ -306,7 +316,8 @@ class PhdSlam:
             "n_components": bp.n_components,
         }
         N = lw.size
-        resampled = N > 1 and ess <= self.settings.resample_ess_fraction * N
+        threshold = self.settings.resample_ess_threshold
+        resampled = N > 1 and ess <= (self.settings.resample_ess_fraction * N if threshold is None else threshold)
         if resampled:
             idx = systematic_resample(w, self._rng)
             # maps and arrays are never written in place, so copies of the particle record suffice
@@ -344,7 +355,7 @@ class PhdSlam:
             x = x_pred.copy()  # first frame (or a degenerate prior): no sampling
         elif s.max_hypotheses > 0 and act.size:
             # (b-e) multi-hypothesis importance density, sample, weight correction
-            pd_pred = detection_probability(x_pred, a_means, s.p_detect, s.max_range, s.half_fov)
+            pd_pred = detection_probability(x_pred, a_means, s.p_detect, s.max_range, s.half_fov, self._pd_linear)
             dens = importance_density(
                 x_pred,
                 P_pred,
@@ -372,7 +383,7 @@ class PhdSlam:
             x = x_pred + np.linalg.cholesky(P_pred) @ self._rng.standard_normal(3)
 
         # (f) GM-PHD update at the sampled pose; p_D at each component mean seen from that pose
-        pd = detection_probability(x, gm.means, s.p_detect, s.max_range, s.half_fov)
+        pd = detection_probability(x, gm.means, s.p_detect, s.max_range, s.half_fov, self._pd_linear)
         up = phd_update(gm, x, z, self._R, pd, s.clutter_intensity, s.gate)
 
         # association of each measurement, in component ids

@@ -143,10 +143,15 @@ def in_field_of_view(pose: np.ndarray, means: np.ndarray, max_range: float, half
 
 
 def detection_probability(
-    pose: np.ndarray, means: np.ndarray, p_detect: float, max_range: float, half_fov: float
+    pose: np.ndarray, means: np.ndarray, p_detect: float, max_range: float, half_fov: float, linear: bool = False
 ) -> np.ndarray:
-    """(J,) p_D of each component, evaluated at its mean: ``p_detect`` inside the field of view, 0 outside."""
-    return np.where(in_field_of_view(pose, means, max_range, half_fov), float(p_detect), 0.0)
+    """(J,) p_D of each component, evaluated at its mean: ``p_detect`` inside the field of view, 0 outside; with
+    ``linear``, ``p_detect (1 - r / max_range)`` inside it (r the component mean's range from the pose)."""
+    inside = in_field_of_view(pose, means, max_range, half_fov)
+    if not linear:
+        return np.where(inside, float(p_detect), 0.0)
+    d = np.asarray(means, dtype=float).reshape(-1, 2) - np.asarray(pose, dtype=float)[:2]
+    return np.where(inside, float(p_detect) * (1.0 - np.hypot(d[:, 0], d[:, 1]) / max_range), 0.0)
 
 
 # --------------------------------------------------------------------------------------------------------------

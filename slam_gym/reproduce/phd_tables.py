@@ -55,7 +55,8 @@ import numpy as np
 from . import Entry
 from .common import ints_arg, parse_kv, pool_map, positive_int, pyplot, save_figure, write_csv, write_markdown
 
-__all__ = ["ENTRY", "run", "run_one", "default_plan", "parse_plan", "summarise", "write_tables", "plot_fig2",
+__all__ = ["ENTRY", "run", "run_one", "TimedAgent", "default_plan", "parse_plan", "summarise", "write_tables",
+           "plot_fig2",
            "PAPER_TABLE_I", "PAPER_TABLE_II", "PAPER_DA", "RUN_FIELDS"]
 
 #: the paper's Table II (with resampling): (filter, N) -> pos [m], heading [deg], GOSPA [m], ESS %, resampled %, ms
@@ -98,7 +99,7 @@ FILTERS = ("phd1", "phd2b", "phd3", "oracle-rbpf")
 # One run (in a worker process).
 
 
-class _Played:
+class TimedAgent:
     """Forwards to an agent for :func:`~slam_gym.evaluation.run_episode`, adding up the CPU time of its ``act``;
     with ``clutter`` the env's back-end is handed CLUTTER for every measurement instead of the agent's decisions."""
 
@@ -142,7 +143,7 @@ def run_one(job: dict) -> tuple[dict, list | None]:
     env = gym.make(ENV_ID, episode_steps=steps)
     base = env.unwrapped
     agent = registry.make(name, n_particles=N, resample=resample, **job.get("agent_kwargs", {}))
-    played = _Played(agent, clutter=job.get("backend", "agent") != "agent")
+    played = TimedAgent(agent, clutter=job.get("backend", "agent") != "agent")
     uses_truth = played.uses_truth
     sc = base.scenario
 
