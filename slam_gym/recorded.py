@@ -672,6 +672,7 @@ class MrclamEnv(SlamGymEnv):
     clutter per image, default 0). The model facts handed to agents (``problem.clutter_rate`` and
     ``clutter_density``) are ``clutter_rate`` plus the data's own false-return rate per image (other robots and
     misreads: 0.27-0.48 by robot, counted once over the robot's whole log, whatever ``episode_steps``).
+    The PHD-SLAM agents take the camera's p_D model and noise with ``settings="mrclam"`` (``agents.phd.presets``).
     Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
     GOSPA against the observed true landmarks with c = 1 m: the arena is 4 x 9 m and its 15 landmarks sit in groups a
     few metres apart (0.18-0.25 m within a group), so a map landmark more than 1 m from every true one is a wrong one.
@@ -737,7 +738,8 @@ class VictoriaParkEnv(SlamGymEnv):
     generator. The motion model is the Ackermann vehicle tracked at the laser (wheelbase 2.83 m, encoder offset
     0.76 m, laser 3.78 m ahead of the rear axle and 0.50 m to the side) on the logged speed and steering at 40 Hz,
     held from sample to sample between scans. Filter model: p_D = 0.7 (1 - r / 50) in view, R = diag(1 m, 1 deg)^2,
-    Q = diag(1 m/s, 4 deg)^2 per input sample.
+    Q = diag(1 m/s, 4 deg)^2 per input sample. (The PHD-SLAM agents' own settings for this log, the paper's: the
+    preset ``settings="victoria-park"`` of ``agents.phd.presets``; ``slam-gym reproduce phd-table3`` plays them.)
 
     Ground truth. Pose: the GPS fix within 25 ms of a scan, position only (no heading), compared with the laser
     position; scans without such a fix are not scored. Map: none (GOSPA is NaN). Origins: added clutter is known;

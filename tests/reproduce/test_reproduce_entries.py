@@ -14,11 +14,12 @@ from slam_gym import reproduce
 from slam_gym.cli import main
 
 PACKAGE = Path(reproduce.__file__).parent
-REQUIRED = {"reproduce": {"mda-fig7", "mda-fig9", "mda-fig10", "ip-examples", "phd-table2", "real-data"},
+REQUIRED = {"reproduce": {"mda-fig7", "mda-fig9", "mda-fig10", "ip-examples", "phd-table2", "phd-table3",
+                          "real-data"},
             "bench": {"env", "agents", "phd", "leaderboard"}}
 #: entries whose quick run reads a data set (the PHD world, MRCLAM)
-NEEDS_DATA = {("reproduce", "phd-table2"), ("reproduce", "real-data"), ("bench", "phd"),
-              ("bench", "phd-equivalence")}
+NEEDS_DATA = {("reproduce", "phd-table2"), ("reproduce", "phd-table3"), ("reproduce", "real-data"),
+              ("bench", "phd"), ("bench", "phd-equivalence")}
 ALL = [(kind, name) for kind in reproduce.KINDS for name in reproduce.names(kind)]
 
 
@@ -233,6 +234,35 @@ def test_phd_table2_bad_arguments_write_nothing(capsys, tmp_path, argv, fragment
     out = tmp_path / "phd"
     _argparse_error(capsys, lambda: main(["reproduce", "phd-table2", "--out", str(out), *argv]), fragment)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv, fragment", [(["--rows", "phd3"], "--rows"), (["--rows", "phd9:1"], "phd9"),
+                                            (["--rows", "phd3:0"], "--rows"), (["--seeds", "5:2"], "--seeds")])
+def test_phd_table3_bad_arguments_write_nothing(capsys, tmp_path, argv, fragment):
+    out = tmp_path / "t3"
+    _argparse_error(capsys, lambda: main(["reproduce", "phd-table3", "--out", str(out), *argv]), fragment)
+    assert not out.exists()
+    _argparse_error(capsys, lambda: main(["reproduce", "phd-table3", "--out", str(out), "--merge",
+                                          str(tmp_path / "none")]), "--merge", "no runs.csv")
+
+
+def test_phd_table3_resumes_and_merges(tmp_path, data_dir):
+    """Seeds run in two folders merge into one table without repeating a run; a rerun runs nothing new; the pooled
+    RMSE is the root of the mean of the runs' mean squared errors."""
+    a = reproduce.run("reproduce", "phd-table3", tmp_path / "a", quick=True, rows=[("phd1", 1)], seeds=[1], steps=12)
+    b = reproduce.run("reproduce", "phd-table3", tmp_path / "b", quick=True, rows=[("phd1", 1)], seeds=[1, 2],
+                      steps=12, merge=[tmp_path / "a"])
+    assert len(a["rows"]) == 1 and len(b["rows"]) == 2  # seed 1 came from a, seed 2 was run
+    (s,) = b["summary"]
+    assert (s["runs"], s["seeds"], s["steps"]) == (2, "1-2", 12)
+    runs = pd.read_csv(tmp_path / "b" / "runs.csv")
+    assert sorted(runs.seed) == [1, 2] and (runs.steps == 12).all()
+    assert s["pos_rmse"] == pytest.approx(np.sqrt(np.mean(runs.pos_rmse**2)), rel=1e-9)
+    again = reproduce.run("reproduce", "phd-table3", tmp_path / "b", quick=True, rows=[("phd1", 1)], seeds=[1, 2],
+                          steps=12, merge=[tmp_path / "a"])
+    assert len(again["rows"]) == 2 and len(pd.read_csv(tmp_path / "b" / "runs.csv")) == 2
+    page = (tmp_path / "b" / "table3.md").read_text()
+    assert "| phd1 | 1 | 2 (1-2) | 12 (" in page and "(154.49)" in page and "Not run yet" not in page
 
 
 # ---- the figures themselves ------------------------------------------------------------------------------------
