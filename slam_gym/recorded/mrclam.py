@@ -172,6 +172,7 @@ class MrclamEnv(RecordedEnv):
     handed to agents (``problem.clutter_rate`` and ``clutter_density``) are, unless ``false_return_rate`` says
     otherwise, ``clutter_rate`` plus the data's own false-return rate per image (other robots and misreads: 0.27-0.48
     by robot, counted once over the robot's whole log, whatever ``episode_steps``).
+    The PHD-SLAM agents take the camera's p_D model and noise with ``settings="mrclam"`` (``agents.phd.presets``).
     Metrics: pose error against Vicon interpolated at each image (position and heading); final-map
     GOSPA against the observed true landmarks with c = 1 m: the arena is 4 x 9 m and its 15 landmarks sit in groups a
     few metres apart (0.18-0.25 m within a group), so a map landmark more than 1 m from every true one is a wrong one.

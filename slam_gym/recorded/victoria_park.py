@@ -106,7 +106,8 @@ class VictoriaParkEnv(RecordedEnv):
     generator. The motion model is the Ackermann vehicle tracked at the laser (wheelbase 2.83 m, encoder offset
     0.76 m, laser 3.78 m ahead of the rear axle and 0.50 m to the side) on the logged speed and steering at 40 Hz,
     held from sample to sample between scans. Filter model: p_D = 0.7 (1 - r / 50) in view, R = diag(1 m, 1 deg)^2,
-    Q = diag(1 m/s, 4 deg)^2 per input sample.
+    Q = diag(1 m/s, 4 deg)^2 per input sample. (The PHD-SLAM agents' own settings for this log, the paper's: the
+    preset ``settings="victoria-park"`` of ``agents.phd.presets``; ``slam-gym reproduce phd-table3`` plays them.)
 
     Ground truth. Pose: the GPS fix within 25 ms of a scan, position only (no heading), compared with the laser
     position; scans without such a fix are not scored. Map: none (GOSPA is NaN). Origins: added clutter is known;

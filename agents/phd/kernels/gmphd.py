@@ -64,19 +64,22 @@ def _in_fov(pose, means, max_range, half_fov):
 
 
 @njit(cache=True, error_model="numpy")
-def _p_d(pose, means, p_detect, max_range, half_fov):
+def _p_d(pose, means, p_detect, max_range, half_fov, linear):
+    """``p_detect`` inside the field of view (``linear``: ``p_detect (1 - r / max_range)``), 0 outside."""
     inside = _in_fov(pose, means, max_range, half_fov)
     out = np.zeros(inside.size)
     for i in range(inside.size):
         if inside[i]:
             out[i] = p_detect
+            if linear:
+                out[i] *= 1.0 - math.hypot(means[i, 0] - pose[0], means[i, 1] - pose[1]) / max_range
     return out
 
 
-def detection_probability(pose, means, p_detect, max_range, half_fov):
+def detection_probability(pose, means, p_detect, max_range, half_fov, linear=False):
     """:func:`agents.phd.gmphd.detection_probability`."""
     return _p_d(np.asarray(pose, dtype=float), np.asarray(means, dtype=float).reshape(-1, 2), float(p_detect),
-                float(max_range), float(half_fov))
+                float(max_range), float(half_fov), bool(linear))
 
 
 @njit(cache=True, error_model="numpy")

@@ -250,6 +250,11 @@ def test_map_kernels_equal_numpy(seed):
     pd_ref = NP.detection_probability(pose, gm.means, s.p_detect, s.max_range, s.half_fov)
     np.testing.assert_array_equal(NB.detection_probability(pose, gm.means, s.p_detect, s.max_range, s.half_fov),
                                   pd_ref)
+    # the linear model (Victoria Park's p_D (1 - r / r_max)): the same range, computed alike up to rounding
+    lin_ref = NP.detection_probability(pose, gm.means, s.p_detect, s.max_range, s.half_fov, True)
+    lin = NB.detection_probability(pose, gm.means, s.p_detect, s.max_range, s.half_fov, True)
+    np.testing.assert_allclose(lin, lin_ref, rtol=1e-12, atol=1e-15)
+    assert np.all(lin <= pd_ref) and np.array_equal(lin > 0, (pd_ref > 0) & (lin_ref > 0))
     true = gm.means[rng.random(40) < 0.5]
     d = true - pose[:2]
     z = np.column_stack([np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2])])
