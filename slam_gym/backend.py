@@ -517,7 +517,8 @@ def backend_from_scenario(scenario: Scenario, motion_model, sensor_model, *, ker
     ----------
     scenario : the scenario's noise (R, Q, ``pose_noise``), gate, deferral, confirmation and sensor fields
     motion_model, sensor_model : the models (:mod:`slam_gym.models`)
-    kernels : None (numpy) or the loaded kernels (:func:`slam_gym.kernels.load`)
+    kernels : the loaded kernels (:func:`slam_gym.kernels.load`); None: ``load("auto")``, the compiled ones where
+        numba imports
     p_detect : the p_D model, a number or a callable of the predicted range [m] (default: the scenario's,
         :func:`scenario_p_detect`)
     false_return_rate : the expected false returns per frame the problem states (``clutter_rate``), with

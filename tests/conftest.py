@@ -48,6 +48,6 @@ def blas_kernels() -> list[str]:
 
 
 def pytest_report_header(config):
-    """Say which BLAS kernel the run uses: the suite must pass on every one (CI runs it on two)."""
+    """Say which BLAS kernel the run uses: the suite must pass on every one (CI runs its numerical tests on two)."""
     return [f"blas kernels: {', '.join(blas_kernels()) or 'no OpenBLAS found'} "
             f"(OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '<unset>')})"]

@@ -1,5 +1,5 @@
-"""The suite must not depend on the BLAS kernel: CI runs it twice, on the machine's own OpenBLAS kernel and with
-OPENBLAS_CORETYPE naming another (.ci/run). These tests keep that second run honest."""
+"""The suite must not depend on the BLAS kernel: CI runs it on the machine's own OpenBLAS kernel, then its
+numerical tests again with OPENBLAS_CORETYPE naming another (.ci/run). These tests keep that second run honest."""
 
 from __future__ import annotations
 

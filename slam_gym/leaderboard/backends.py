@@ -26,7 +26,6 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
     ``runtime_agents``: agents registered at run time in the parent process (:func:`registry.runtime_entries`),
     installed here first, so that a worker process knows the names the grid was built with.
     """
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import gymnasium as gym
 
     import slam_gym.registration  # noqa: F401  (registers the env ids in a fresh worker process)

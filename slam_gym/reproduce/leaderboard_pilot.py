@@ -259,6 +259,8 @@ def check(out_dir, quick, *, preset, seeds, workers, target, budget_min, docs) -
         raise ValueError(f"--budget-min must be > 0, got {budget_min}")
     if preset not in PRESETS:
         raise ValueError(f"--preset: unknown preset {preset!r}; known: {sorted(PRESETS)}")
+    if quick and docs is not None:
+        raise ValueError("--docs: a --quick pilot (2 seeds of 10 steps) prices nothing; write a page from a full one")
 
 
 def run(out_dir: Path, quick: bool, *, command: str | None = None, preset: str, seeds: int, workers: int,

@@ -52,3 +52,14 @@ def test_the_section_replaces_the_one_between_the_markers_and_keeps_the_rest(tmp
     fresh = tmp_path / "fresh.md"
     write_section(fresh, f"{BEGIN}\nfigures\n{END}")  # no page yet: the section alone
     assert fresh.read_text() == f"{BEGIN}\nfigures\n{END}\n"
+
+
+def test_a_quick_pilot_may_not_write_a_docs_page(tmp_path):
+    from slam_gym.reproduce.leaderboard_pilot import check
+
+    options = dict(preset="standard", seeds=4, workers=2, target=0.1, budget_min=30.0)
+    check(tmp_path, False, docs=tmp_path / "page.md", **options)  # a full pilot may
+    with pytest.raises(ValueError, match="--docs"):
+        check(tmp_path, True, docs=tmp_path / "page.md", **options)
+    with pytest.raises(ValueError, match="--seeds"):
+        check(tmp_path, False, docs=None, **{**options, "seeds": 1})
