@@ -269,8 +269,6 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, preset: str, 
     from ..leaderboard.grid import grid_from_spec
     from ..leaderboard.report import rows_in_grid_order
 
-    check(out_dir, quick, preset=preset, seeds=seeds, workers=workers, target=target, budget_min=budget_min,
-          docs=docs)
     spec = copy.deepcopy(PRESETS[preset])
     if quick:  # the first block, short episodes, the first value of each sweep
         block = spec["grid"][0]
