@@ -116,7 +116,8 @@ def cmd_leaderboard(args) -> int:
             rank_by, also = check_rank_by(names)
             grid = replace(grid, rank_by=rank_by, also_rank_by=also)
         for name, why in sorted(grid.skipped.items()):
-            print(f"slam-gym: agent {name} left out of the grid ({why})", file=sys.stderr)
+            what = name if name.startswith("block ") else f"agent {name}"
+            print(f"slam-gym: {what} left out of the grid ({why})", file=sys.stderr)
         result = run_leaderboard(grid, args.out, backend=args.backend, workers=args.workers, address=args.address,
                                  progress=not args.quiet)
     except KeyboardInterrupt:

@@ -610,3 +610,29 @@ def test_the_real_preset_loads_and_the_paper_preset_holds_it():
     assert grid.sweeps["SlamGym/Mrclam-v0"] == ["robot"]
     paper = {t.key for t in leaderboard.load_grid(preset="paper").tasks}
     assert {t.key for t in grid.tasks} <= paper
+
+
+def test_a_block_that_needs_a_missing_data_set_is_left_out_with_the_reason(tmp_path, monkeypatch):
+    """``requires_data``: the standard preset's MRCLAM block is left out where the data are not there (the rest still
+    plays), a grid of nothing but such blocks is one error naming them, and ``pair_over`` must name a swept
+    parameter."""
+    from slam_gym.leaderboard import load_grid
+
+    with_data = load_grid(preset="standard")
+    mrclam = [t for t in with_data.tasks if t.env_id == "SlamGym/Mrclam-v0"]
+    assert {t.env_kwargs["robot"] for t in mrclam} == {1, 2, 3, 4, 5} and {t.seed for t in mrclam} == {0}
+    assert with_data.pair_over == {"SlamGym/Mrclam-v0": "robot"}
+    empty = tmp_path / "nodata"
+    empty.mkdir()
+    monkeypatch.setenv("SLAM_GYM_DATA", str(empty))
+    without = load_grid(preset="standard")
+    assert {t.key for t in without.tasks} == {t.key for t in with_data.tasks} - {t.key for t in mrclam}
+    (why,) = [v for k, v in without.skipped.items() if k.startswith("block ")]
+    assert "data set 'mrclam7' not found" in why and str(empty) in why
+    with pytest.raises(ValueError, match=r"the grid has no episodes; block 0 \(SlamGym/Mrclam-v0\): left out: data "
+                                         r"set 'mrclam7' not found"):
+        load_grid(preset="real")
+    cfg = grid_file(tmp_path, '[[grid]]\nenv = "SlamGym/Mrclam-v0"\nagents = ["nn"]\npair_over = "robot"\n')
+    with pytest.raises(ValueError, match=r"grid block 0: pair_over must name one of the block's swept parameters "
+                                         r"\[\], got 'robot'"):
+        load_grid(config=cfg)

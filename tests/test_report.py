@@ -206,3 +206,28 @@ def test_rank_by_takes_a_list_in_a_grid_file_and_on_the_command_line(tmp_path, m
     assert main(["leaderboard", "--config", str(cfg), "--out", str(tmp_path / "o"), "--quiet",
                  "--rank-by", "gospa_observed,wrong_assoc_pct", "--rank-by", "nees"]) == 0
     assert seen["ranked"] == ("gospa_observed", "wrong_assoc_pct", "nees")
+
+
+def test_a_pooled_parameter_makes_one_table_whose_pairs_are_its_values_and_seeds():
+    """Five fixed logs (robots) on one seed each: per robot a table of one seed separates no one; pooled over the
+    robot (``pair_over``), the five logs are the pairs, and b - a = +1 on every log separates them."""
+    rows = []
+    for robot in range(1, 6):
+        for agent, shift in (("a", 0.0), ("b", 1.0), ("oracle", -0.5)):
+            rows.append({"env_id": "SlamGym/Mrclam-v0", "env_params": {"dataset": 7, "robot": robot}, "agent": agent,
+                         "agent_params": {}, "seed": 0, "error": None, "missed_assoc_pct": 10.0 * robot + shift,
+                         "reference": agent == "oracle"})
+    per_robot = markdown(Grid((), {}), summarise(Grid((), {}), rows)[1])
+    assert per_robot.count("## SlamGym/Mrclam-v0") == 5 and "| =1 | b |" in per_robot
+    grid = Grid((), {"SlamGym/Mrclam-v0": ["robot"]}, pair_over={"SlamGym/Mrclam-v0": "robot"})
+    long, summary = summarise(grid, rows)
+    assert set(summary["env_params"]) == {'{"dataset":7}'}  # one table, the robot pooled
+    rk = rank_block(summary, "missed_assoc_pct")
+    assert rk.delta["b"] == (pytest.approx(1.0), pytest.approx(1.0), pytest.approx(1.0), 5)
+    assert rk.label["a"] == "1" and rk.label["b"] == "2"
+    # the oracle's floor is taken on the same robot and seed before pooling: 0.5 below a on every log
+    above = long[(long["metric"] == "missed_above_oracle") & (long["agent"] == "a")]["value"]
+    assert above.tolist() == pytest.approx([0.5] * 5)
+    md = markdown(grid, summary)
+    assert md.count("## SlamGym/Mrclam-v0") == 1
+    assert "Pooled over `robot`: the pairs are its values and seeds (robot=1 seed 0, robot=2 seed 0" in md

@@ -59,6 +59,9 @@ class Grid:
     skipped: dict = field(default_factory=dict)  # agent left out of "*" -> why (a missing optional extra)
     allow_import: bool = False  # the grid may name agents as module:Class (which imports and runs that module)
     also_rank_by: tuple[str, ...] = ()  # more columns ranked (each with its own rank and paired difference)
+    #: env id -> a swept parameter whose values are pooled into one table, each (value, seed) a paired unit (a block's
+    #: ``pair_over``: e.g. the robots of a recorded data set, whose logs are fixed, so that seeds vary nothing)
+    pair_over: dict = field(default_factory=dict)
 
     @property
     def ranked(self) -> tuple[str, ...]:
@@ -81,11 +84,14 @@ _STANDARD_JCBB = {"jcbb": {"max_nodes": 2_000}}
 #: the recorded-data track: every available agent on MRCLAM data set 7 (whole logs of robots 1-5, no added clutter)
 #: and on Victoria Park with the PHD-SLAM 3.0 paper's added clutter (Poisson(5) a scan, the env's default); JCBB with
 #: the standard preset's node budget. In the real and paper presets.
+#: The five robots' logs are one table, each robot and seed a paired unit (``pair_over``): a log is fixed, so seeds
+#: vary only the stochastic agents (the PHD family)
 _REAL_BLOCKS = [
     {"env": "SlamGym/Mrclam-v0", "agents": "*", "seeds": 3, "env_kwargs": {"dataset": 7},
-     "sweep": {"robot": [1, 2, 3, 4, 5]}, "agent_kwargs": _STANDARD_JCBB},
+     "sweep": {"robot": [1, 2, 3, 4, 5]}, "pair_over": "robot", "agent_kwargs": _STANDARD_JCBB,
+     "requires_data": "mrclam7"},
     {"env": "SlamGym/VictoriaPark-v0", "agents": "*", "seeds": 3, "env_kwargs": {"clutter_rate": 5.0},
-     "agent_kwargs": _STANDARD_JCBB},
+     "agent_kwargs": _STANDARD_JCBB, "requires_data": "victoria_park"},
 ]
 
 #: presets: lists of grid blocks in the TOML file's form
@@ -125,6 +131,12 @@ PRESETS: dict[str, dict] = {
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
              "env_kwargs": {"episode_steps": 200, "n_landmarks": 150, "range_noise": 0.3, "bearing_noise": 0.0262},
              "agent_kwargs": _STANDARD_JCBB},
+            # the real logs: MRCLAM data set 7's five robots, whole logs, one table paired over the robots; every agent
+            # but the PHD family is deterministic on a fixed log, so one seed (left out where the data are not in
+            # SLAM_GYM_DATA; Victoria Park, where one nn episode took over 400 s of CPU, is in the real preset)
+            {"env": "SlamGym/Mrclam-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 1,
+             "env_kwargs": {"dataset": 7}, "sweep": {"robot": [1, 2, 3, 4, 5]}, "pair_over": "robot",
+             "agent_kwargs": _STANDARD_JCBB, "requires_data": "mrclam7"},
         ],
     },
     # the recorded data sets (needs them in SLAM_GYM_DATA)
@@ -185,14 +197,20 @@ def _grid_seeds(seeds, b: int) -> list[int]:
     raise ValueError(f"grid block {b}: seeds must be a count (an int >= 0) or a list of ints >= 0, got {seeds!r}")
 
 
+#: the keys of a grid block: ``pair_over`` pools a swept parameter's values into one table (each value and seed a
+#: paired unit); ``requires_data`` names a data set the block reads, and the block is left out, with the reason in
+#: the report, where that data set is not in ``SLAM_GYM_DATA``
+_BLOCK_KEYS = ("env", "agents", "exclude", "seeds", "env_kwargs", "agent_kwargs", "sweep", "pair_over",
+               "requires_data")
+
+
 def _check_block(b: int, block) -> None:
     """Refuse a grid block whose keys have the wrong types (one-line ValueError naming the block and key)."""
     if not isinstance(block, dict):
         raise ValueError(f"grid block {b}: must be a table ([[grid]] with env, agents, seeds, ...), got {block!r}")
-    extra = set(block) - {"env", "agents", "exclude", "seeds", "env_kwargs", "agent_kwargs", "sweep"}
+    extra = set(block) - set(_BLOCK_KEYS)
     if extra:
-        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: env, agents, exclude, seeds, "
-                         "env_kwargs, agent_kwargs, sweep")
+        raise ValueError(f"grid block {b}: unknown key(s) {sorted(extra)}; valid: {', '.join(_BLOCK_KEYS)}")
     agents = block.get("agents", "*")
     if agents != "*" and not (isinstance(agents, list) and all(isinstance(a, str) for a in agents)):
         raise ValueError(f"grid block {b}: agents must be \"*\" or a list of agent names, got {agents!r}")
@@ -209,6 +227,24 @@ def _check_block(b: int, block) -> None:
     for name, values in block.get("sweep", {}).items():
         if not isinstance(values, list):
             raise ValueError(f"grid block {b}: sweep.{name} must be a list of values, got {values!r}")
+    if "pair_over" in block and block["pair_over"] not in block.get("sweep", {}):
+        raise ValueError(f"grid block {b}: pair_over must name one of the block's swept parameters "
+                         f"{sorted(block.get('sweep', {}))}, got {block['pair_over']!r}")
+    if "requires_data" in block and not isinstance(block["requires_data"], str):
+        raise ValueError(f"grid block {b}: requires_data must be a data set's name (e.g. \"mrclam7\"), "
+                         f"got {block['requires_data']!r}")
+
+
+def _data_missing(name: str) -> str | None:
+    """Why the data set ``name`` cannot be read from ``SLAM_GYM_DATA`` (its files are looked for, not hashed); None
+    when it can."""
+    from .. import datasets
+
+    try:
+        datasets.require(name, verify=False, allow_unpinned=True)
+    except datasets.DataNotFoundError as exc:
+        return str(exc).splitlines()[0]
+    return None
 
 
 def check_rank_by(rank_by) -> tuple[str, tuple[str, ...]]:
@@ -263,6 +299,7 @@ def grid_from_spec(spec: dict, env_ids: Iterable[str] | None = None, allow_impor
     tasks: list[Task] = []
     sweeps: dict[str, list] = {}
     skipped: dict[str, str] = {}
+    pair_over: dict[str, str] = {}
     first_block: dict[str, int] = {}  # task key -> the block it first appears in
     blocks = spec.get("grid", [])
     if isinstance(blocks, dict):
@@ -277,6 +314,16 @@ def grid_from_spec(spec: dict, env_ids: Iterable[str] | None = None, allow_impor
         seeds = _grid_seeds(block.get("seeds", 1), b)
         if env_ids is not None and env_id not in env_ids:
             continue
+        if "requires_data" in block:
+            why = _data_missing(block["requires_data"])
+            if why is not None:
+                skipped[f"block {b} ({env_id})"] = f"left out: data set {block['requires_data']!r} not found ({why})"
+                continue
+        if "pair_over" in block:
+            if pair_over.get(env_id, block["pair_over"]) != block["pair_over"]:
+                raise ValueError(f"grid block {b}: pair_over {block['pair_over']!r} differs from an earlier block's "
+                                 f"{pair_over[env_id]!r} on {env_id}; the blocks of one env pool the same parameter")
+            pair_over[env_id] = block["pair_over"]
         agents = block.get("agents", "*")
         left_out: dict[str, str] = {}
         known = agent_names()
@@ -328,5 +375,5 @@ def grid_from_spec(spec: dict, env_ids: Iterable[str] | None = None, allow_impor
                     first_block[task.key] = b
                     tasks.append(task)
     if not tasks:
-        raise ValueError("the grid has no episodes")
-    return Grid(tuple(tasks), sweeps, rank_by, skipped, bool(allow_import), also_rank_by)
+        raise ValueError("the grid has no episodes" + "".join(f"; {k}: {v}" for k, v in skipped.items()))
+    return Grid(tuple(tasks), sweeps, rank_by, skipped, bool(allow_import), also_rank_by, pair_over)

@@ -113,10 +113,11 @@ def summarise(grid: Grid, rows: list[dict]):
     records = []
     for r in rows:
         params = canonical_json(r.get("env_params", {}))
-        base = {"env_id": r["env_id"], "env_params": params, "agent": r["agent"],
-                "agent_params": canonical_json(r.get("agent_params", {})), "seed": r["seed"],
-                "reference": bool(r.get("reference", False))}
         floor = oracle_missed.get((r["env_id"], params, r["seed"]), float("nan"))
+        table_params, unit = pooled_unit(grid, r)
+        base = {"env_id": r["env_id"], "env_params": table_params, "agent": r["agent"],
+                "agent_params": canonical_json(r.get("agent_params", {})), "seed": unit,
+                "reference": bool(r.get("reference", False))}
         for m in REPORT_COLUMNS:
             v = _value(r, "missed_assoc_pct") - floor if m == "missed_above_oracle" else _value(r, m)
             records.append({**base, "metric": m, "value": v, "error": r.get("error")})
@@ -131,8 +132,19 @@ def summarise(grid: Grid, rows: list[dict]):
                         "mean": float(finite.mean()) if finite.size else float("nan"), "ci_low": lo, "ci_high": hi,
                         "iqm": _iqm(vals), "episodes": int(len(vals)),
                         "errors": int(g["error"].notna().sum()), "reference": bool(g["reference"].any()),
-                        "seeds": dict(zip(g["seed"].astype(int).tolist(), vals.tolist()))})
+                        "seeds": dict(zip(g["seed"].tolist(), vals.tolist()))})
     return long, pd.DataFrame(summary)
+
+
+def pooled_unit(grid: Grid, row: dict) -> tuple[str, int | str]:
+    """(the canonical env parameters of the record's table, its paired unit): the seed, or, where the grid pools a
+    swept parameter of the env (``Grid.pair_over``), the parameters without it and ``"name=value seed s"``."""
+    params = dict(row.get("env_params", {}))
+    name = grid.pair_over.get(row["env_id"])
+    if name is None or name not in params:
+        return canonical_json(params), int(row["seed"])
+    value = params.pop(name)
+    return canonical_json(params), f"{name}={value} seed {int(row['seed'])}"
 
 
 def _fmt(v: float) -> str:
@@ -357,6 +369,10 @@ def _tables(grid: Grid, summary, timing: bool = True) -> list[_Table]:
                                  "out of its pairs.")
         if constant:
             notes.append("Same for all agents (flagged, not ranked): " + ", ".join(f"`{m}`" for m in constant) + ".")
+        if env_id in grid.pair_over:
+            units = sorted(set().union(*g["seeds"].tolist()), key=str)
+            notes.append(f"Pooled over `{grid.pair_over[env_id]}`: the pairs are its values and seeds "
+                         f"({', '.join(map(str, units))}).")
         tables.append(_Table(env_id, json.loads(env_params), header, rows, notes, constant))
     return tables
 
