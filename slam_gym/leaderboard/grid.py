@@ -60,7 +60,7 @@ class Grid:
     allow_import: bool = False  # the grid may name agents as module:Class (which imports and runs that module)
     also_rank_by: tuple[str, ...] = ()  # more columns ranked (each with its own rank and paired difference)
     #: env id -> a swept parameter whose values are pooled into one table, each (value, seed) a paired unit (a block's
-    #: ``pair_over``: e.g. the robots of a recorded data set, whose logs are fixed, so that seeds vary nothing)
+    #: ``pair_over``: e.g. the robots of a recorded data set, each a fixed log)
     pair_over: dict = field(default_factory=dict)
 
     @property
@@ -84,8 +84,8 @@ _STANDARD_JCBB = {"jcbb": {"max_nodes": 2_000}}
 #: the recorded-data track: every available agent on MRCLAM data set 7 (whole logs of robots 1-5, no added clutter)
 #: and on Victoria Park with the PHD-SLAM 3.0 paper's added clutter (Poisson(5) a scan, the env's default); JCBB with
 #: the standard preset's node budget. In the real and paper presets.
-#: The five robots' logs are one table, each robot and seed a paired unit (``pair_over``): a log is fixed, so seeds
-#: vary only the stochastic agents (the PHD family)
+#: The five robots' logs are one table, each robot and seed a paired unit (``pair_over``): a log is fixed, and a seed
+#: draws only the order of the returns in a frame (and the PHD family's samples), so the logs are what differs most
 _REAL_BLOCKS = [
     {"env": "SlamGym/Mrclam-v0", "agents": "*", "seeds": 3, "env_kwargs": {"dataset": 7},
      "sweep": {"robot": [1, 2, 3, 4, 5]}, "pair_over": "robot", "agent_kwargs": _STANDARD_JCBB,
@@ -131,9 +131,9 @@ PRESETS: dict[str, dict] = {
             {"env": "SlamGym/MdaCircle-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 10,
              "env_kwargs": {"episode_steps": 200, "n_landmarks": 150, "range_noise": 0.3, "bearing_noise": 0.0262},
              "agent_kwargs": _STANDARD_JCBB},
-            # the real logs: MRCLAM data set 7's five robots, whole logs, one table paired over the robots; every agent
-            # but the PHD family is deterministic on a fixed log, so one seed (left out where the data are not in
-            # SLAM_GYM_DATA; Victoria Park, where one nn episode took over 400 s of CPU, is in the real preset)
+            # the real logs: MRCLAM data set 7's five robots, whole logs, one table paired over the robots, one seed
+            # each (a seed draws only the order of the returns in a frame; the block is left out where the data are
+            # not in SLAM_GYM_DATA; Victoria Park, where one nn episode took over 400 s of CPU, is in the real preset)
             {"env": "SlamGym/Mrclam-v0", "agents": "*", "exclude": _STANDARD_EXCLUDE, "seeds": 1,
              "env_kwargs": {"dataset": 7}, "sweep": {"robot": [1, 2, 3, 4, 5]}, "pair_over": "robot",
              "agent_kwargs": _STANDARD_JCBB, "requires_data": "mrclam7"},
