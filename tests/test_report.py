@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from slam_gym.leaderboard import Grid, markdown, summarise
-from slam_gym.leaderboard.report import MIN_PAIRED_SEEDS, html_report, paired_difference, rank_block
+from slam_gym.leaderboard.report import MIN_PAIRED_SEEDS, html_report, paired_difference, plots, rank_block
 
 ENV = "SlamGym/MdaDense-v0"
 SEEDS = range(6)
@@ -208,7 +208,7 @@ def test_rank_by_takes_a_list_in_a_grid_file_and_on_the_command_line(tmp_path, m
     assert seen["ranked"] == ("gospa_observed", "wrong_assoc_pct", "nees")
 
 
-def test_a_pooled_parameter_makes_one_table_whose_pairs_are_its_values_and_seeds():
+def test_a_pooled_parameter_makes_one_table_whose_pairs_are_its_values_and_seeds(tmp_path):
     """Five fixed logs (robots) on one seed each: per robot a table of one seed separates no one; pooled over the
     robot (``pair_over``), the five logs are the pairs, and b - a = +1 on every log separates them."""
     rows = []
@@ -230,4 +230,5 @@ def test_a_pooled_parameter_makes_one_table_whose_pairs_are_its_values_and_seeds
     assert above.tolist() == pytest.approx([0.5] * 5)
     md = markdown(grid, summary)
     assert md.count("## SlamGym/Mrclam-v0") == 1
+    assert plots(grid, summary, tmp_path) == []  # the pooled parameter is no axis to plot against
     assert "Pooled over `robot`: the pairs are its values and seeds (robot=1 seed 0, robot=2 seed 0" in md

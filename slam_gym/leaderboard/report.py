@@ -521,6 +521,8 @@ def plots(grid: Grid, summary, out: Path) -> list[Path]:
         if s.empty:
             continue
         for name in names:
+            if grid.pair_over.get(env_id) == name:  # pooled into one table: no axis to plot against
+                continue
             vals = s["env_params"].map(lambda p: json.loads(p).get(name))
             for metric in ("missed_assoc_pct", "pos_rmse", "ms_per_step"):
                 sm = s[(s["metric"] == metric) & vals.notna()].assign(x=vals)
