@@ -136,7 +136,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, preset: str, 
     return {"row": row, "markdown": result["markdown"]}
 
 
-ENTRY = Entry(name="leaderboard-run", kind="bench", run=run, add_options=add_options, check=check,
+ENTRY = Entry(name="leaderboard-run", kind="bench", run=run, add_options=add_options, check=check, has_plot=False,
               sizes={"preset": ("standard", "quick"), "workers": (2, 1)},
               description="one timed run of a leaderboard preset (wall time against a budget, CPU, load) and its "
                           "tables")
