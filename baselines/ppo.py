@@ -222,9 +222,11 @@ class PPOConfig(TrainingConfig):
 
     algo: ClassVar[str] = "ppo"
     total_timesteps: int = 10000
+    # each update: n_steps per env of rollout, then n_epochs passes over it in minibatches
     n_steps: int = 64
     batch_size: int = 64
     n_epochs: int = 4
+    # the objective and its optimiser
     learning_rate: float = 1e-4
     gamma: float = 0.9
     gae_lambda: float = 0.9

@@ -71,10 +71,23 @@ class Grid:
 
 _SIM_ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/MdaDense-v0", "SlamGym/MdaDynamic-v0", "SlamGym/PhdSynthetic-v0")
 
+#: the PHD-SLAM family, and the settings preset of theirs (``agents.phd.presets``) written for each recorded env, so
+#: that their rows there measure the filter, not a mismatch of its settings with the sensor (the harness passes the
+#: name; the agents own what it means)
+PHD_FAMILY = ("phd1", "phd2b", "phd3", "oracle-rbpf")
+PHD_SETTINGS = {"SlamGym/Mrclam-v0": "mrclam", "SlamGym/VictoriaPark-v0": "victoria-park"}
+
+
+def phd_settings(env_id: str) -> dict:
+    """``agent_kwargs`` of a grid block on ``env_id``: the PHD family's settings preset there (none elsewhere)."""
+    preset = PHD_SETTINGS.get(env_id)
+    return {name: {"settings": preset} for name in PHD_FAMILY} if preset else {}
+
+
 #: agents the standard preset leaves out of "*": the PHD-SLAM family, which brings its own estimator (phd1 misses 20-50 %
 #: of the associations on MdaDense; phd3 missed more than every classical agent in every block of the pilot, at a
 #: fifth of its CPU time: docs/leaderboard.md), and oracle-rbpf (a second truth-fed reference beside the oracle)
-_STANDARD_EXCLUDE = ["phd1", "phd2b", "phd3", "oracle-rbpf"]
+_STANDARD_EXCLUDE = list(PHD_FAMILY)
 #: JCBB's node budget a step in the standard preset: unbounded, its tree takes minutes a step at clutter 0.2; with
 #: 20,000 nodes (docs/results/association-agents.md) a 150-step episode there still takes 200-280 s of CPU (the pilot),
 #: with 2,000 about a tenth. At clutter 0.1 it needs about 100 nodes a step on average, so the budget binds on the
@@ -83,15 +96,15 @@ _STANDARD_JCBB = {"jcbb": {"max_nodes": 2_000}}
 
 #: the recorded-data track: every available agent on MRCLAM data set 7 (whole logs of robots 1-5, no added clutter)
 #: and on Victoria Park with the PHD-SLAM 3.0 paper's added clutter (Poisson(5) a scan, the env's default); JCBB with
-#: the standard preset's node budget. In the real and paper presets.
+#: the standard preset's node budget, the PHD family with its settings for the env. In the real and paper presets.
 #: The five robots' logs are one table, each robot and seed a paired unit (``pair_over``): a log is fixed, and a seed
 #: draws only the order of the returns in a frame (and the PHD family's samples), so the logs are what differs most
 _REAL_BLOCKS = [
     {"env": "SlamGym/Mrclam-v0", "agents": "*", "seeds": 3, "env_kwargs": {"dataset": 7},
-     "sweep": {"robot": [1, 2, 3, 4, 5]}, "pair_over": "robot", "agent_kwargs": _STANDARD_JCBB,
-     "requires_data": "mrclam7"},
+     "sweep": {"robot": [1, 2, 3, 4, 5]}, "pair_over": "robot",
+     "agent_kwargs": {**_STANDARD_JCBB, **phd_settings("SlamGym/Mrclam-v0")}, "requires_data": "mrclam7"},
     {"env": "SlamGym/VictoriaPark-v0", "agents": "*", "seeds": 3, "env_kwargs": {"clutter_rate": 5.0},
-     "agent_kwargs": _STANDARD_JCBB, "requires_data": "victoria_park"},
+     "agent_kwargs": {**_STANDARD_JCBB, **phd_settings("SlamGym/VictoriaPark-v0")}, "requires_data": "victoria_park"},
 ]
 
 #: presets: lists of grid blocks in the TOML file's form

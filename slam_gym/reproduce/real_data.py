@@ -21,8 +21,9 @@ Two rows per data set are not agents but checks of the models and conventions: `
 through the env's motion model and zero-order hold) and, on MRCLAM, ``known-map-ekf`` (EKF localisation against the
 Vicon landmark map with the barcode associations: what the motion and sensor models reach when the map is known).
 
-Without ``--agents``: every registered agent but ``random``. An agent that fails is reported in the ``error`` column
-and the run goes on.
+Without ``--agents``: every registered agent but ``random``. The PHD-SLAM family runs with its settings preset for the
+env (``settings="mrclam"`` on MRCLAM, ``"victoria-park"`` on Victoria Park; :data:`slam_gym.leaderboard.grid.PHD_SETTINGS`,
+the ``agent_settings`` column). An agent that fails is reported in the ``error`` column and the run goes on.
 """
 
 from __future__ import annotations
@@ -43,9 +44,9 @@ from .common import (FlattenLists, agents_arg, markdown_table, positive_int, pyp
 
 __all__ = ["ENTRY", "run", "evaluate", "dead_reckoning", "known_map_localisation", "COLUMNS", "DATASETS"]
 
-COLUMNS = ("dataset", "robot", "agent", "seed", "steps", "pos_rmse", "heading_rmse", "assoc_tpr", "assoc_tnr",
-           "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator", "data_pinned", "note",
-           "error")
+COLUMNS = ("dataset", "robot", "agent", "agent_settings", "seed", "steps", "pos_rmse", "heading_rmse", "assoc_tpr",
+           "assoc_tnr", "missed_assoc_pct", "gospa", "nees", "ms_per_step", "wall_ms_per_step", "estimator",
+           "data_pinned", "note", "error")
 DATASETS = ("mrclam", "victoria_park")  #: the data sets played when none is named
 
 
@@ -146,6 +147,7 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
 
     from .. import registry
     from ..evaluation import run_episode
+    from ..leaderboard.grid import phd_settings
 
     env = gym.make(env_id, **env_kwargs)
     base = env.unwrapped
@@ -157,7 +159,9 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
         row = dict(dataset=dataset, robot=robot, agent=name, seed=seed)
         t0 = time.perf_counter()
         try:
-            agent = registry.make(name)
+            settings = phd_settings(env_id).get(name, {})
+            agent = registry.make(name, **settings)
+            row["agent_settings"] = ", ".join(f"{k}={v}" for k, v in settings.items())
             own = callable(getattr(agent, "estimate", None))
             poses: list[np.ndarray] = []
 

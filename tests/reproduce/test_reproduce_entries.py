@@ -201,6 +201,25 @@ def test_real_data_robot_out_of_range(capsys, tmp_path):
     assert not out.exists()
 
 
+def test_real_data_runs_the_phd_family_with_its_settings_for_the_data(data_dir, tmp_path):
+    """phd3 on MRCLAM gets settings="mrclam" (the row says so), nn gets none; the same settings as the real preset's
+    grid gives the PHD family there."""
+    import csv
+
+    from slam_gym.leaderboard import load_grid
+
+    out = tmp_path / "rd"
+    assert main(["reproduce", "real-data", "mrclam", "--robots", "1", "--agents", "phd3", "nn", "--episode-steps",
+                 "5", "--out", str(out)]) == 0
+    rows = {r["agent"]: r for r in csv.DictReader((out / "results.csv").open())}
+    assert rows["phd3"]["agent_settings"] == "settings=mrclam" and rows["nn"]["agent_settings"] == ""
+    assert not rows["phd3"]["error"] and float(rows["phd3"]["pos_rmse"]) >= 0
+    by = {(t.env_id, t.agent): t.agent_kwargs for t in load_grid(preset="real").tasks}
+    assert by[("SlamGym/Mrclam-v0", "phd3")] == {"settings": "mrclam"}
+    assert by[("SlamGym/VictoriaPark-v0", "oracle-rbpf")] == {"settings": "victoria-park"}
+    assert by[("SlamGym/VictoriaPark-v0", "jcbb")] == {"max_nodes": 2000}
+
+
 @pytest.mark.parametrize("argv, fragment", [(["--episodes", "0"], "--episodes"), (["--steps", "1"], "--steps"),
                                             (["--agents", "nn", "nope"], "nope")])
 def test_bench_kernels_bad_arguments(capsys, argv, fragment):
