@@ -48,8 +48,12 @@ class LearnedAgent:
     assoc_bias : added to the logits of the candidate landmarks before the argmax (a cost-sensitive decision:
         > 0 prefers associating a gated landmark to calling the return clutter); None: the value stored in the
         checkpoint's metadata (chosen on validation seeds, see baselines/checkpoints/README.md), else 0
-    backend : "numpy" (default: :class:`baselines.fast.NumpyPolicy`, the same forward without torch's per-call
-        overhead, several times faster on one observation) or "torch"
+    backend : "numpy" (default: the folded forward of :mod:`baselines.fast`, the same function as the torch network
+        without torch's per-call overhead, several times faster on one observation) or "torch"
+    kernels : the folded forward's implementation (``backend="numpy"``), as :func:`baselines.policy.make_policy`:
+        "auto" (default: the numba kernels of :mod:`baselines.compiled` where numba imports, else the numpy
+        reference with one warning), "numpy" (the reference :class:`baselines.fast.NumpyPolicy`) or "numba"; the
+        decisions are the same (the logits agree to float32 rounding)
     """
 
     algo = "imitation"
@@ -58,18 +62,23 @@ class LearnedAgent:
     requires = {"torch": "learn"}
 
     def __init__(self, checkpoint: str = "MdaDense", threads: int | None = 1, backend: str = "numpy",
-                 assoc_bias: float | None = None):
+                 assoc_bias: float | None = None, kernels: str = "auto"):
         try:
             import torch
         except ImportError as exc:
             raise ImportError(f"the {self.name} agent needs torch to load its checkpoint: "
                               "pip install 'slam-gym[learn]' (the CPU build, pinned)") from exc
 
-        from .fast import NumpyPolicy
+        from .policy import KERNELS, make_policy
         from .network import load_checkpoint
 
         if backend not in ("numpy", "torch"):
             raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
+        if not isinstance(kernels, str) or kernels not in KERNELS:
+            raise ValueError(f"kernels must be one of {list(KERNELS)}, got {kernels!r}")
+        if backend == "torch" and kernels != "auto":
+            raise ValueError(f"kernels={kernels!r} applies to backend='numpy' only (backend='torch' plays the torch "
+                             "network)")
         if threads is not None:
             if not (isinstance(threads, int) and threads >= 1):
                 raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
@@ -87,8 +96,18 @@ class LearnedAgent:
         self._bias = np.zeros(self.K + 3, dtype=np.float32)
         self._bias[: self.K] = self.assoc_bias
         if backend == "numpy" and self.net.cfg.echo:
+            if kernels != "auto":
+                raise ValueError(f"kernels={kernels!r}: the folded forward has no echo features (yet); this checkpoint "
+                                 "plays through torch (kernels='auto')")
             backend = self.backend = "torch"  # the numpy forward has no echo features (yet): play through torch
-        self._numpy = NumpyPolicy(self.net.cfg, self.net.state_dict()) if backend == "numpy" else None
+        self._policy = make_policy(self.net.cfg, self.net.state_dict(), kernels) if backend == "numpy" else None
+        #: the folded forward's implementation ("numpy" or "numba"), None when playing through torch
+        self.kernels = None if self._policy is None else self._policy.kernels
+        self._decide = None
+        if self.kernels == "numba":
+            from .compiled import decide
+
+            self._decide = decide
 
     def reset(self, seed: int | None = None) -> None:
         pass  # deterministic and stateless
@@ -97,11 +116,10 @@ class LearnedAgent:
         """(n, K + 3) option scores of the pending measurements within the M slots (masked options at -1e9, the
         decision bias added) and the (n, K) candidate columns (-1 where empty)."""
         n = min(problem.n_measurements, self.M)
-        if self._numpy is not None:  # straight from the problem's gated pairs (same values as the observation)
-            inputs, cols = self._numpy.problem_inputs(problem)
+        if self._policy is not None:  # straight from the problem's gated pairs (same values as the observation)
             if n == 0:
-                return np.zeros((0, self.K + 3), dtype=np.float32), cols
-            return self._numpy.forward(**inputs, bias=self._bias).T, cols
+                return np.zeros((0, self.K + 3), dtype=np.float32), np.full((0, self.K), -1, dtype=np.int64)
+            return self._policy.problem_logits(problem, bias=self._bias)
         from .network import obs_to_torch
 
         obs, cols = encode_observation(problem, self.M, self.K)
@@ -117,8 +135,17 @@ class LearnedAgent:
 
     def act(self, problem: AssociationProblem) -> np.ndarray:
         """Each measurement's best allowed option; one landmark per frame: measurements claim their options in
-        order of confidence (best score first), and one whose landmark is taken falls back to its next option."""
+        order of confidence (best score first), and one whose landmark is taken falls back to its next option
+        (:meth:`decide_reference`; with the compiled forward, :func:`baselines.compiled.decide`, the same rule)."""
         scores, cols = self.scores(problem)
+        if self._decide is not None:
+            return self._decide(scores, cols, problem.z_frame, problem.landmark_ids, problem.can_defer,
+                                problem.n_measurements, NEW, CLUTTER, DEFER)
+        return self.decide_reference(problem, scores, cols)
+
+    def decide_reference(self, problem: AssociationProblem, scores: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """The decision rule of :meth:`act` in numpy, on (n, K + 3) scores and (n, K) candidate columns of the
+        first n measurements (:meth:`scores`)."""
         K = self.K
         out = np.full(problem.n_measurements, CLUTTER, dtype=np.int64)  # beyond the M slots: CLUTTER
         n = scores.shape[0]

@@ -26,6 +26,9 @@ rearranged, exactly in algebra, into fewer and smaller operations with long inne
 :meth:`NumpyPolicy.problem_inputs` builds the inputs straight from an association problem's gated pairs, with the
 values :func:`slam_gym.observation.encode_observation` and :func:`baselines.features.rival_features` give (pinned in the
 tests); :meth:`NumpyPolicy.features` builds them from an observation dict.
+
+This is the reference of the forward the agents play with; :class:`baselines.compiled.CompiledPolicy` evaluates its
+folded weights with numba kernels, and :func:`baselines.policy.make_policy` picks one of the two.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import numpy as np
 from .features import CLAMP, RIVAL_KEY
 from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES, NetConfig
 
-__all__ = ["NumpyPolicy"]
+__all__ = ["NumpyPolicy", "CF_LO", "CF_HI"]
 
 _EPS = 1e-9
 _LN_EPS = 1e-5
@@ -45,8 +48,8 @@ _F32 = np.float32
 _MASKED = _F32(MASKED_LOGIT)
 #: network feature index of each column of candidate_features' output (so that the clipped ones are adjacent)
 _CF_ORDER = (0, 1, 4, 5, 2, 3, 6, 7, 8, 9)
-_CF_LO = np.array([-5, -5, -5, -1, -np.inf, -np.inf, -np.inf, 0], _F32)  # clip bounds of the first 8 columns
-_CF_HI = np.array([5, 5, 5, 1, np.inf, np.inf, np.inf, 2], _F32)
+CF_LO = np.array([-5, -5, -5, -1, -np.inf, -np.inf, -np.inf, 0], _F32)  # clip bounds of the first 8 columns
+CF_HI = np.array([5, 5, 5, 1, np.inf, np.inf, np.inf, 2], _F32)
 _SAFE_EXP = 60.0  # |scores| below this: softmax without the max shift cannot overflow or underflow to an all-zero row
 
 if hasattr(np, "vecdot"):  # numpy >= 2: a ufunc, cheaper per call than einsum
@@ -64,6 +67,8 @@ class NumpyPolicy:
     cfg : the network's :class:`~baselines.network.NetConfig`
     state_dict : the network's state dict (torch tensors or arrays)
     """
+
+    kernels = "numpy"
 
     def __init__(self, cfg: NetConfig, state_dict: dict):
         if cfg.echo:
@@ -235,8 +240,8 @@ class NumpyPolicy:
         cf[:, 6] = confirmed
         np.subtract(d2, row_min, out=cf[:, 7])  # d2 above the measurement's best
         clipped = cf[:, :8]
-        np.maximum(clipped, _CF_LO, out=clipped)
-        np.minimum(clipped, _CF_HI, out=clipped)
+        np.maximum(clipped, CF_LO, out=clipped)
+        np.minimum(clipped, CF_HI, out=clipped)
         if rival is None:
             cf[:, 8:10] = 0.0
         else:
@@ -517,3 +522,10 @@ class NumpyPolicy:
     def logits(self, obs: dict, bias=None) -> np.ndarray:
         """(n, K + 3) logits of an observation dict of n slots (no batch axis); masked options at MASKED_LOGIT."""
         return self.forward(**self.features(obs), bias=bias).T
+
+    def problem_logits(self, problem, bias=None) -> tuple[np.ndarray, np.ndarray]:
+        """(n, K + 3) logits of a problem's first n = min(n_measurements, M) measurements (masked options at
+        MASKED_LOGIT, ``bias`` (K + 3,) added to the others) and their (n, K) candidate columns."""
+        inputs, cols = self.problem_inputs(problem)
+        return self.forward(**inputs, bias=bias).T, cols
+

@@ -4,27 +4,36 @@ turn (its decisions are timed and dropped), so that machine load hits all agents
 90th percentile of the per-call time [ms] (wall clock) and the mean CPU time of a call (``time.process_time``, which
 a loaded machine inflates less) to ``bench_agents.csv`` and ``bench_agents.md``, each mean CPU time beside its
 target where :data:`TARGETS` has one for the env and its clutter density. The defaults are the published timing of
-the learned policies (baselines/README.md); ``--agents mda`` gives mda's against its target at clutter 0.03, and
-``--env-kwarg clutter_density=0.2 --env-kwarg episode_steps=300`` at 0.2.
+the learned policies (baselines/README.md): their default path (the compiled forward) against its target, beside
+their numpy forward (``learned-imitation:kernels=numpy``); ``--agents mda`` gives mda's against its target at
+clutter 0.03, and ``--env-kwarg clutter_density=0.2 --env-kwarg episode_steps=300`` at 0.2.
+
+An agent is a registered name, or ``NAME:KEY=VALUE[:KEY=VALUE...]`` for that agent with those settings (values as
+``--env-kwarg`` reads them), shown under that label. Before the timed episodes every agent decides the first problem
+once, untimed: what loads on a first call (numba kernels from their cache) is no decision's time.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 
 from . import Entry
-from .common import FlattenLists, agents_arg, markdown_table, one_blas_thread, parse_kv, seeds_arg, write_markdown
+from .common import FlattenLists, markdown_table, one_blas_thread, parse_kv, seeds_arg, write_markdown
 
-__all__ = ["ENTRY", "run", "FULL", "QUICK", "TARGETS"]
+__all__ = ["ENTRY", "run", "FULL", "QUICK", "TARGETS", "agent_specs_arg"]
 
 #: (env id, env parameters, agents) of the full run and of --quick
 FULL = ("SlamGym/MdaDense-v0", ["clutter_density=0.03", "episode_steps=300"],
-        ["nn", "jcbb", "learned-imitation", "learned-ppo"])
+        ["nn", "jcbb", "learned-imitation", "learned-ppo", "learned-imitation:kernels=numpy",
+         "learned-ppo:kernels=numpy"])
 #: (env id, clutter density [m^-2], agent) -> target mean decision time [ms] (issue 16: CPU time, one BLAS thread)
-TARGETS = {("SlamGym/MdaDense-v0", 0.03, "mda"): 1.0, ("SlamGym/MdaDense-v0", 0.2, "mda"): 3.0}
+TARGETS = {("SlamGym/MdaDense-v0", 0.03, "mda"): 1.0, ("SlamGym/MdaDense-v0", 0.2, "mda"): 3.0,
+           ("SlamGym/MdaDense-v0", 0.03, "learned-imitation"): 0.15,
+           ("SlamGym/MdaDense-v0", 0.03, "learned-ppo"): 0.15}
 #: agents whose time is compared with a target only when they play: they defer measurements, and a replayed problem
 #: holds the deferrals of the agent that plays (``--agents mda nn`` times mda on its own problems)
 PLAYS = {"mda"}
@@ -33,9 +42,9 @@ QUICK = ("SlamGym/MdaCircle-v0", ["episode_steps=20"], ["nn", "jcbb"])
 
 def add_options(p) -> None:
     p.add_argument("--env", default=None, help=f"env id (default: {FULL[0]}; with --quick: {QUICK[0]})")
-    p.add_argument("--agents", type=agents_arg, nargs="+", action=FlattenLists, default=None,
-                   help=f"agent names, the first plays (default: {' '.join(FULL[2])}; with --quick: "
-                        f"{' '.join(QUICK[2])})")
+    p.add_argument("--agents", type=agent_specs_arg, nargs="+", action=FlattenLists, default=None,
+                   help=f"agent names or NAME:KEY=VALUE (that agent with these settings), the first plays (default: "
+                        f"{' '.join(FULL[2])}; with --quick: {' '.join(QUICK[2])})")
     p.add_argument("--seeds", type=seeds_arg, default=None, help="A:B or a,b,c")
     p.add_argument("--env-kwarg", action="append", default=None, metavar="KEY=VALUE",
                    help="scenario parameter (default with the default env: its published ones; with --env: none)")
@@ -54,7 +63,10 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     env_kwargs = parse_kv(env_kwarg or [], "--env-kwarg")
     names = list(dict.fromkeys(agents or size[2]))
     the_env = gym.make(env, **env_kwargs)
-    built = {n: registry.make(n) for n in names}
+    built = {}
+    for n in names:
+        name, settings = _split_spec(n)
+        built[n] = registry.make(name, **settings)
     cpu: dict[str, list[float]] = {n: [] for n in names}
     first, others = _CpuTimed(built[names[0]], cpu[names[0]]), {n: a for n, a in built.items() if n != names[0]}
     times: dict[str, list[float]] = {n: [] for n in names}
@@ -74,6 +86,14 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
             cpu[name].append(1000.0 * (time.process_time() - c0))
 
     with one_blas_thread():
+        the_env.reset(seed=seeds[0])
+        problem, truth = the_env.unwrapped.problem, the_env.unwrapped.oracle_view()
+        for a in built.values():  # the first call of each, untimed (kernels load from their cache)
+            a.reset(seed=seeds[0])
+            if getattr(a, "uses_truth", False):
+                a.act(problem, truth=truth)
+            else:
+                a.act(problem)
         for seed in seeds:
             for a in others.values():
                 a.reset(seed=seed)
@@ -97,6 +117,30 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     write_markdown(out / "bench_agents.md", body, command or "")
     print(body)
     return {"table": df}
+
+
+def agent_specs_arg(text: str) -> list[str]:
+    """Comma-separated agents, each a registered name or ``NAME:KEY=VALUE[:KEY=VALUE...]``; an unknown name or a
+    setting without ``=`` is refused (argparse), naming the registered agents."""
+    from .. import registry
+
+    specs = [s for s in text.split(",") if s]
+    if not specs:
+        raise argparse.ArgumentTypeError(f"no agent in {text!r}; registered: {registry.names()}")
+    for spec in specs:
+        name, *items = spec.split(":")
+        if not registry.is_registered(name):
+            raise argparse.ArgumentTypeError(f"unknown agent {name!r} in {spec!r}; registered: {registry.names()}")
+        bad = [it for it in items if not it.partition("=")[0] or not it.partition("=")[1]]
+        if bad:
+            raise argparse.ArgumentTypeError(f"agent {spec!r}: a setting must look like KEY=VALUE, got {bad[0]!r}")
+    return specs
+
+
+def _split_spec(spec: str) -> tuple[str, dict]:
+    """``NAME:KEY=VALUE...`` -> (NAME, settings)."""
+    name, *items = spec.split(":")
+    return name, parse_kv(items, f"agent {spec!r}")
 
 
 class _CpuTimed:

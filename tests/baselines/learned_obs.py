@@ -1,4 +1,4 @@
-"""Random observations shaped like the env's, for the network tests."""
+"""Random observations shaped like the env's, and problems of real episodes, for the network tests."""
 
 from __future__ import annotations
 
@@ -43,3 +43,22 @@ def random_problem(rng: np.random.Generator):
         obs["action_mask"][i, :k] = 1
     obs[RIVAL_KEY] = rival_features(obs, cols)
     return obs, cols
+
+
+def real_oracle_problems(n_steps=60):
+    """Problems of two real episodes (MdaDense at clutter 0.05, MdaDynamic), with shared candidates and conflicts."""
+    import gymnasium as gym
+
+    import agents
+    from slam_gym import Decisions
+
+    out = []
+    for env_id, kw, seed in (("SlamGym/MdaDense-v0", dict(clutter_density=0.05), 10001),
+                             ("SlamGym/MdaDynamic-v0", {}, 10002)):
+        env = gym.make(env_id, episode_steps=n_steps, **kw).unwrapped
+        env.reset(seed=seed)
+        oracle = agents.make("oracle")
+        for _ in range(n_steps):
+            out.append(env.problem)
+            env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    return out

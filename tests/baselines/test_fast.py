@@ -13,7 +13,7 @@ from hypothesis import strategies as st  # noqa: E402
 from baselines.fast import NumpyPolicy  # noqa: E402
 from baselines.network import AssociationNet, NetConfig, obs_to_torch  # noqa: E402
 
-from learned_obs import K, M, random_problem  # noqa: E402
+from learned_obs import K, M, random_problem, real_oracle_problems  # noqa: E402
 
 
 @pytest.mark.parametrize("n_blocks", [1, 2])
@@ -31,28 +31,9 @@ def test_numpy_forward_matches_torch(n_blocks, seed):
     np.testing.assert_array_equal(got.argmax(1), ref.argmax(1))
 
 
-def _real_problems(n_steps=60):
-    """Problems of two real episodes (MdaDense at clutter 0.05, MdaDynamic), with shared candidates and conflicts."""
-    import gymnasium as gym
-
-    import agents
-    from slam_gym import Decisions
-
-    out = []
-    for env_id, kw, seed in (("SlamGym/MdaDense-v0", dict(clutter_density=0.05), 10001),
-                             ("SlamGym/MdaDynamic-v0", {}, 10002)):
-        env = gym.make(env_id, episode_steps=n_steps, **kw).unwrapped
-        env.reset(seed=seed)
-        oracle = agents.make("oracle")
-        for _ in range(n_steps):
-            out.append(env.problem)
-            env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
-    return out
-
-
 @pytest.fixture(scope="module")
 def real_problems():
-    return _real_problems()
+    return real_oracle_problems()
 
 
 def test_problem_inputs_equal_the_observation_path(real_problems):
@@ -80,13 +61,15 @@ def test_problem_inputs_equal_the_observation_path(real_problems):
     assert shared > 0  # the rival counts were exercised
 
 
+@pytest.mark.parametrize("kernels", ["numpy", "auto"])
 @pytest.mark.parametrize("algo", ["imitation", "ppo"])
-def test_agent_scores_and_decisions_match_the_torch_network(real_problems, algo):
-    """The shipped checkpoints played by the numpy path give the torch network's logits (+ the decision bias) and
-    the same decisions as the torch backend."""
+def test_agent_scores_and_decisions_match_the_torch_network(real_problems, algo, kernels):
+    """The shipped checkpoints played by the folded forward (the numpy reference, and the default: compiled where
+    numba imports) give the torch network's logits (+ the decision bias) and the same decisions as the torch
+    backend."""
     import agents
 
-    fast = agents.make(f"learned-{algo}")
+    fast = agents.make(f"learned-{algo}", kernels=kernels)
     ref = agents.make(f"learned-{algo}", backend="torch")
     for problem in real_problems:
         s_fast, c_fast = fast.scores(problem)
