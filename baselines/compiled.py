@@ -1,25 +1,27 @@
 """The learned agents' forward compiled by numba (``kernels="numba"``; the default ``"auto"`` takes it where numba
-imports): :class:`CompiledPolicy`, the same interface as :class:`baselines.fast.NumpyPolicy`, which stays the
-reference.
+imports, :mod:`baselines.policy`): :class:`CompiledPolicy`, the interface of :class:`baselines.fast.NumpyPolicy`,
+which stays the reference.
 
 Nothing is derived twice: :class:`CompiledPolicy` takes the reference's folded weights (``NumpyPolicy.f`` and
-``NumpyPolicy.blocks``, whose construction states the algebra) and evaluates, one token at a time, the products and
-normalisations that :meth:`NumpyPolicy.forward` evaluates on whole arrays; :func:`problem_features` builds the inputs
-that :meth:`NumpyPolicy.problem_inputs` builds, one gated pair at a time. What differs is only what a loop can skip:
+``NumpyPolicy.blocks``, whose construction states the algebra) and :func:`forward_tokens` evaluates the products,
+attentions and normalisations that :meth:`NumpyPolicy.forward` evaluates, in one compiled call: the products go to
+BLAS (``np.dot``), the rest are loops. :func:`problem_features` builds the inputs that
+:meth:`NumpyPolicy.problem_inputs` builds, one gated pair at a time, and :func:`decide` is the agent's decision rule
+(:meth:`baselines.agent.LearnedAgent.decide_reference`). On one observation the numpy path's cost is its ~140
+operations' overheads; here a decision is two compiled calls. What differs from the reference:
 
 - **Only the allowed option tokens.** A token that is not allowed is no key of its measurement's option attention,
   has weight 0 in the pool and a masked logit, so it changes nothing: the reference computes it to keep its arrays
   rectangular, the kernel does not (at clutter 0.03 about 3.3 tokens per measurement against ``kmax + 3`` = 4).
-- **Zero inputs of a product.** After a ReLU (``y + |y|``) about half of a hidden row is 0, and its rows of the next
-  weights are skipped (adding ``0 * w`` changes no sum).
 - **The block-diagonal embedding.** The reference's two embedding products carry the global MLP in every row; the
   kernel forms the global token once (from the first row, all rows hold the same global features) and the
   measurement rows from the measurement half of the weights (the other blocks are zero, checked at construction).
-- **The measurement attention's softmax sums** are summed directly (the reference's ones column is not read), with
-  the max shift always applied.
+- **Softmax sums** are summed directly (the reference's ones column of the measurement values is not read), with the
+  max shift always applied; masked keys are left out rather than given -1e9.
 
 Float32 throughout, as the reference; sums run in their own order, so the logits agree with the reference's to
-float32 rounding (about 1e-6 relative), not bit for bit (tests/baselines/test_compiled.py).
+float32 rounding (about 1e-6 relative), not bit for bit; the decisions are the same except where two options are
+within that rounding of each other (tests/baselines/test_compiled.py).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from slam_gym.kernels.pairs import clip
 
 from .fast import CF_HI, CF_LO
 from .features import CLAMP
@@ -143,16 +147,6 @@ class CompiledPolicy:
 
 # ---- the problem's inputs ------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
-def _clip(v, lo, hi):
-    """min(max(v, lo), hi), NaN kept (np.maximum / np.minimum)."""
-    if v < lo:
-        return lo
-    if v > hi:
-        return hi
-    return v
-
-
-@njit(cache=True, error_model="numpy")
 def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_defer, state_cov, pose_index, n, K,
                      M, net_gate, range_scale, max_deferral, big):
     """The inputs of the forward for the first n measurements of an association problem, as
@@ -217,11 +211,11 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
     cf = np.empty((P, N_CAND_FEATURES + 1), f32)
     for p in range(P):
         i, lm = pi[p], ll[p]
-        s11 = f32(_clip(S[i, lm, 0, 0], -big, big))
-        s12 = f32(_clip(S[i, lm, 0, 1], -big, big))
-        s22 = f32(_clip(S[i, lm, 1, 1], -big, big))
-        nu0 = f32(_clip(innovation[i, lm, 0], -big, big))
-        nu1 = f32(_clip(innovation[i, lm, 1], -big, big))
+        s11 = f32(clip(S[i, lm, 0, 0], -big, big))
+        s12 = f32(clip(S[i, lm, 0, 1], -big, big))
+        s22 = f32(clip(S[i, lm, 1, 1], -big, big))
+        nu0 = f32(clip(innovation[i, lm, 0], -big, big))
+        nu1 = f32(clip(innovation[i, lm, 1], -big, big))
         d2 = d2o[p] / fgate
         s11c = max(s11, eps) if s11 == s11 else s11
         l11 = np.sqrt(s11c)
@@ -239,7 +233,7 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
         cf[p, 6] = f32(1.0) if confirmed[lm] else f32(0.0)
         cf[p, 7] = d2 - best[i]
         for j in range(8):
-            cf[p, j] = _clip(cf[p, j], CF_LO[j], CF_HI[j])
+            cf[p, j] = clip(cf[p, j], CF_LO[j], CF_HI[j])
         # rivals: other measurements of the same frame with this candidate landmark, and the closer ones
         same = 0
         closer = 0
@@ -272,7 +266,7 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
     inv_k = f32(1.0 / K)
     for i in range(n):
         b = f32(z[i, 1])
-        b = _clip(b, -pi_b, pi_b)
+        b = clip(b, -pi_b, pi_b)
         age = f32(frame - z_frame[i])
         mf[i, 0] = f32(z[i, 0]) * inv_range
         mf[i, 1] = np.cos(b)
@@ -439,7 +433,6 @@ def forward_tokens(weights, layout, dims, cf, pk, pi, kmax, mf, allowed, meas_ma
     sc = np.empty((h, kmax + 3), f32)
     pooled = np.empty((n, d), f32)
     y = np.empty((n + 1, d), f32)
-    sm = np.empty(n + 1, f32)
     for bi in range(nb):
         base = _NG + _NB * bi
         oo, of1res, of1b, of2 = (_w(weights, layout, base), _w(weights, layout, base + 1),
@@ -513,46 +506,45 @@ def forward_tokens(weights, layout, dims, cf, pk, pi, kmax, mf, allowed, meas_ma
         vw = h * (c + 1)
         r0 = 1 if last else 0  # the last block reads only the measurement tokens' outputs
         nq = n + 1 - r0
-        # the keys (head, channel, key) and values (key, head, channel) of the real slots and the global token
+        # per head: scores Q K^T and values P V as products over the real slots and the global token
         nk = 1
         for u in range(n):
             if meas_mask[u] > 0:
                 nk += 1
-        kt = np.empty((h, c, nk), f32)
-        vals = np.empty((nk, d), f32)
+        keys = np.empty(nk, np.int64)
         q = 0
         for u in range(n + 1):
-            if u and meas_mask[u - 1] <= 0:
-                continue
-            for hh in range(h):
+            if u == 0 or meas_mask[u - 1] > 0:
+                keys[q] = u
+                q += 1
+        am = np.empty((nq, d), f32)
+        qh = np.empty((nq, c), f32)
+        kth = np.empty((c, nk), f32)
+        vh = np.empty((nk, c), f32)
+        for hh in range(h):
+            for r in range(nq):
                 for cc in range(c):
-                    kt[hh, cc, q] = Y[u, d + hh * c + cc]
-                    vals[q, hh * c + cc] = Y[u, 2 * d + hh * (c + 1) + cc]
-            q += 1
-        am = np.zeros((nq, d), f32)
-        for r in range(nq):
-            qr = r + r0
-            for hh in range(h):
-                for u in range(nk):
-                    sm[u] = 0.0
+                    qh[r, cc] = Y[r + r0, hh * c + cc]
+            for u in range(nk):
                 for cc in range(c):
-                    qv = Y[qr, hh * c + cc]
-                    for u in range(nk):
-                        sm[u] += qv * kt[hh, cc, u]
+                    kth[cc, u] = Y[keys[u], d + hh * c + cc]
+                    vh[u, cc] = Y[keys[u], 2 * d + hh * (c + 1) + cc]
+            sh = np.dot(qh, kth)
+            tot = np.empty(nq, f32)
+            for r in range(nq):
                 mx = f32(-np.inf)
                 for u in range(nk):
-                    mx = max(mx, sm[u])
-                tot = f32(0.0)
+                    mx = max(mx, sh[r, u])
+                t_ = f32(0.0)
                 for u in range(nk):
-                    e = np.exp(sm[u] - mx)
-                    sm[u] = e
-                    tot += e
-                for u in range(nk):
-                    e = sm[u]
-                    for cc in range(c):
-                        am[r, hh * c + cc] += e * vals[u, hh * c + cc]
+                    e = np.exp(sh[r, u] - mx)
+                    sh[r, u] = e
+                    t_ += e
+                tot[r] = t_
+            ah = np.dot(sh, vh)
+            for r in range(nq):
                 for cc in range(c):
-                    am[r, hh * c + cc] /= tot
+                    am[r, hh * c + cc] = ah[r, cc] / tot[r]
         xm = np.dot(am, mo)
         for r in range(nq):
             for j in range(d):

@@ -95,7 +95,7 @@ def pairs_current(x, P, lm_idx, pz, R):
 
 
 @njit(cache=True, error_model="numpy")
-def _clip(v, lo, hi):
+def clip(v, lo, hi):
     """min(max(v, lo), hi), NaN kept (np.maximum / np.minimum)."""
     if v < lo:
         return lo
@@ -125,9 +125,9 @@ def encode(z, z_age, can_defer, d2, gate, innovation, S, confirmed, M, K, big):
     for i in range(M):
         amask[i, K + 1] = 1  # CLUTTER is always allowed (and the only choice of an empty slot)
     for i in range(n):
-        meas[i, 0] = _clip(np.float32(z[i, 0]), np.float32(-big), np.float32(big))
-        meas[i, 1] = _clip(np.float32(z[i, 1]), np.float32(-math.pi), np.float32(math.pi))
-        meas[i, 2] = _clip(np.float32(z_age[i]), np.float32(-big), np.float32(big))
+        meas[i, 0] = clip(np.float32(z[i, 0]), np.float32(-big), np.float32(big))
+        meas[i, 1] = clip(np.float32(z[i, 1]), np.float32(-math.pi), np.float32(math.pi))
+        meas[i, 2] = clip(np.float32(z_age[i]), np.float32(-big), np.float32(big))
         meas_mask[i] = 1
         amask[i, K] = 1
         amask[i, K + 2] = 1 if can_defer[i] else 0
@@ -144,12 +144,12 @@ def encode(z, z_age, can_defer, d2, gate, innovation, S, confirmed, M, K, big):
         for rank in range(min(k, K)):
             j = cols[order[rank]]
             cand_cols[i, rank] = j
-            innov[i, rank, 0] = _clip(innovation[i, j, 0], -big, big)
-            innov[i, rank, 1] = _clip(innovation[i, j, 1], -big, big)
-            s_flat[i, rank, 0] = _clip(S[i, j, 0, 0], -big, big)
-            s_flat[i, rank, 1] = _clip(S[i, j, 0, 1], -big, big)
-            s_flat[i, rank, 2] = _clip(S[i, j, 1, 1], -big, big)
-            dd[i, rank] = _clip(vals[order[rank]], -big, big)
+            innov[i, rank, 0] = clip(innovation[i, j, 0], -big, big)
+            innov[i, rank, 1] = clip(innovation[i, j, 1], -big, big)
+            s_flat[i, rank, 0] = clip(S[i, j, 0, 0], -big, big)
+            s_flat[i, rank, 1] = clip(S[i, j, 0, 1], -big, big)
+            s_flat[i, rank, 2] = clip(S[i, j, 1, 1], -big, big)
+            dd[i, rank] = clip(vals[order[rank]], -big, big)
             conf[i, rank] = 1 if confirmed[j] else 0
             cmask[i, rank] = 1
             amask[i, rank] = 1
