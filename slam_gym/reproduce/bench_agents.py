@@ -16,6 +16,7 @@ once, untimed: what loads on a first call (numba kernels from their cache) is no
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -85,6 +86,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
             times[name].append(1000.0 * (time.perf_counter() - t0))
             cpu[name].append(1000.0 * (time.process_time() - c0))
 
+    load0 = _load()
     with one_blas_thread():
         the_env.reset(seed=seeds[0])
         problem, truth = the_env.unwrapped.problem, the_env.unwrapped.oracle_view()
@@ -113,10 +115,19 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
                              f"{r.cpu_mean_ms:.3g}", _verdict(r.cpu_mean_ms, r.target_ms)] for r in df.itertuples()])
     body = (f"# Decision time on identical problems: {env}\n\nParameters {env_kwargs} (clutter density {density:g}), "
             f"seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), {names[0]} playing, the agents in the order "
-            f"{', '.join(names)} on every problem; one BLAS thread (bench_agents.csv).\n\n{table}\n")
+            f"{', '.join(names)} on every problem; one BLAS thread (bench_agents.csv); machine load (1-minute load "
+            f"average, {os.cpu_count()} CPUs) {load0} at the start, {_load()} at the end.\n\n{table}\n")
     write_markdown(out / "bench_agents.md", body, command or "")
     print(body)
     return {"table": df}
+
+
+def _load() -> str:
+    """The 1-minute load average, as text ("n/a" where the platform has none)."""
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except (AttributeError, OSError):
+        return "n/a"
 
 
 def agent_specs_arg(text: str) -> list[str]:
