@@ -19,9 +19,10 @@ operations' overheads; here a decision is two compiled calls. What differs from 
 - **Softmax sums** are summed directly (the reference's ones column of the measurement values is not read), with the
   max shift always applied; masked keys are left out rather than given -1e9.
 
-Float32 throughout, as the reference; sums run in their own order, so the logits agree with the reference's to
-float32 rounding (about 1e-6 relative), not bit for bit; the decisions are the same except where two options are
-within that rounding of each other (tests/baselines/test_compiled.py).
+Float32 throughout, as the reference; sums run in their own order (BLAS's, and the loops may reassociate and fuse
+multiply-adds: numba's fastmath without nnan / ninf), so the logits agree with the reference's to float32 rounding
+(about 1e-6 relative), not bit for bit; the decisions are the same except where two options are within that rounding
+of each other (tests/baselines/test_compiled.py).
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FE
 __all__ = ["CompiledPolicy", "problem_features", "forward_tokens", "problem_logits"]
 
 _F32 = np.float32
+#: the forward's loops may reassociate sums (vectorised reductions) and fuse multiply-adds: float32 rounding in
+#: another order, as BLAS has; NaN and inf keep their meaning (no nnan / ninf)
+_FAST = {"reassoc", "contract", "nsz", "arcp"}
 #: the reference's folded weights the kernel reads, in the order of the packed layout
 GLOBAL_KEYS = ("c1", "cand4", "sp4", "emb1m", "emb1g", "emb2m", "emb2mb", "emb2g", "emb2gb", "s_opt", "s_row",
                "s_rowb", "s2")
@@ -296,7 +300,7 @@ def _w(weights, layout, j):
     return weights[off: off + r * c].reshape((r, c))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FAST)
 def _add_row(x, b):
     """x += b (one row, broadcast over the rows of x), in place."""
     for r in range(x.shape[0]):
@@ -304,7 +308,7 @@ def _add_row(x, b):
             x[r, j] += b[0, j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FAST)
 def _normalise(x):
     """LayerNorm without affine of rows already centred and scaled by 1/sqrt(d), in place: x / sqrt(|x|^2 + eps)."""
     eps = np.float32(1e-5)
@@ -317,7 +321,7 @@ def _normalise(x):
             x[r, j] /= s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FAST)
 def _ff(z1, f1res, f1b, f2):
     """The FF half of a block side on normalised rows z1 (the reference's NumpyPolicy._ff): the centred LN2 input
     (2 relu(z1 f1 + f1b)) f2 + z1 res, with f1res = [f1 | res] one product."""
@@ -335,7 +339,7 @@ def _ff(z1, f1res, f1b, f2):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FAST)
 def forward_tokens(weights, layout, dims, cf, pk, pi, kmax, mf, allowed, meas_mask, slot_bias):
     """(n, K + 3) logits of :meth:`baselines.fast.NumpyPolicy.forward` (its docstring and the folding in its
     constructor state the network), evaluated over the allowed option tokens only.

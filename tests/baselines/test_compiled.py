@@ -1,13 +1,13 @@
 """The compiled forward (baselines.compiled) against the numpy forward it evaluates (baselines.fast), and the choice
 between them (``kernels``, baselines.policy).
 
-Tolerances. Both evaluate the same folded float32 products, in different orders (BLAS against one loop per token),
-so a logit differs by float32 rounding: about 6e-8 relative per operation, through ~10 products of up to 65 terms
-and two LayerNorms per block. On the shipped checkpoints the logits reach ~15 in magnitude and differ by ~6e-6;
-LOGIT_ATOL = 1e-4 (with 1e-5 relative) bounds that with a margin and is far below the gaps that decide. A decision
-can differ only where two options' logits are within that rounding of each other: such near-ties are counted, not
-compared, and must be rare. Features are elementwise float32 (numba's libm against numpy's SIMD sqrt, log, cos, sin,
-a few ulp apart): FEATURE_TOL = 1e-6.
+Tolerances. Both evaluate the same folded float32 products, in different orders (numpy's BLAS calls on whole arrays
+against the kernel's own BLAS calls and loops, which may reassociate), so a logit differs by float32 rounding: about
+6e-8 relative per operation, through ~10 products of up to 65 terms and two LayerNorms per block. On the shipped
+checkpoints the logits reach ~15 in magnitude and differ by ~6e-6; LOGIT_ATOL = 1e-4 (with 1e-5 relative) bounds that
+with a margin and is far below the gaps that decide. A decision can differ only where two options' logits are within
+that rounding of each other: such near-ties are counted, not compared, and must be rare. Features are elementwise
+float32 (numba's libm against numpy's SIMD sqrt, log, cos, sin, a few ulp apart): FEATURE_TOL = 1e-6.
 """
 
 from __future__ import annotations
