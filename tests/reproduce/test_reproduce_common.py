@@ -98,3 +98,24 @@ def test_write_markdown_puts_the_stamp_first(tmp_path):
 def test_markdown_table():
     assert common.markdown_table(["a", "b"], [[1, "x"], [2.5, None]]) == (
         "| a | b |\n| --- | --- |\n| 1 | x |\n| 2.5 | None |")
+
+
+def test_commit_says_uncommitted_for_changed_code_but_not_for_changed_docs(tmp_path):
+    """A run that writes its page into docs/ of the checkout leaves the code it ran unchanged: no mark; an edited
+    source file is marked."""
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "page.md").write_text("old\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    (tmp_path / "docs" / "page.md").write_text("new figures\n")
+    assert common.git_commit(tmp_path / "docs") == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert common.git_commit(tmp_path / "docs") == head + " + uncommitted changes"
