@@ -221,7 +221,7 @@ def page_section(preset: str, figures: list[dict], preset_seeds: dict, target: f
               "leaves room for the tables, the process start and a machine slower than the pilot's).", "",
               f"CPU time of the preset at its seed counts: {total_cpu:.0f} s, so about {wall_min:.1f} min of "
               f"episodes with {workers} workers on {workers} free cores (the process pool scales 1.95x from 1 to 2 "
-              f"workers: docs/results/leaderboard-speed.md); the budget is {budget_min:.0f} min.", "", END]
+              f"workers: docs/results/leaderboard-speed/bench_leaderboard.md); the budget is {budget_min:.0f} min.", "", END]
     # prose wrapped like the rest of the page, tables and markers as they are
     return "\n".join(line if line.startswith(("|", "<!--")) else textwrap.fill(line, 118, break_on_hyphens=False)
                      for line in lines)
