@@ -82,9 +82,9 @@ def check(out_dir, quick, *, preset, workers, budget_min, docs) -> None:
 def run(out_dir: Path, quick: bool, *, command: str | None = None, preset: str, workers: int, budget_min: float,
         docs: Path | None) -> dict:
     from ..leaderboard import load_grid, run_leaderboard
+    from ..leaderboard.store import RESULTS_FILE, read_results
 
-    check(out_dir, quick, preset=preset, workers=workers, budget_min=budget_min, docs=docs)
-    grid = load_grid(preset=preset)
+    grid = load_grid(preset=preset)  # the options were checked by check(), through Entry.check
     if quick:
         grid = replace(grid, tasks=tuple(replace(t, env_kwargs={**t.env_kwargs, "episode_steps": 10})
                                          for t in grid.tasks[:2]))
@@ -94,8 +94,6 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, preset: str, 
     with _LoadSampler() as load:
         result = run_leaderboard(grid, board, workers=workers, progress=False)
     wall = time.perf_counter() - t0
-    from ..leaderboard.store import RESULTS_FILE, read_results
-
     records = read_results(board / RESULTS_FILE).values()
     cpu = sum(float(r.get("cpu_s") or 0.0) for r in records)
     n, failed = len(grid.tasks), int(result["episodes_failed"])
