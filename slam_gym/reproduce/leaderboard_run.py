@@ -115,21 +115,19 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, preset: str, 
             "results.jsonl).\n")
     plot = next((p for p in result["plots"] if p.name.endswith("_missed_assoc_pct.png")), None)
     tables = result["markdown"].split("\n", 1)[1].lstrip("\n")  # without its title
-    pages = [(out / "leaderboard_run.md", None)] + ([(Path(docs), Path(docs).with_suffix(""))] if docs else [])
-    for page, stem in pages:
+
+    def body(plot_link: str | None) -> str:
+        return f"{head}\n" + (f"![missed associations]({plot_link})\n\n" if plot_link else "") + f"{tables}\n"
+
+    write_markdown(out / "leaderboard_run.md", body(plot and f"leaderboard/{plot.name}"), command or "")
+    if docs is not None:  # the same page, its plot copied beside it
+        docs = Path(docs)
+        docs.parent.mkdir(parents=True, exist_ok=True)
+        link = None
         if plot is not None:
-            if stem is None:
-                link = f"leaderboard/{plot.name}"
-            else:
-                target = stem.parent / f"{stem.name}-missed-assoc.png"
-                target.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(plot, target)
-                link = target.name
-            body = f"{head}\n![missed associations]({link})\n\n{tables}\n"
-        else:
-            body = f"{head}\n{tables}\n"
-        page.parent.mkdir(parents=True, exist_ok=True)
-        write_markdown(page, body, command or "")
+            link = f"{docs.stem}-missed-assoc.png"
+            shutil.copyfile(plot, docs.with_name(link))
+        write_markdown(docs, body(link), command or "")
     print(head)
     return {"row": row, "markdown": result["markdown"]}
 
