@@ -230,11 +230,12 @@ class PPOConfig(TrainingConfig):
     learning_rate: float = 1e-4
     gamma: float = 0.9
     gae_lambda: float = 0.9
+    # the trust region: the ratio's clip, and an early stop of the epochs on the approximate KL (None: no stop)
     clip_range: float = 0.1
+    target_kl: float | None = None
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
-    target_kl: float | None = None
     vec_env: str = "subproc"
 
     def __post_init__(self):

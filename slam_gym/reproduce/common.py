@@ -3,7 +3,9 @@ process pool, and the stamp at the top of every Markdown page they write.
 
 The stamp is the exact command that made the page, the git commit of the code that ran (``unknown`` outside a
 checkout; ``+ uncommitted changes`` where the tree differs from it), the date and the versions of the packages
-the figures depend on, so that a page in ``docs/results`` says how to make it again.
+the figures depend on, so that a page in ``docs/results`` says how to make it again, and the machine: its processor
+and CPU count (a speed figure holds for the machine that measured it; the same code has read several times faster or
+slower on machines that are both "2 cores").
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import contextlib
 import datetime
 import json
 import os
+import platform
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -20,7 +23,7 @@ from typing import Callable, Iterable, Iterator
 
 __all__ = ["parse_seeds", "parse_kv", "parse_numbers", "positive_int", "ints_arg", "seeds_arg", "numbers_arg",
            "agents_arg", "FlattenLists", "write_csv", "pyplot", "save_figure", "one_blas_thread", "pool_map",
-           "git_commit", "package_versions", "stamp", "write_markdown", "markdown_table", "BLAS_VARIABLES",
+           "git_commit", "package_versions", "machine", "stamp", "write_markdown", "markdown_table", "BLAS_VARIABLES",
            "STAMP_PACKAGES"]
 
 #: environment variables that set the BLAS / OpenMP thread count of a process started after they are set
@@ -274,11 +277,27 @@ def package_versions(names: Iterable[str] = STAMP_PACKAGES) -> dict[str, str]:
     return out
 
 
+def machine() -> str:
+    """The processor's model name (from /proc/cpuinfo where there is one, else ``platform.processor()``), the CPUs
+    this process may use and the OS, e.g. ``Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, Linux x86_64``."""
+    model = ""
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    model = model or platform.processor() or "unknown processor"
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{model}, {cpus} CPUs, {platform.system()} {platform.machine()}"
+
+
 def stamp(command: str) -> str:
     """The lines that open every Markdown page of a reproduction or benchmark (see the module docstring)."""
     versions = ", ".join(f"{k} {v}" for k, v in package_versions().items())
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    return (f"Command: `{command}`  \nCommit: {git_commit()}  \nDate: {date}  \nVersions: {versions}\n")
+    return (f"Command: `{command}`  \nCommit: {git_commit()}  \nDate: {date}  \nVersions: {versions}  \n"
+            f"Machine: {machine()}\n")
 
 
 def write_markdown(path: str | Path, body: str, command: str) -> Path:

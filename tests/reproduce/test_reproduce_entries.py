@@ -91,7 +91,8 @@ def test_quick_run_writes_csv_markdown_and_png(request, tmp_path, kind, name):
     assert lines[0] == f"Command: `slam-gym {kind} {name} --quick --out {out}" + (
         f" --record {tmp_path / 'ref.npz'}`  " if name == "phd-equivalence" else "`  ")
     assert lines[1].startswith("Commit: ") and lines[2].startswith("Date: ") and lines[3].startswith("Versions: ")
-    assert lines[5].startswith("# ")  # the page itself, after a blank line
+    assert lines[4].startswith("Machine: ")
+    assert lines[6].startswith("# ")  # the page itself, after a blank line
     assert bool(list(out.glob("*.png"))) == reproduce.get(kind, name).has_plot
 
 
