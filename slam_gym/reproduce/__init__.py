@@ -26,7 +26,7 @@ __all__ = ["Entry", "KINDS", "entries", "names", "get", "run", "main"]
 #: kind -> the modules holding its entries, in the order ``--list`` shows them
 _MODULES = {
     "reproduce": ("mda_fig7", "mda_fig9", "mda_fig10", "ip_examples", "phd_tables", "phd_table3", "real_data",
-                  "fig7_diagnosis", "agent_comparison"),
+                  "fig7_diagnosis", "agent_comparison", "oracle_consistency"),
     "bench": ("bench_env", "bench_agents", "bench_phd", "bench_leaderboard", "leaderboard_run", "leaderboard_pilot", "kernel_agreement",
               "phd_equivalence"),
 }

@@ -19,7 +19,7 @@ REQUIRED = {"reproduce": {"mda-fig7", "mda-fig9", "mda-fig10", "ip-examples", "p
             "bench": {"env", "agents", "phd", "leaderboard"}}
 #: entries whose quick run reads a data set (the PHD world, MRCLAM)
 NEEDS_DATA = {("reproduce", "phd-table2"), ("reproduce", "phd-table3"), ("reproduce", "real-data"),
-              ("bench", "phd"), ("bench", "phd-equivalence")}
+              ("reproduce", "oracle-consistency"), ("bench", "phd"), ("bench", "phd-equivalence")}
 ALL = [(kind, name) for kind in reproduce.KINDS for name in reproduce.names(kind)]
 
 
