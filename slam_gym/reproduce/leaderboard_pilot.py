@@ -220,8 +220,8 @@ def page_section(preset: str, figures: list[dict], preset_seeds: dict, target: f
               f"{BUDGET_SHARE:.0%} of {workers} workers x {budget_min:.0f} min ({budget_cpu_s:.0f} s; the rest "
               "leaves room for the tables, the process start and a machine slower than the pilot's).", "",
               f"CPU time of the preset at its seed counts: {total_cpu:.0f} s, so about {wall_min:.1f} min of "
-              f"episodes with {workers} workers on {workers} free cores (the process pool scales 1.95x from 1 to 2 "
-              f"workers: docs/results/leaderboard-speed/bench_leaderboard.md); the budget is {budget_min:.0f} min.", "", END]
+              f"episodes with {workers} workers on {workers} free cores, if the pool scaled perfectly (its measured "
+              f"scaling: slam-gym bench leaderboard); the budget is {budget_min:.0f} min.", "", END]
     # prose wrapped like the rest of the page, tables and markers as they are
     return "\n".join(line if line.startswith(("|", "<!--")) else textwrap.fill(line, 118, break_on_hyphens=False)
                      for line in lines)
