@@ -309,3 +309,5 @@ def test_the_real_data_evaluation_takes_a_registered_log(log, tmp_path):
     assert rows["oracle"]["dataset"] == "toy" and rows["oracle"]["steps"] == 40 and not rows["oracle"]["error"]
     assert rows["known-map-ekf"]["pos_rmse"] < 0.3  # the toy's map and origins are exact truth
     assert (tmp_path / "out" / "toy_paths.png").is_file()
+    # the page names the plot it wrote, and no other
+    assert "the paths: toy_paths.png." in (tmp_path / "out" / "real_data.md").read_text()

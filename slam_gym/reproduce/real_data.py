@@ -180,8 +180,10 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
     env.close()
 
 
-def _plot(paths, out: Path):
+def _plot(paths, out: Path) -> list[str]:
+    """One figure per data set of ``paths``; returns the file names written."""
     plt = pyplot()
+    written = []
 
     def draw(ax, entry, title, limits=None):
         truth = entry["truth"]
@@ -216,14 +218,17 @@ def _plot(paths, out: Path):
                 draw(ax, paths[key], f"MRCLAM {dataset[len('mrclam'):]}, robot {key[1]}",
                      limits=((-2.5, 6.5), (-6.5, 6.5)))
             axes[0][-1].legend(fontsize=6, loc="lower right")
-            save_figure(fig, out / ("mrclam_paths.png" if dataset == "mrclam7" else f"{dataset}_paths.png"), dpi=130)
+            written.append("mrclam_paths.png" if dataset == "mrclam7" else f"{dataset}_paths.png")
+            save_figure(fig, out / written[-1], dpi=130)
         else:
             fig, ax = plt.subplots(figsize=(8, 8))
             title = ("Victoria Park: estimated laser paths over GPS" if dataset == "victoria_park"
                      else f"{dataset}: estimated paths over the truth")
             draw(ax, paths[(dataset, "")], title)
             ax.legend(fontsize=7, loc="upper left")
-            save_figure(fig, out / f"{dataset}_paths.png", dpi=130)
+            written.append(f"{dataset}_paths.png")
+            save_figure(fig, out / written[-1], dpi=130)
+    return written
 
 
 def add_options(p) -> None:
@@ -321,15 +326,16 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, datasets, age
     np.savez_compressed(out / "paths.npz", **{f"{d}|{r}|{name}": np.asarray(v, dtype=float)
                                               for (d, r), entry in paths.items() for name, v in entry.items()
                                               if v is not None})
-    _plot(paths, out)
-    body = markdown(rows, episode_steps, seed)
+    figures = _plot(paths, out)
+    body = markdown(rows, episode_steps, seed, figures)
     write_markdown(out / "real_data.md", body, command or "")
     print(body)
     return {"rows": rows}
 
 
-def markdown(rows: list[dict], episode_steps, seed: int) -> str:
-    """Pose RMSE [m], one row per agent (the checks first), one column per data set and robot."""
+def markdown(rows: list[dict], episode_steps, seed: int, figures: list[str]) -> str:
+    """Pose RMSE [m], one row per agent (the checks first), one column per data set and robot; ``figures``: the
+    plots' file names."""
     cols = list(dict.fromkeys((r["dataset"], r["robot"]) for r in rows))
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     cell = {(r["dataset"], r["robot"], r["agent"]): r for r in rows}
@@ -352,7 +358,7 @@ def markdown(rows: list[dict], episode_steps, seed: int) -> str:
     length = "whole logs" if episode_steps is None else f"the first {episode_steps} steps"
     return (f"# Recorded data: pose RMSE [m]\n\nMRCLAM against Vicon, Victoria Park against the GPS fixes within "
             f"25 ms of a scan (the laser's position); {length}, seed {seed}. Every column of every row: "
-            "results.csv; the paths: mrclam_paths.png, victoria_park_paths.png.\n\n" + table + "\n")
+            f"results.csv; the paths: {', '.join(figures) or 'none'}.\n\n" + table + "\n")
 
 
 ENTRY = Entry(name="real-data", kind="reproduce", run=run, add_options=add_options,
