@@ -278,8 +278,9 @@ def package_versions(names: Iterable[str] = STAMP_PACKAGES) -> dict[str, str]:
 
 
 def machine() -> str:
-    """The processor's model name (from /proc/cpuinfo where there is one, else ``platform.processor()``), the CPUs
-    this process may use and the OS, e.g. ``Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, Linux x86_64``."""
+    """The processor's model name (from /proc/cpuinfo where there is one, else ``platform.processor()``), the
+    machine's CPU count (``os.cpu_count()``, as the pages' load figures count them) and the OS, e.g.
+    ``Intel(R) Xeon(R) Processor @ 2.00GHz, 2 CPUs, Linux x86_64``."""
     model = ""
     with contextlib.suppress(OSError):
         with open("/proc/cpuinfo") as f:
@@ -288,8 +289,7 @@ def machine() -> str:
                     model = line.split(":", 1)[1].strip()
                     break
     model = model or platform.processor() or "unknown processor"
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{model}, {cpus} CPUs, {platform.system()} {platform.machine()}"
+    return f"{model}, {os.cpu_count()} CPUs, {platform.system()} {platform.machine()}"
 
 
 def stamp(command: str) -> str:

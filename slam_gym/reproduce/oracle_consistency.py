@@ -16,8 +16,8 @@ from .common import markdown_table, positive_int, write_csv, write_markdown
 
 __all__ = ["ENTRY", "run", "ENVS"]
 
-#: the envs played, each with the option that sets its number of runs
-ENVS = (("SlamGym/MdaCircle-v0", "circle_runs"), ("SlamGym/PhdSynthetic-v0", "phd_runs"))
+#: the envs played: --circle-runs and --phd-runs set their numbers of runs, in this order
+ENVS = ("SlamGym/MdaCircle-v0", "SlamGym/PhdSynthetic-v0")
 COLUMNS = ("env_id", "seed", "steps", "pos_rmse", "heading_rmse", "nees", "gospa")
 
 
@@ -35,12 +35,10 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, circle_runs: 
 
     steps = 20 if quick and steps is None else steps
     env_kwargs = {} if steps is None else {"episode_steps": steps}
-    runs = {"circle_runs": circle_runs, "phd_runs": phd_runs}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows, table = [], []
-    for env_id, option in ENVS:
-        n = runs[option]
+    for env_id, n in zip(ENVS, (circle_runs, phd_runs)):
         df = slam_gym.evaluate("oracle", env_id, list(range(n)), **env_kwargs)
         rows += [{c: r[c] for c in COLUMNS} for r in df.to_dict("records")]
         lo, hi = nees_band(3, n)

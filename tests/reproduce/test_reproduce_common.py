@@ -83,8 +83,7 @@ def test_stamp_names_command_commit_date_and_versions():
     assert re.fullmatch(r"Commit: ([0-9a-f]{40}( \+ uncommitted changes)?|unknown)  ", lines[1])
     assert re.fullmatch(r"Date: \d{4}-\d\d-\d\d \d\d:\d\d UTC  ", lines[2])
     assert lines[3].startswith("Versions: slam-gym ") and f"numpy {numpy.__version__}" in lines[3]
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert lines[4].startswith("Machine: ") and f", {cpus} CPUs, " in lines[4]
+    assert lines[4].startswith("Machine: ") and f", {os.cpu_count()} CPUs, " in lines[4]
 
 
 def test_commit_is_unknown_outside_a_checkout(tmp_path):
