@@ -17,7 +17,17 @@ Cholesky factor L of S_H and w = L^-1 nu_H, a new pairing q with cross-covarianc
 (The agent keeps L^-1 rather than L, extended block by block, so that each step is a small matrix product.)
 The search keeps the hypothesis with the most pairings, ties broken by the smaller joint NIS (as in the paper). The
 bound prunes a branch that cannot reach more pairings than the best so far, or the same number with a smaller NIS
-(D2 never decreases along a branch). Each node's hypothesis is jointly compatible, so the result is the best among
+(D2 never decreases along a branch). How many pairings a branch can still add is bounded in one of two ways
+(``bound``):
+
+- ``"count"``, the paper's: every measurement still to place could be paired.
+- ``"matching"`` (the default): the measurements still to place can add at most a maximum matching of them to
+  their gated landmarks, a landmark at most once per frame. In clutter several returns share one landmark's gate,
+  and this bound counts that landmark once where the paper's counts every return. The bound for each suffix of
+  the measurement order is computed once per problem, by adding the measurements from the last one and searching
+  one augmenting path for each (Kuhn's algorithm: adding one vertex raises a maximum matching by at most one, and
+  only along a path from it). Both bounds are admissible, so both give the same hypothesis, the matching bound
+  through fewer nodes (tested against each other and against brute force). Each node's hypothesis is jointly compatible, so the result is the best among
 hypotheses whose every prefix (in measurement order) is jointly compatible: the hypotheses the tree can reach.
 
 p is the probability behind the individual gate (``problem.gate``) unless ``joint_probability`` is given. An
@@ -54,7 +64,10 @@ from ._common import (TENTATIVE_RULES, UNDECIDED, check_problem, finish_decision
                       joint_thresholds, make_settings, pair_tentative, validate_fields)
 
 # joint_thresholds: the chi-square thresholds of the joint compatibility test, public here for diagnostics
-__all__ = ["JCBBSettings", "JcbbResult", "JCBBAgent", "jcbb", "jcbb_search", "joint_thresholds"]
+__all__ = ["JCBBSettings", "JcbbResult", "JCBBAgent", "jcbb", "jcbb_search", "joint_thresholds", "BOUNDS"]
+
+#: how the search bounds the pairings a branch can still add (module docstring)
+BOUNDS = ("matching", "count")
 
 
 @dataclass(frozen=True)
@@ -70,6 +83,8 @@ class JCBBSettings:
     tentative : "together" (tentative landmarks are candidates of the tree like confirmed ones) or "after" (the tree
         pairs confirmed landmarks only; measurements it leaves unpaired then go to gated tentative landmarks,
         nearest first)
+    bound : "matching" (default) or "count" (the paper's): how the search bounds the pairings a branch can still
+        add (module docstring); the hypothesis is the same, the number of nodes is not
     """
 
     joint_probability: float | None = None
@@ -78,10 +93,12 @@ class JCBBSettings:
     new_landmarks: bool = True
     birth_density: float | None = None
     tentative: str = "together"
+    bound: str = "matching"
 
     def __post_init__(self):
         validate_fields(self, [
             ("tentative", self.tentative in TENTATIVE_RULES, f"must be one of {TENTATIVE_RULES}"),
+            ("bound", self.bound in BOUNDS, f"must be one of {BOUNDS}"),
             ("joint_probability", self.joint_probability is None
              or (is_number(self.joint_probability) and 0.0 < self.joint_probability < 1.0),
              "must be None or a number in (0, 1)"),
@@ -114,13 +131,40 @@ class _Stop(Exception):
     pass
 
 
+def _suffix_matching(keys: list[list[tuple[int, int]]]) -> list[int]:
+    """(M + 1,) the size of a maximum matching of measurements pos .. M-1 to their keys (each key once), for
+    every pos; keys[pos] lists the (frame, landmark) keys measurement pos may take. The measurements are added from
+    the last one, each with one augmenting-path search (Kuhn's algorithm)."""
+    owner: dict[tuple[int, int], int] = {}
+
+    def augment(p: int, seen: set) -> bool:
+        for key in keys[p]:
+            if key in seen:
+                continue
+            seen.add(key)
+            q = owner.get(key)
+            if q is None or augment(q, seen):
+                owner[key] = p
+                return True
+        return False
+
+    out = [0] * (len(keys) + 1)
+    for p in range(len(keys) - 1, -1, -1):
+        out[p] = out[p + 1] + int(augment(p, set()))
+    return out
+
+
 def jcbb_search(problem: AssociationProblem, joint_probability: float | None = None, max_nodes: int | None = None,
-                max_time_ms: float | None = None, columns: np.ndarray | None = None) -> JcbbResult:
+                max_time_ms: float | None = None, columns: np.ndarray | None = None,
+                bound: str = "matching") -> JcbbResult:
     """Run the branch and bound on a problem; see the module docstring.
 
     ``columns`` : optional (L,) bool, the landmark columns the tree may pair (None: all).
+    ``bound`` : "matching" or "count" (:data:`BOUNDS`).
     """
     check_problem(problem, "jcbb")
+    if bound not in BOUNDS:
+        raise ValueError(f"jcbb: bound must be one of {BOUNDS}, got {bound!r}")
     n = problem.n_measurements
     gated = problem.gated if problem.n_landmarks else np.zeros((n, 0), dtype=bool)
     if columns is not None:
@@ -140,6 +184,10 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
     P = problem.state_cov
     R = problem.R
     frames = problem.z_frame
+    if bound == "matching":  # reach[pos]: the most pairings measurements pos .. M-1 can still add
+        reach_from = _suffix_matching([[(int(frames[i]), int(c)) for c in cs] for i, cs in zip(meas, cands)])
+    else:
+        reach_from = list(range(M, -1, -1))
 
     # per-level storage (a DFS touches one level at a time)
     Linv = np.zeros((2 * M, 2 * M))  # inverse of the lower Cholesky factor of S_H (lower triangular)
@@ -194,10 +242,10 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
             if k > best["k"] or (k == best["k"] and nis < best["nis"]):
                 best.update(k=k, nis=nis, pairs=pair_stack[:k].copy())
             return
-        remaining = M - pos  # measurements still to place, this one included
         i = meas[pos]
         f = int(frames[i])
-        if k + remaining >= best["k"]:
+        reach = k + reach_from[pos]  # most pairings a branch of this node can reach
+        if reach >= best["k"]:
             for c in cands[pos]:
                 c = int(c)
                 if (f, c) in used:
@@ -209,7 +257,6 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
                 nis_q = nis + dn
                 if nis_q > thr[k + 1]:
                     continue
-                reach = k + remaining  # most pairings this branch can reach
                 if reach < best["k"] or (reach == best["k"] and nis_q >= best["nis"]):
                     continue
                 s = 2 * k
@@ -223,7 +270,7 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
                 used.add((f, c))
                 rec(pos + 1, k + 1, nis_q)
                 used.discard((f, c))
-        reach = k + remaining - 1
+        reach = k + reach_from[pos + 1]  # the star branch: this measurement unpaired
         if reach > best["k"] or (reach == best["k"] and nis < best["nis"]):
             rec(pos + 1, k, nis)
 
@@ -238,7 +285,7 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
 def _search(problem: AssociationProblem, s: JCBBSettings) -> JcbbResult:
     check_problem(problem, "jcbb")
     cols = None if s.tentative == "together" else np.asarray(problem.landmark_confirmed, dtype=bool)
-    return jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms, cols)
+    return jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms, cols, s.bound)
 
 
 def _decisions(problem: AssociationProblem, result: JcbbResult, s: JCBBSettings) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""JCBB against brute-force search for the largest jointly compatible hypothesis; the close-landmarks scene."""
+"""JCBB against brute-force search for the largest jointly compatible hypothesis (under both of its bounds); the
+matching bound against scipy's maximum bipartite matching; the close-landmarks scene."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy.sparse import csr_array
+from scipy.sparse.csgraph import maximum_bipartite_matching
 from scipy.stats import chi2
 
 import agents
-from agents.jcbb import JCBBSettings, jcbb, jcbb_search
+from agents.jcbb import BOUNDS, JCBBSettings, _suffix_matching, jcbb, jcbb_search
 from agents.nn import nn
 from scenes import env_problems, single_frame_problem
 from slam_gym.models import CartesianSensor, RangeBearingSensor
@@ -66,18 +69,20 @@ def _check_equal(p, **kw):
     assert not r.truncated
 
 
-def test_equals_brute_force_on_env_problems():
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_equals_brute_force_on_env_problems(bound):
     # loose odometry, noisy returns and dense clutter make wide, overlapping gates
     probs = env_problems("SlamGym/MdaCircle-v0", 40, seed=3, clutter_density=0.1, control_noise=(1.0, 0.15),
                          n_landmarks=60, range_noise=0.3, bearing_noise=0.02)
     small = _small(probs, max_meas=8)
     assert len(small) >= 8
     for p in small:
-        _check_equal(p)
+        _check_equal(p, bound=bound)
 
 
+@pytest.mark.parametrize("bound", BOUNDS)
 @pytest.mark.parametrize("sensor", ["cartesian", "range_bearing"])
-def test_equals_brute_force_on_random_scenes(sensor):
+def test_equals_brute_force_on_random_scenes(sensor, bound):
     rng = np.random.default_rng(7)
     sm = CartesianSensor() if sensor == "cartesian" else RangeBearingSensor()
     checked = 0
@@ -97,10 +102,40 @@ def test_equals_brute_force_on_random_scenes(sensor):
         z = np.concatenate([zt + rng.multivariate_normal(np.zeros(2), R, zt.shape[0]), zc])
         p = single_frame_problem(np.zeros(3), pose_cov, lms, np.eye(2) * 0.02, z, R, sensor_model=sm)
         if _small([p]):
-            _check_equal(p)
-            _check_equal(p, joint_probability=0.95)
+            _check_equal(p, bound=bound)
+            _check_equal(p, joint_probability=0.95, bound=bound)
             checked += 1
     assert checked >= 20
+
+
+def test_suffix_matching_equals_scipy_maximum_matching():
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        m, n_keys = rng.integers(1, 9), rng.integers(1, 7)
+        adj = rng.random((m, n_keys)) < rng.uniform(0.1, 0.6)
+        keys = [[(0, int(c)) for c in np.flatnonzero(row)] for row in adj]
+        got = _suffix_matching(keys)
+        assert len(got) == m + 1 and got[m] == 0
+        for pos in range(m):
+            match = maximum_bipartite_matching(csr_array(adj[pos:].astype(np.int8)), perm_type="column")
+            assert got[pos] == int((match >= 0).sum()), (adj.astype(int), pos)
+    # keys of different frames never collide: two returns of two frames can both take landmark 0
+    assert _suffix_matching([[(0, 0)], [(1, 0)]])[0] == 2
+    assert _suffix_matching([[(0, 0)], [(0, 0)]])[0] == 1
+
+
+def test_matching_bound_finds_the_counting_bounds_hypothesis_through_fewer_nodes():
+    # jcbb's own rollout in clutter: tentative landmarks born from clutter crowd the gates (module docstring)
+    probs = env_problems("SlamGym/MdaDense-v0", 40, seed=1, agent_name="jcbb", clutter_density=0.1)
+    fewer = 0
+    for p in probs:
+        a, b = jcbb_search(p, bound="count"), jcbb_search(p, bound="matching")
+        assert not a.truncated and not b.truncated
+        np.testing.assert_array_equal(a.pairs, b.pairs)
+        assert a.nis == b.nis  # the same pairings in the same order: the same arithmetic
+        assert b.nodes <= a.nodes
+        fewer += b.nodes < a.nodes
+    assert fewer >= 5
 
 
 def test_incremental_nis_equals_joint_innovation():
@@ -162,6 +197,10 @@ def test_settings_are_validated():
         JCBBSettings(joint_probability=1.5)
     with pytest.raises(ValueError, match="unknown setting"):
         agents.make("jcbb", max_node=3)
+    with pytest.raises(ValueError, match="JCBBSettings.bound"):
+        JCBBSettings(bound="tight")
+    with pytest.raises(ValueError, match="bound must be one of"):
+        jcbb_search(crowding_scene(), bound="tight")
 
 
 def crowding_scene():
