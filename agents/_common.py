@@ -33,6 +33,7 @@ is often the smaller one; with ``"after"`` it cannot take that return (see :mod:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import numpy as np
@@ -96,7 +97,13 @@ def check_problem(problem: Any, who: str) -> AssociationProblem:
 
 def gate_probability(problem: AssociationProblem) -> float:
     """The probability behind ``problem.gate`` (a 2-dof chi-square quantile)."""
-    return float(chi2.cdf(problem.gate, 2))
+    return _chi2_cdf_2dof(float(problem.gate))
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_cdf_2dof(gate: float) -> float:
+    # a run uses one gate or a few: scipy's cdf (a tenth of a millisecond) once for each
+    return float(chi2.cdf(gate, 2))
 
 
 def joint_thresholds(problem: AssociationProblem, k_max: int, probability: float | None = None) -> np.ndarray:

@@ -27,8 +27,14 @@ bound prunes a branch that cannot reach more pairings than the best so far, or t
   the measurement order is computed once per problem, by adding the measurements from the last one and searching
   one augmenting path for each (Kuhn's algorithm: adding one vertex raises a maximum matching by at most one, and
   only along a path from it). Both bounds are admissible, so both give the same hypothesis, the matching bound
-  through fewer nodes (tested against each other and against brute force). Each node's hypothesis is jointly compatible, so the result is the best among
-hypotheses whose every prefix (in measurement order) is jointly compatible: the hypotheses the tree can reach.
+  through fewer nodes (tested against each other and against brute force).
+
+Each node's hypothesis is jointly compatible, so the result is the best among hypotheses whose every prefix (in
+measurement order) is jointly compatible: the hypotheses the tree can reach.
+
+The search is written once in numpy here (the reference, ``kernels="numpy"``) and once compiled by numba in
+:mod:`agents.jcbb_kernel` (``"numba"``; ``"auto"``, the default, takes it where numba imports). The two visit the same
+nodes and find the same hypothesis; the joint NIS agrees to rounding (tested).
 
 p is the probability behind the individual gate (``problem.gate``) unless ``joint_probability`` is given. An
 optional node or time budget stops the search early with the best hypothesis found so far; the agent counts such
@@ -58,6 +64,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slam_gym.kernels import KERNELS
+from slam_gym.kernels import load as load_kernels
 from slam_gym.problem import AssociationProblem
 
 from ._common import (TENTATIVE_RULES, UNDECIDED, check_problem, finish_decisions, is_int, is_number,
@@ -85,6 +93,8 @@ class JCBBSettings:
         nearest first)
     bound : "matching" (default) or "count" (the paper's): how the search bounds the pairings a branch can still
         add (module docstring); the hypothesis is the same, the number of nodes is not
+    kernels : "auto" (default: the compiled search where numba imports), "numba" or "numpy" (the reference); a
+        search with ``max_time_ms`` runs the reference, which reads the clock
     """
 
     joint_probability: float | None = None
@@ -94,11 +104,13 @@ class JCBBSettings:
     birth_density: float | None = None
     tentative: str = "together"
     bound: str = "matching"
+    kernels: str = "auto"
 
     def __post_init__(self):
         validate_fields(self, [
             ("tentative", self.tentative in TENTATIVE_RULES, f"must be one of {TENTATIVE_RULES}"),
             ("bound", self.bound in BOUNDS, f"must be one of {BOUNDS}"),
+            ("kernels", self.kernels in KERNELS, f"must be one of {KERNELS}"),
             ("joint_probability", self.joint_probability is None
              or (is_number(self.joint_probability) and 0.0 < self.joint_probability < 1.0),
              "must be None or a number in (0, 1)"),
@@ -156,15 +168,17 @@ def _suffix_matching(keys: list[list[tuple[int, int]]]) -> list[int]:
 
 def jcbb_search(problem: AssociationProblem, joint_probability: float | None = None, max_nodes: int | None = None,
                 max_time_ms: float | None = None, columns: np.ndarray | None = None,
-                bound: str = "matching") -> JcbbResult:
+                bound: str = "matching", kernels: str = "auto") -> JcbbResult:
     """Run the branch and bound on a problem; see the module docstring.
 
     ``columns`` : optional (L,) bool, the landmark columns the tree may pair (None: all).
     ``bound`` : "matching" or "count" (:data:`BOUNDS`).
+    ``kernels`` : "auto", "numba" or "numpy" (:class:`JCBBSettings`).
     """
     check_problem(problem, "jcbb")
     if bound not in BOUNDS:
         raise ValueError(f"jcbb: bound must be one of {BOUNDS}, got {bound!r}")
+    compiled = load_kernels(kernels).name == "numba" and max_time_ms is None
     n = problem.n_measurements
     gated = problem.gated if problem.n_landmarks else np.zeros((n, 0), dtype=bool)
     if columns is not None:
@@ -173,7 +187,7 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
             raise ValueError(f"jcbb: columns must be an (L,) bool array, L = {problem.n_landmarks}, "
                              f"got shape {columns.shape}")
         gated = gated & columns[None, :]
-    meas = [i for i in range(n) if gated[i].any()]
+    meas = np.flatnonzero(gated.any(axis=1)).tolist()
     M = len(meas)
     if M == 0:
         return JcbbResult(np.zeros((0, 2), dtype=np.int64), 0.0, 0, False)
@@ -188,6 +202,8 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
         reach_from = _suffix_matching([[(int(frames[i]), int(c)) for c in cs] for i, cs in zip(meas, cands)])
     else:
         reach_from = list(range(M, -1, -1))
+    if compiled:
+        return _compiled_search(problem, meas, cands, thr, reach_from, max_nodes)
 
     # per-level storage (a DFS touches one level at a time)
     Linv = np.zeros((2 * M, 2 * M))  # inverse of the lower Cholesky factor of S_H (lower triangular)
@@ -282,10 +298,32 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
     return JcbbResult(best["pairs"], float(best["nis"]), count["nodes"], truncated)
 
 
+def _compiled_search(problem, meas, cands, thr, reach_from, max_nodes) -> JcbbResult:
+    """The search of :mod:`agents.jcbb_kernel` on the levels the reference built, each candidate pair's state
+    indices, Jacobian and innovation gathered into one row."""
+    from .jcbb_kernel import search
+
+    frame_of_level, level_frame = np.unique(problem.z_frame[meas], return_inverse=True)
+    counts = np.array([c.size for c in cands], dtype=np.int64)
+    cand_ptr = np.zeros(len(cands) + 1, dtype=np.int64)
+    np.cumsum(counts, out=cand_ptr[1:])
+    cols = np.concatenate(cands).astype(np.int64)
+    rows = np.repeat(np.asarray(meas, dtype=np.int64), counts)
+    idx_all = np.concatenate([problem.z_pose_index[rows], problem.landmark_index[cols]], axis=1).astype(np.int64)
+    H_all = np.concatenate([problem.H_pose[rows, cols], problem.H_landmark[rows, cols]], axis=2).astype(np.float64)
+    nu_all = np.ascontiguousarray(problem.innovation[rows, cols], dtype=np.float64)
+    pairs, nis, nodes, truncated = search(
+        np.asarray(meas, dtype=np.int64), cand_ptr, cols, idx_all, H_all, nu_all, level_frame.astype(np.int64),
+        frame_of_level.size, problem.n_landmarks, np.ascontiguousarray(problem.state_cov, dtype=np.float64),
+        np.ascontiguousarray(problem.R, dtype=np.float64), np.asarray(thr, dtype=np.float64),
+        np.asarray(reach_from, dtype=np.int64), -1 if max_nodes is None else max_nodes)
+    return JcbbResult(pairs, float(nis), int(nodes), bool(truncated))
+
+
 def _search(problem: AssociationProblem, s: JCBBSettings) -> JcbbResult:
     check_problem(problem, "jcbb")
     cols = None if s.tentative == "together" else np.asarray(problem.landmark_confirmed, dtype=bool)
-    return jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms, cols, s.bound)
+    return jcbb_search(problem, s.joint_probability, s.max_nodes, s.max_time_ms, cols, s.bound, s.kernels)
 
 
 def _decisions(problem: AssociationProblem, result: JcbbResult, s: JCBBSettings) -> np.ndarray:

@@ -1,5 +1,6 @@
 """JCBB against brute-force search for the largest jointly compatible hypothesis (under both of its bounds); the
-matching bound against scipy's maximum bipartite matching; the close-landmarks scene."""
+matching bound against scipy's maximum bipartite matching; the compiled search against the numpy reference; the
+close-landmarks scene."""
 
 from __future__ import annotations
 
@@ -69,15 +70,23 @@ def _check_equal(p, **kw):
     assert not r.truncated
 
 
+@pytest.fixture(scope="module")
+def clutter_rollout():
+    """jcbb's own rollout in clutter: tentative landmarks born from clutter crowd the gates (module docstring of
+    agents.jcbb), so the trees are large."""
+    return env_problems("SlamGym/MdaDense-v0", 40, seed=1, agent_name="jcbb", clutter_density=0.1)
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
 @pytest.mark.parametrize("bound", BOUNDS)
-def test_equals_brute_force_on_env_problems(bound):
+def test_equals_brute_force_on_env_problems(bound, kernels):
     # loose odometry, noisy returns and dense clutter make wide, overlapping gates
     probs = env_problems("SlamGym/MdaCircle-v0", 40, seed=3, clutter_density=0.1, control_noise=(1.0, 0.15),
                          n_landmarks=60, range_noise=0.3, bearing_noise=0.02)
     small = _small(probs, max_meas=8)
     assert len(small) >= 8
     for p in small:
-        _check_equal(p, bound=bound)
+        _check_equal(p, bound=bound, kernels=kernels)
 
 
 @pytest.mark.parametrize("bound", BOUNDS)
@@ -124,18 +133,40 @@ def test_suffix_matching_equals_scipy_maximum_matching():
     assert _suffix_matching([[(0, 0)], [(0, 0)]])[0] == 1
 
 
-def test_matching_bound_finds_the_counting_bounds_hypothesis_through_fewer_nodes():
-    # jcbb's own rollout in clutter: tentative landmarks born from clutter crowd the gates (module docstring)
-    probs = env_problems("SlamGym/MdaDense-v0", 40, seed=1, agent_name="jcbb", clutter_density=0.1)
+def test_matching_bound_finds_the_counting_bounds_hypothesis_through_fewer_nodes(clutter_rollout):
     fewer = 0
-    for p in probs:
-        a, b = jcbb_search(p, bound="count"), jcbb_search(p, bound="matching")
+    for p in clutter_rollout:
+        a, b = jcbb_search(p, bound="count", kernels="numpy"), jcbb_search(p, bound="matching", kernels="numpy")
         assert not a.truncated and not b.truncated
         np.testing.assert_array_equal(a.pairs, b.pairs)
         assert a.nis == b.nis  # the same pairings in the same order: the same arithmetic
         assert b.nodes <= a.nodes
         fewer += b.nodes < a.nodes
     assert fewer >= 5
+
+
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_compiled_search_visits_the_references_nodes(clutter_rollout, bound):
+    big = 0
+    for p in clutter_rollout:
+        for budget in (None, 7):
+            a = jcbb_search(p, max_nodes=budget, bound=bound, kernels="numpy")
+            b = jcbb_search(p, max_nodes=budget, bound=bound, kernels="numba")
+            # the same tree: the same nodes, budget cuts and pairings (the tests above check them against brute force)
+            assert (b.nodes, b.truncated) == (a.nodes, a.truncated)
+            np.testing.assert_array_equal(b.pairs, a.pairs)
+            # the joint NIS summed in the kernel's order rather than through numpy's products: equal to rounding
+            assert b.nis == pytest.approx(a.nis, rel=1e-9, abs=1e-12)
+            big += budget is None and a.nodes > 20
+    assert big >= 3  # trees with real branching, not only a path
+
+
+def test_a_time_budget_runs_the_reference(clutter_rollout):
+    p = max(clutter_rollout, key=lambda q: q.n_measurements)
+    want = jcbb_search(p, kernels="numpy")
+    got = jcbb_search(p, max_time_ms=1e6, kernels="numba")  # the kernel cannot read the clock
+    assert (got.nodes, got.nis) == (want.nodes, want.nis)  # the reference's own arithmetic, bit for bit
+    np.testing.assert_array_equal(got.pairs, want.pairs)
 
 
 def test_incremental_nis_equals_joint_innovation():
@@ -199,6 +230,8 @@ def test_settings_are_validated():
         agents.make("jcbb", max_node=3)
     with pytest.raises(ValueError, match="JCBBSettings.bound"):
         JCBBSettings(bound="tight")
+    with pytest.raises(ValueError, match="JCBBSettings.kernels"):
+        JCBBSettings(kernels="fast")
     with pytest.raises(ValueError, match="bound must be one of"):
         jcbb_search(crowding_scene(), bound="tight")
 
