@@ -2,7 +2,9 @@
 
 On SlamGym/MdaDense-v0, one process, one BLAS thread; ``ms_per_step`` is the agent's own decision time (the episode
 runner times ``act``). Also recorded: JCBB's tree nodes per step (mean and largest) and the steps its node budget
-cut short, and MDA's LP variables per step: the search-space growth behind the times. Writes ``fig10.csv``,
+cut short, and MDA's LP variables per step: the search-space growth behind the times. Before the timed grid each
+agent plays one untimed episode of ``WARM_UP_STEPS`` steps at the densest clutter, so that the first call's loading
+(or, in a fresh install, compiling) of numba kernels is not charged to the first point. Writes ``fig10.csv``,
 ``fig10.png`` (log scale) and ``fig10.md``. Timings depend on the machine and on what else runs on it.
 """
 
@@ -20,6 +22,7 @@ __all__ = ["ENTRY", "run", "table", "DENSITIES"]
 
 DENSITIES = (0.0025, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 AGENTS = ("nn", "jcbb", "mda", "ip")
+WARM_UP_STEPS = 5  #: the untimed episode per agent before the grid
 
 
 def add_options(p) -> None:
@@ -43,6 +46,8 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, runs: int, st
                   {"max_nodes": jcbb_max_nodes} if n == "jcbb" else {})
              for d in densities for n in names for s in range(runs)]
     out_dir.mkdir(parents=True, exist_ok=True)
+    run_grid([dict(t, env_kwargs=dict(t["env_kwargs"], clutter_density=max(densities), episode_steps=WARM_UP_STEPS))
+              for t in tasks if t["seed"] == 0 and t["param"] == densities[0]], progress=False)  # untimed warm-up
     t0 = time.perf_counter()
     result = table(pd.DataFrame(run_grid(tasks, jobs=1)), names)  # one process: the timings are the figure
     result.to_csv(out_dir / "fig10.csv", index=False)
@@ -97,8 +102,9 @@ def markdown(t, names, runs: int, steps: int, env: str, episodes: int, wall_s: f
         search.append(["MDA LP variables a step"] + [f"{g.lp_variables_per_step[d]:.0f}" for d in dens])
     head = ["clutter [m^-2]"] + [f"{d:g}" for d in dens]
     page = (f"# Agent time per step [ms] against clutter on {env} (MDA paper Fig. 10 / 16)\n\n"
-            f"{runs} runs x {steps} steps per point, one process, one BLAS thread; {episodes} episodes in "
-            f"{wall_s:.0f} s (fig10.csv, fig10.png).\n\n{markdown_table(head, rows)}\n")
+            f"{runs} runs x {steps} steps per point, one process, one BLAS thread, after an untimed "
+            f"{WARM_UP_STEPS}-step episode per agent; {episodes} episodes in {wall_s:.0f} s (fig10.csv, fig10.png)."
+            f"\n\n{markdown_table(head, rows)}\n")
     if search:
         page += f"\n{markdown_table(['search space'] + head[1:], search)}\n"
     return page + "\n![agent time per step against clutter](fig10.png)\n"
