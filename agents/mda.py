@@ -47,6 +47,11 @@ small simplex with its own certificate (HiGHS where no unique optimum is certifi
 program to HiGHS (``scipy.optimize.linprog(method="highs")``); ``"cvxpy"`` formulates it in cvxpy (the ``cvxpy``
 extra). All three return the same optimum where it is unique.
 
+The enumeration of the variables (their sequences and costs, with the EKF updates along them) is written once in
+numpy (``_expand``, the reference, ``kernels="numpy"``) and once compiled by numba for the range-bearing sensor
+(:mod:`agents.mda_kernel`; ``kernels="auto"``, the default, takes it where numba imports). The two give the same
+variables and the costs to rounding (tested, with the decisions).
+
 Fractional solutions (section V)
 --------------------------------
 The env takes hard decisions, so the JPDA-style weighted update of eq. 54-59 is not available. The variables are
@@ -79,6 +84,9 @@ from functools import cached_property
 
 import numpy as np
 
+from slam_gym.kernels import KERNELS
+from slam_gym.kernels import load as load_kernels
+from slam_gym.models import RangeBearingSensor
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
 
 from . import mda_lp
@@ -106,6 +114,8 @@ class MDASettings:
     solver : the LP solver, one of :data:`agents.mda_lp.SOLVERS`: "decomposed" (the per-feature minima with their
         certificate, HiGHS where it fails), "highs" (HiGHS on the whole program), "cvxpy" (needs the cvxpy extra)
     new_landmarks, birth_density : the NEW / CLUTTER rule of agents._common
+    kernels : "auto" (default: the compiled enumeration of :mod:`agents.mda_kernel` where numba imports and the
+        sensor is range-bearing), "numba" or "numpy" (the reference)
     """
 
     window: int = 2
@@ -116,10 +126,12 @@ class MDASettings:
     solver: str = "decomposed"
     new_landmarks: bool = True
     birth_density: float | None = None
+    kernels: str = "auto"
 
     def __post_init__(self):
         validate_fields(self, [
             ("window", is_int(self.window, 1), "must be an integer >= 1"),
+            ("kernels", self.kernels in KERNELS, f"must be one of {KERNELS}"),
             ("fractional", self.fractional in _FRACTIONAL, f"must be one of {_FRACTIONAL}"),
             ("p_detect", self.p_detect is None or (is_number(self.p_detect) and 0.0 < self.p_detect < 1.0),
              "must be None or a number in (0, 1)"),
@@ -212,17 +224,35 @@ def _build(problem: AssociationProblem, s: MDASettings) -> MdaProgram:
     pdt = problem.p_detect[feats]
     pd = np.where((frames == problem.frame)[None, :] & (pdt[:, None] > 0), pdt[:, None], _nominal_pd(problem, s))
     pd = np.clip(pd, _P_MIN, 1.0 - _P_MIN)  # (features, N)
-    R = problem.R
-    sm = problem.sensor_model
     # local joint Gaussian of (the pose of each window frame, landmark t), one per feature
     poses = np.concatenate([problem.z_pose_index[rows[0]] for rows in rows_of])
     idx = np.concatenate([np.broadcast_to(poses, (feats.size, 3 * N)), problem.landmark_index[feats]], axis=1)
-    D = idx.shape[1]
-    lm = slice(3 * N, 3 * N + 2)
-    # nodes: feature (row of feats), mean, covariance, cost, sequence so far, conditioned on some measurement
-    node_f = np.arange(feats.size)
     mean = problem.state_mean[idx]
     cov = problem.state_cov[idx[:, :, None], idx[:, None, :]]
+    if _compiled(s, problem):
+        node_f, seq, cost = _expand_compiled(problem, s, gated, feats, rows_of, lam, pd, mean, cov)
+    else:
+        node_f, seq, cost = _expand(problem, s, gated, feats, rows_of, lam, pd, mean, cov)
+    order = np.lexsort(tuple(seq[:, l] for l in range(N - 1, -1, -1)) + (node_f,))
+    return MdaProgram(frames=frames, decide=decide, feature=feats[node_f[order]], sequence=seq[order],
+                      cost=cost[order])
+
+
+def _compiled(s: MDASettings, problem: AssociationProblem) -> bool:
+    """Whether the step takes :mod:`agents.mda_kernel`: compiled kernels chosen, the range-bearing sensor."""
+    return type(problem.sensor_model) is RangeBearingSensor and load_kernels(s.kernels).name == "numba"
+
+
+def _expand(problem, s, gated, feats, rows_of, lam, pd, mean, cov):
+    """The numpy reference of the enumeration: (node_f, seq, cost), the feature row, sequence and cost of each
+    variable, in the order they are made (:func:`_build` sorts them)."""
+    N = len(rows_of)
+    D = mean.shape[1]
+    lm = slice(3 * N, 3 * N + 2)
+    R = problem.R
+    sm = problem.sensor_model
+    # nodes: feature (row of feats), mean, covariance, cost, sequence so far, conditioned on some measurement
+    node_f = np.arange(feats.size)
     cost = np.zeros(feats.size)
     seq = np.zeros((feats.size, 0), dtype=np.int64)
     cond = np.zeros(feats.size, dtype=bool)
@@ -270,9 +300,29 @@ def _build(problem: AssociationProblem, s: MDASettings) -> MdaProgram:
         node_f, mean, cov, cost, seq, cond = (np.concatenate(x) for x in zip(*parts))
         if cost.size > s.max_variables:
             raise _TooLarge
-    order = np.lexsort(tuple(seq[:, l] for l in range(N - 1, -1, -1)) + (node_f,))
-    return MdaProgram(frames=frames, decide=decide, feature=feats[node_f[order]], sequence=seq[order],
-                      cost=cost[order])
+    return node_f, seq, cost
+
+
+def _expand_compiled(problem, s, gated, feats, rows_of, lam, pd, mean, cov):
+    """:func:`_expand` through :func:`agents.mda_kernel.expand`, with the problem's predictions of each feature
+    from each window frame's pose gathered (the first gated measurement of the frame, as the reference takes)."""
+    from .mda_kernel import expand
+
+    N, F = len(rows_of), feats.size
+    zp0, Hx0, Hm0 = np.zeros((N, F, 2)), np.zeros((N, F, 2, 3)), np.zeros((N, F, 2, 2))
+    for l, rows in enumerate(rows_of):
+        i0 = rows[np.argmax(gated[np.ix_(rows, feats)], axis=0)]  # features without a gated one: unused
+        zp0[l], Hx0[l], Hm0[l] = problem.z_pred[i0, feats], problem.H_pose[i0, feats], problem.H_landmark[i0, feats]
+    rows_ptr = np.zeros(N + 1, dtype=np.int64)
+    np.cumsum([r.size for r in rows_of], out=rows_ptr[1:])
+    node_f, seq, cost, too_large = expand(
+        np.ascontiguousarray(mean, dtype=np.float64), np.ascontiguousarray(cov, dtype=np.float64), pd, rows_ptr,
+        np.concatenate(rows_of).astype(np.int64), np.ascontiguousarray(gated[:, feats]),
+        np.ascontiguousarray(problem.z, dtype=np.float64), np.asarray(lam, dtype=np.float64), zp0, Hx0, Hm0,
+        np.ascontiguousarray(problem.R, dtype=np.float64), s.max_variables)
+    if too_large:
+        raise _TooLarge
+    return node_f, seq, cost
 
 
 def solve_program(program: MdaProgram, integral: bool = False, solver: str = "decomposed"):

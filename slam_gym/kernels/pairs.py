@@ -17,7 +17,7 @@ _TWO_PI = 2.0 * math.pi
 
 
 @njit(cache=True, error_model="numpy")
-def _wrap(a):
+def wrap(a):
     """:func:`slam_gym.models.wrap_angle` of one angle."""
     return (a + math.pi) % _TWO_PI - math.pi
 
@@ -44,7 +44,7 @@ def pairs_current(x, P, lm_idx, pz, R):
         q = dx * dx + dy * dy
         r = math.sqrt(q)
         zp[j, 0] = r
-        zp[j, 1] = _wrap(math.atan2(dy, dx) - x[2])
+        zp[j, 1] = wrap(math.atan2(dy, dx) - x[2])
         h00, h01, h10, h11 = dx / r, dy / r, -dy / q, dx / q
         Hm[j, 0, 0], Hm[j, 0, 1], Hm[j, 1, 0], Hm[j, 1, 1] = h00, h01, h10, h11
         Hx[j, 0, 0], Hx[j, 0, 1], Hx[j, 1, 0], Hx[j, 1, 1] = -h00, -h01, -h10, -h11
@@ -81,7 +81,7 @@ def pairs_current(x, P, lm_idx, pz, R):
                     H_lm[i, j, u, v] = Hm[j, u, v]
                     S[i, j, u, v] = Sp[j, u, v]
             v0 = pz[i, 0] - zp[j, 0]
-            v1 = _wrap(pz[i, 1] - zp[j, 1])
+            v1 = wrap(pz[i, 1] - zp[j, 1])
             innov[i, j, 0], innov[i, j, 1] = v0, v1
             # nu^T S^-1 nu with the closed-form 2x2 inverse (reference.mahalanobis)
             a, b, c, e = Sp[j, 0, 0], Sp[j, 0, 1], Sp[j, 1, 0], Sp[j, 1, 1]

@@ -137,13 +137,15 @@ def test_costs_equal_the_joint_gaussian_for_a_linear_sensor():
     assert _cost_of(prog, 0, [0, 1]) == pytest.approx(-2 * np.log(PD / lam) - logn(nu, S), rel=1e-10)
 
 
-def test_second_frame_likelihood_is_update_then_predict():
-    """Eq. 43-53 done on the whole state: EKF update with z0, predict z1 at the updated mean (range-bearing)."""
+@pytest.mark.parametrize("kernels", ["numpy", "numba"])
+def test_second_frame_likelihood_is_update_then_predict(kernels):
+    """Eq. 43-53 done on the whole state: EKF update with z0, predict z1 at the updated mean (range-bearing), by the
+    numpy enumeration and by the compiled one."""
     from slam_gym.models import RangeBearingSensor
 
     sm = RangeBearingSensor()
     p = two_frame_scene(sm, offset=0.01)
-    prog = mda_program(p)
+    prog = mda_program(p, kernels=kernels)
     x, P = p.state_mean.copy(), p.state_cov.copy()
     Hf = np.zeros((2, x.size))
     Hf[:, 3:6] = p.H_pose[0, 0]
@@ -163,6 +165,41 @@ def test_second_frame_likelihood_is_update_then_predict():
     lam = 0.01 * p.z[:, 0]
     expected = -np.log(PD / lam[0]) - np.log(PD / lam[1]) - ll1 - ll2
     assert _cost_of(prog, 0, [0, 1]) == pytest.approx(expected, rel=1e-9)
+
+
+def _same_program(a, b):
+    np.testing.assert_array_equal(a.feature, b.feature)  # the same variables, in the same order
+    np.testing.assert_array_equal(a.sequence, b.sequence)
+    # the costs summed in the kernel's order, its 2 x 2 inverses in closed form: equal to rounding
+    np.testing.assert_allclose(b.cost, a.cost, rtol=1e-9, atol=1e-9)
+
+
+def test_compiled_enumeration_equals_the_reference(programs):
+    assert any(w == 3 for _, w, _ in programs)  # three-frame windows: two EKF updates along a sequence
+    for p, window, prog in programs:
+        _same_program(prog, mda_program(p, window=window, kernels="numba"))
+        _same_program(prog, mda_program(p, window=window, kernels="numpy"))
+
+
+def test_compiled_mda_decides_as_the_reference_in_clutter():
+    probs = env_problems("SlamGym/MdaDense-v0", 40, seed=4, agent_name="mda", clutter_density=0.2)
+    a, b = agents.make("mda", kernels="numpy"), agents.make("mda", kernels="numba")
+    big = 0
+    for p in probs:
+        _same_program(mda_program(p, kernels="numpy"), mda_program(p, kernels="numba"))
+        np.testing.assert_array_equal(a.act(p), b.act(p))
+        big += mda_program(p).n_variables > 60
+    assert big >= 10
+    assert a.stats() == b.stats()
+
+
+def test_too_large_a_program_falls_back_alike():
+    probs = env_problems("SlamGym/MdaDense-v0", 20, seed=4, agent_name="mda", clutter_density=0.1)
+    a = agents.make("mda", kernels="numpy", max_variables=8)
+    b = agents.make("mda", kernels="numba", max_variables=8)
+    for p in probs:
+        np.testing.assert_array_equal(a.act(p), b.act(p))
+    assert a.stats() == b.stats() and a.stats()["fallback_steps"] > 0
 
 
 # ---- the deferral protocol -----------------------------------------------------------------------------------
@@ -297,6 +334,8 @@ def test_settings_are_validated():
         MDASettings(p_detect=1.0)
     with pytest.raises(ValueError, match="MDASettings.solver"):
         MDASettings(solver="simplex")
+    with pytest.raises(ValueError, match="MDASettings.kernels"):
+        MDASettings(kernels="fast")
 
 
 
