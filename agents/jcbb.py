@@ -26,15 +26,17 @@ bound prunes a branch that cannot reach more pairings than the best so far, or t
   and this bound counts that landmark once where the paper's counts every return. The bound for each suffix of
   the measurement order is computed once per problem, by adding the measurements from the last one and searching
   one augmenting path for each (Kuhn's algorithm: adding one vertex raises a maximum matching by at most one, and
-  only along a path from it). Both bounds are admissible, so both give the same hypothesis, the matching bound
-  through fewer nodes (tested against each other and against brute force).
+  only along a path from it). Both bounds are admissible, so a search that no budget cuts returns the same
+  hypothesis under either, the matching bound through fewer nodes (tested against each other and against brute
+  force); where a budget cuts the search, the two may stop at different hypotheses.
 
 Each node's hypothesis is jointly compatible, so the result is the best among hypotheses whose every prefix (in
 measurement order) is jointly compatible: the hypotheses the tree can reach.
 
 The search is written once in numpy here (the reference, ``kernels="numpy"``) and once compiled by numba in
-:mod:`agents.jcbb_kernel` (``"numba"``; ``"auto"``, the default, takes it where numba imports). The two visit the same
-nodes and find the same hypothesis; the joint NIS agrees to rounding (tested).
+:mod:`agents.jcbb_kernel` (``"numba"``; ``"auto"``, the default, takes it where numba imports). The joint NIS agrees
+to rounding, so the two visit the same nodes and find the same hypothesis unless a joint test or a tie falls within
+that rounding (tested).
 
 p is the probability behind the individual gate (``problem.gate``) unless ``joint_probability`` is given. An
 optional node or time budget stops the search early with the best hypothesis found so far; the agent counts such
@@ -92,7 +94,7 @@ class JCBBSettings:
         pairs confirmed landmarks only; measurements it leaves unpaired then go to gated tentative landmarks,
         nearest first)
     bound : "matching" (default) or "count" (the paper's): how the search bounds the pairings a branch can still
-        add (module docstring); the hypothesis is the same, the number of nodes is not
+        add (module docstring); without a budget cut the hypothesis is the same, the number of nodes is not
     kernels : "auto" (default: the compiled search where numba imports), "numba" or "numpy" (the reference); a
         search with ``max_time_ms`` runs the reference, which reads the clock
     """
@@ -178,6 +180,8 @@ def jcbb_search(problem: AssociationProblem, joint_probability: float | None = N
     check_problem(problem, "jcbb")
     if bound not in BOUNDS:
         raise ValueError(f"jcbb: bound must be one of {BOUNDS}, got {bound!r}")
+    if max_nodes is not None and not is_int(max_nodes, 1):
+        raise ValueError(f"jcbb: max_nodes must be None or an integer >= 1, got {max_nodes!r}")
     compiled = load_kernels(kernels).name == "numba" and max_time_ms is None
     n = problem.n_measurements
     gated = problem.gated if problem.n_landmarks else np.zeros((n, 0), dtype=bool)

@@ -2,8 +2,9 @@
 
 :func:`search` is the depth-first search of :func:`agents.jcbb.jcbb_search` (the numpy reference, read its module
 docstring for the maths) over flat arrays, with an explicit stack in place of the recursion: the same levels, the same
-candidate order, the same pruning tests in the same places, so it visits the same nodes. Its products are loops over
-the triangle of ``L^-1`` where the reference calls numpy, so the joint NIS agrees to rounding, not bit for bit. The
+candidate order, the same pruning tests in the same places. Its products are loops over the triangle of ``L^-1``
+where the reference calls numpy, so the joint NIS agrees to rounding, not bit for bit; the two visit the same nodes
+and find the same hypothesis unless a joint test or a comparison of two NIS values falls within that rounding. The
 time budget (``max_time_ms``) is the reference's alone; the caller hands such searches there.
 """
 
@@ -46,12 +47,12 @@ def _extend(k, t, idx_all, H_all, nu_all, P, R, Linv, w, idx_stack, H_stack, L21
         C = np.zeros((2 * k, 2))
         for j in range(k):
             for r in range(2):
-                for b in range(5):  # t = (H_j P[idx_j, idx_q])[r, b]
-                    t = 0.0
+                for b in range(5):  # acc = (H_j P[idx_j, idx_q])[r, b]
+                    acc = 0.0
                     for a in range(5):
-                        t += H_stack[j, r, a] * P[idx_stack[j, a], idx_q[b]]
-                    C[2 * j + r, 0] += t * H_q[0, b]
-                    C[2 * j + r, 1] += t * H_q[1, b]
+                        acc += H_stack[j, r, a] * P[idx_stack[j, a], idx_q[b]]
+                    C[2 * j + r, 0] += acc * H_q[0, b]
+                    C[2 * j + r, 1] += acc * H_q[1, b]
         # L21 = (L^-1 C)^T, L^-1 lower triangular
         for r in range(2 * k):
             s0 = 0.0

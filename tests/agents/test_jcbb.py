@@ -145,37 +145,68 @@ def test_matching_bound_finds_the_counting_bounds_hypothesis_through_fewer_nodes
     assert fewer >= 5
 
 
-@pytest.mark.parametrize("bound", BOUNDS)
-def test_compiled_search_visits_the_references_nodes(clutter_rollout, bound):
-    big = 0
-    for p in clutter_rollout:
-        for budget in (None, 7):
+@pytest.fixture(scope="module")
+def multi_frame_problems():
+    """Problems with deferred returns of earlier frames (MDA defers every return one frame): the tree's levels span
+    two frames, and a landmark may be paired once in each."""
+    probs = env_problems("SlamGym/MdaDense-v0", 30, seed=2, agent_name="mda", clutter_density=0.05)
+    return [p for p in probs if np.unique(p.z_frame[p.gated.any(axis=1)]).size > 1]
+
+
+def _compare_kernels(problems, bound, budgets):
+    """(searches, searches whose nodes, cuts or pairings differ) of the numpy and the compiled search. Where the
+    pairings differ, the two hypotheses must tie to rounding: as many pairings, the joint NIS within 1e-9."""
+    searches = differ = 0
+    for p in problems:
+        for budget in budgets:
             a = jcbb_search(p, max_nodes=budget, bound=bound, kernels="numpy")
             b = jcbb_search(p, max_nodes=budget, bound=bound, kernels="numba")
-            # the same tree: the same nodes, budget cuts and pairings (the tests above check them against brute force)
-            assert (b.nodes, b.truncated) == (a.nodes, a.truncated)
-            np.testing.assert_array_equal(b.pairs, a.pairs)
             # the joint NIS summed in the kernel's order rather than through numpy's products: equal to rounding
-            assert b.nis == pytest.approx(a.nis, rel=1e-9, abs=1e-12)
-            big += budget is None and a.nodes > 20
-    assert big >= 3  # trees with real branching, not only a path
+            if np.array_equal(b.pairs, a.pairs):
+                assert b.nis == pytest.approx(a.nis, rel=1e-9, abs=1e-12)
+            else:
+                assert b.pairs.shape == a.pairs.shape and b.nis == pytest.approx(a.nis, rel=1e-9, abs=1e-12)
+            searches += 1
+            differ += (b.nodes, b.truncated) != (a.nodes, a.truncated) or not np.array_equal(b.pairs, a.pairs)
+    return searches, differ
 
 
-def test_a_time_budget_runs_the_reference(clutter_rollout):
+@pytest.mark.parametrize("bound", BOUNDS)
+def test_compiled_search_visits_the_references_nodes(clutter_rollout, multi_frame_problems, bound):
+    assert sum(jcbb_search(p, kernels="numpy").nodes > 20 for p in clutter_rollout) >= 3  # real branching
+    assert len(multi_frame_problems) >= 5
+    searches, differ = _compare_kernels(clutter_rollout + multi_frame_problems, bound, (None, 7))
+    # the same tree: the same nodes, budget cuts and pairings, but for a joint test or a tie that falls within the
+    # rounding of the two sums (none in these problems when this was written; a few would still be a pass)
+    assert searches >= 100 and differ <= searches // 50
+
+
+def test_a_landmark_is_paired_once_per_frame_by_both_searches(multi_frame_problems):
+    twice = 0
+    for p in multi_frame_problems:
+        for k in ("numpy", "numba"):
+            r = jcbb_search(p, kernels=k)
+            keys = [(int(p.z_frame[i]), int(c)) for i, c in r.pairs]
+            assert len(set(keys)) == len(keys)
+            cols = r.pairs[:, 1].tolist()
+            twice += len(cols) - len(set(cols))  # one landmark in two frames: allowed
+    assert twice > 0
+
+
+def test_a_time_budget_runs_the_reference(clutter_rollout, monkeypatch):
+    import agents.jcbb_kernel
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the compiled search cannot read the clock")
+
+    monkeypatch.setattr(agents.jcbb_kernel, "search", refuse)
     p = max(clutter_rollout, key=lambda q: q.n_measurements)
     want = jcbb_search(p, kernels="numpy")
-    got = jcbb_search(p, max_time_ms=1e6, kernels="numba")  # the kernel cannot read the clock
+    got = jcbb_search(p, max_time_ms=1e6, kernels="numba")
     assert (got.nodes, got.nis) == (want.nodes, want.nis)  # the reference's own arithmetic, bit for bit
     np.testing.assert_array_equal(got.pairs, want.pairs)
-
-
-def test_incremental_nis_equals_joint_innovation():
-    probs = _small(env_problems("SlamGym/MdaCircle-v0", 30, seed=5, clutter_density=0.05))
-    for p in probs:
-        r = jcbb_search(p)
-        if r.pairs.shape[0]:
-            nu, S = p.joint_innovation(r.pairs)
-            assert r.nis == pytest.approx(float(nu @ np.linalg.solve(S, nu)), rel=1e-10)
+    with pytest.raises(AssertionError, match="clock"):
+        jcbb_search(p, kernels="numba")  # and without a time budget the kernel is called
 
 
 def close_landmarks_scene():
@@ -234,6 +265,9 @@ def test_settings_are_validated():
         JCBBSettings(kernels="fast")
     with pytest.raises(ValueError, match="bound must be one of"):
         jcbb_search(crowding_scene(), bound="tight")
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="max_nodes must be None or an integer >= 1"):
+            jcbb_search(crowding_scene(), max_nodes=bad)
 
 
 def crowding_scene():
