@@ -309,15 +309,16 @@ def _expand_compiled(problem, s, gated, feats, rows_of, lam, pd, mean, cov):
     from .mda_kernel import expand
 
     N, F = len(rows_of), feats.size
+    gated_w = np.ascontiguousarray(gated[:, feats])  # (n, F), gathered once for the predictions and the kernel
     zp0, Hx0, Hm0 = np.zeros((N, F, 2)), np.zeros((N, F, 2, 3)), np.zeros((N, F, 2, 2))
     for l, rows in enumerate(rows_of):
-        i0 = rows[np.argmax(gated[np.ix_(rows, feats)], axis=0)]  # features without a gated one: unused
+        i0 = rows[np.argmax(gated_w[rows], axis=0)]  # features without a gated one: unused
         zp0[l], Hx0[l], Hm0[l] = problem.z_pred[i0, feats], problem.H_pose[i0, feats], problem.H_landmark[i0, feats]
     rows_ptr = np.zeros(N + 1, dtype=np.int64)
     np.cumsum([r.size for r in rows_of], out=rows_ptr[1:])
     node_f, seq, cost, too_large = expand(
         np.ascontiguousarray(mean, dtype=np.float64), np.ascontiguousarray(cov, dtype=np.float64), pd, rows_ptr,
-        np.concatenate(rows_of).astype(np.int64), np.ascontiguousarray(gated[:, feats]),
+        np.concatenate(rows_of).astype(np.int64), gated_w,
         np.ascontiguousarray(problem.z, dtype=np.float64), np.asarray(lam, dtype=np.float64), zp0, Hx0, Hm0,
         np.ascontiguousarray(problem.R, dtype=np.float64), s.max_variables)
     if too_large:
