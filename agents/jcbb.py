@@ -148,23 +148,36 @@ class _Stop(Exception):
 def _suffix_matching(keys: list[list[tuple[int, int]]]) -> list[int]:
     """(M + 1,) the size of a maximum matching of measurements pos .. M-1 to their keys (each key once), for
     every pos; keys[pos] lists the (frame, landmark) keys measurement pos may take. The measurements are added from
-    the last one, each with one augmenting-path search (Kuhn's algorithm)."""
+    the last one, each with one augmenting-path search (Kuhn's algorithm), depth first with an explicit stack: an
+    augmenting path may pass through every measurement already matched, deeper than Python's recursion limit."""
     owner: dict[tuple[int, int], int] = {}
 
-    def augment(p: int, seen: set) -> bool:
-        for key in keys[p]:
-            if key in seen:
-                continue
-            seen.add(key)
-            q = owner.get(key)
-            if q is None or augment(q, seen):
-                owner[key] = p
-                return True
+    def augment(p: int) -> bool:
+        seen: set = set()
+        stack = [(p, iter(keys[p]))]  # the measurements along the path, each with the keys it has still to try
+        path: list[tuple[int, int]] = []  # path[i]: the key stack[i] tries, held by stack[i + 1]
+        while stack:
+            for key in stack[-1][1]:
+                if key in seen:
+                    continue
+                seen.add(key)
+                path.append(key)
+                q = owner.get(key)
+                if q is None:  # a free key: each measurement on the path takes the key it tried
+                    for (m, _), k in zip(stack, path):
+                        owner[k] = m
+                    return True
+                stack.append((q, iter(keys[q])))
+                break
+            else:  # every key of the top measurement tried: back to the one that led to it
+                stack.pop()
+                if path:
+                    path.pop()
         return False
 
     out = [0] * (len(keys) + 1)
     for p in range(len(keys) - 1, -1, -1):
-        out[p] = out[p + 1] + int(augment(p, set()))
+        out[p] = out[p + 1] + int(augment(p))
     return out
 
 

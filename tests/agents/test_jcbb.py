@@ -133,6 +133,18 @@ def test_suffix_matching_equals_scipy_maximum_matching():
     assert _suffix_matching([[(0, 0)], [(0, 0)]])[0] == 1
 
 
+def test_suffix_matching_follows_an_augmenting_path_longer_than_the_recursion_limit():
+    import sys
+
+    # returns m_0 .. m_{L-1} take keys k_0 .. k_{L-1} in turn (each its first free key); the last one added can
+    # take only k_0, held by m_0, which moves to k_1, ... up to m_{L-1}, which moves to the free k_L: one
+    # augmenting path through all L matched returns (the list is in measurement order, added from its end)
+    L = sys.getrecursionlimit() + 500
+    keys = [[(0, 0)]] + [[(0, j), (0, j + 1)] for j in reversed(range(L))]
+    got = _suffix_matching(keys)
+    assert got[0] == L + 1 and got[1] == L and got[-1] == 0
+
+
 def test_matching_bound_finds_the_counting_bounds_hypothesis_through_fewer_nodes(clutter_rollout):
     fewer = 0
     for p in clutter_rollout:
