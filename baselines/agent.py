@@ -95,11 +95,6 @@ class LearnedAgent:
         self.assoc_bias = float(assoc_bias)
         self._bias = np.zeros(self.K + 3, dtype=np.float32)
         self._bias[: self.K] = self.assoc_bias
-        if backend == "numpy" and self.net.cfg.echo:
-            if kernels != "auto":
-                raise ValueError(f"kernels={kernels!r}: the folded forward has no echo features (yet); this checkpoint "
-                                 "plays through torch (kernels='auto')")
-            backend = self.backend = "torch"  # the numpy forward has no echo features (yet): play through torch
         self._policy = make_policy(self.net.cfg, self.net.state_dict(), kernels) if backend == "numpy" else None
         #: the folded forward's implementation ("numpy" or "numba"), None when playing through torch
         self.kernels = None if self._policy is None else self._policy.kernels

@@ -35,7 +35,7 @@ from numba import njit
 from slam_gym.kernels.pairs import clip
 
 from .fast import CF_HI, CF_LO
-from .features import CLAMP
+from .features import CLAMP, echo_features
 from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES
 
 __all__ = ["CompiledPolicy", "problem_features", "forward_tokens", "problem_logits"]
@@ -68,7 +68,7 @@ class CompiledPolicy:
         d = reference.d
         f = reference.f
         emb1, emb2 = f["emb1"], f["emb2"]
-        nm = N_MEAS_FEATURES
+        nm = reference.n_row  # the measurement rows' own features (and echo features) before the global ones
         # the embedding's block structure (NumpyPolicy.__init__): the measurement hidden units read every feature,
         # the global ones only the global features; the measurement and option outputs read only the measurement
         # hidden units, the global token only the global ones
@@ -96,6 +96,7 @@ class CompiledPolicy:
         self.dims = np.array([d, reference.h, len(reference.blocks)], np.int64)
         self.score_bias = reference.score_bias
         self._slot_bias: dict = {}
+        self._no_echo = np.zeros((cfg.max_measurements, 0), _F32)  # the echo argument of a network without them
 
     def slot_bias(self, bias=None) -> np.ndarray:
         """(K + 3,) float32: the score layer's output bias plus ``bias`` (K + 3,) or None, summed in float64 as the
@@ -112,10 +113,12 @@ class CompiledPolicy:
 
     def _problem_args(self, problem, big):
         cfg = self.cfg
+        n = min(problem.n_measurements, cfg.max_measurements)
+        echo = echo_features(problem, cfg.max_measurements)[:n] if cfg.echo else self._no_echo[:n]
         return (problem.d2, float(problem.gate), problem.S, problem.innovation, problem.landmark_confirmed, problem.z,
                 problem.z_frame, int(problem.frame), problem.can_defer, problem.state_cov, problem.pose_index,
-                min(problem.n_measurements, cfg.max_measurements), cfg.n_candidates, cfg.max_measurements,
-                float(cfg.gate), float(cfg.range_scale), cfg.max_deferral, float(big))
+                n, cfg.n_candidates, cfg.max_measurements, float(cfg.gate), float(cfg.range_scale), cfg.max_deferral,
+                float(big), echo)
 
     def problem_inputs(self, problem, big: float = 1e6):
         """:meth:`baselines.fast.NumpyPolicy.problem_inputs` through :func:`problem_features`: the inputs of
@@ -152,7 +155,7 @@ class CompiledPolicy:
 # ---- the problem's inputs ------------------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
 def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_defer, state_cov, pose_index, n, K,
-                     M, net_gate, range_scale, max_deferral, big):
+                     M, net_gate, range_scale, max_deferral, big, echo):
     """The inputs of the forward for the first n measurements of an association problem, as
     :meth:`baselines.fast.NumpyPolicy.problem_inputs` (its docstring and :meth:`~baselines.fast.NumpyPolicy.
     candidate_features`, :meth:`~baselines.fast.NumpyPolicy.measurement_features` and
@@ -160,9 +163,10 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
 
     D (n_all, L) d2, S (n_all, L, 2, 2), innovation (n_all, L, 2), confirmed (L,), z (n_all, 2), z_frame (n_all,),
     can_defer (n_all,), state_cov (d, d), pose_index (3,) the current pose's state entries; gate the problem's
-    gate, net_gate the network's (NetConfig.gate, which scales d2), range_scale and max_deferral the network's.
-    Returns cf (P, 11),
-    pk (P,), pi (P,), kmax, mf (n, 15), allowed (kmax + 3, n), cols (n, K).
+    gate, net_gate the network's (NetConfig.gate, which scales d2), range_scale and max_deferral the network's;
+    echo (n, e) the measurements' echo features (:func:`baselines.features.echo_features`, computed in numpy), e = 0
+    for a network without them. Returns cf (P, 11), pk (P,), pi (P,), kmax, mf (n, 8 + e + 7), allowed (kmax + 3, n),
+    cols (n, K).
 
     Candidates: a measurement's gated landmarks (d2 <= gate), nearest first, exact ties to the lower column, the first
     K kept.
@@ -263,7 +267,8 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
     g[5] = n / M
     g[6] = 1.0
     nm = N_MEAS_FEATURES
-    mf = np.empty((n, nm + N_GLOBAL_FEATURES + 1), f32)
+    ne = echo.shape[1]
+    mf = np.empty((n, nm + ne + N_GLOBAL_FEATURES + 1), f32)
     pi_b = f32(math.pi)
     inv_range = f32(1.0 / range_scale)
     inv_age = f32(1.0 / max(max_deferral, 1))
@@ -280,8 +285,10 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
         mf[i, 5] = cnt[i] * inv_k
         mf[i, 6] = min(best[i], f32(1.5))
         mf[i, 7] = f32(1.0) if can_defer[i] else f32(0.0)
+        for j in range(ne):
+            mf[i, nm + j] = echo[i, j]
         for j in range(N_GLOBAL_FEATURES + 1):
-            mf[i, nm + j] = g[j]
+            mf[i, nm + ne + j] = g[j]
     allowed = np.zeros((kmax + 3, n), np.bool_)
     for p in range(P):
         allowed[pk[p], pi[p]] = True
@@ -345,9 +352,10 @@ def forward_tokens(weights, layout, dims, cf, pk, pi, kmax, mf, allowed, meas_ma
     constructor state the network), evaluated over the allowed option tokens only.
 
     weights, layout: :class:`CompiledPolicy`'s packed weights; dims [d, heads, blocks]; cf (P, 11), pk, pi (P,),
-    kmax, mf (n, 15) (C-contiguous), allowed (kmax + 3, n): as the reference's inputs; meas_mask (n,) 1 for a real
-    measurement slot; slot_bias (K + 3,) added to each option's logit. Masked options get MASKED_LOGIT. The
-    products go to BLAS (``np.dot``), the attention, the normalisations and the ReLUs are loops.
+    kmax, mf (n, 8 + e + 7) (C-contiguous; e = 2 with the echo features, else 0), allowed (kmax + 3, n): as the
+    reference's inputs; meas_mask (n,) 1 for a real measurement slot; slot_bias (K + 3,) added to each option's
+    logit. Masked options get MASKED_LOGIT. The products go to BLAS (``np.dot``), the attention, the normalisations
+    and the ReLUs are loops.
     """
     d, h, nb = dims[0], dims[1], dims[2]
     c = d // h
@@ -592,12 +600,12 @@ def forward_tokens(weights, layout, dims, cf, pk, pi, kmax, mf, allowed, meas_ma
 
 @njit(cache=True, error_model="numpy")
 def problem_logits(weights, layout, dims, slot_bias, D, gate, S, innovation, confirmed, z, z_frame, frame, can_defer,
-                   state_cov, pose_index, n, K, M, net_gate, range_scale, max_deferral, big):
+                   state_cov, pose_index, n, K, M, net_gate, range_scale, max_deferral, big, echo):
     """:func:`problem_features` then :func:`forward_tokens`: the (n, K + 3) logits and the (n, K) candidate
     columns."""
     cf, pk, pi, kmax, mf, allowed, cols = problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame,
                                                            can_defer, state_cov, pose_index, n, K, M, net_gate,
-                                                           range_scale, max_deferral, big)
+                                                           range_scale, max_deferral, big, echo)
     return forward_tokens(weights, layout, dims, cf, pk, pi, kmax, mf, allowed, np.ones(n, np.float32),
                           slot_bias), cols
 

@@ -25,7 +25,8 @@ rearranged, exactly in algebra, into fewer and smaller operations with long inne
 
 :meth:`NumpyPolicy.problem_inputs` builds the inputs straight from an association problem's gated pairs, with the
 values :func:`slam_gym.observation.encode_observation` and :func:`baselines.features.rival_features` give (pinned in the
-tests); :meth:`NumpyPolicy.features` builds them from an observation dict.
+tests), and for a network that reads them (``NetConfig.echo``) the echo features of
+:func:`baselines.features.echo_features`; :meth:`NumpyPolicy.features` builds them from an observation dict.
 
 This is the reference of the forward the agents play with; :class:`baselines.compiled.CompiledPolicy` evaluates its
 folded weights with numba kernels, and :func:`baselines.policy.make_policy` picks one of the two.
@@ -37,8 +38,8 @@ import math
 
 import numpy as np
 
-from .features import CLAMP, RIVAL_KEY
-from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES, NetConfig
+from .features import CLAMP, ECHO_KEY, RIVAL_KEY, echo_features
+from .network import MASKED_LOGIT, N_CAND_FEATURES, N_ECHO_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES, NetConfig
 
 __all__ = ["NumpyPolicy", "CF_LO", "CF_HI"]
 
@@ -71,9 +72,9 @@ class NumpyPolicy:
     kernels = "numpy"
 
     def __init__(self, cfg: NetConfig, state_dict: dict):
-        if cfg.echo:
-            raise ValueError("NumpyPolicy: NetConfig.echo networks are not supported (play them with backend='torch')")
         self.cfg = cfg
+        #: columns of a measurement row before the global features: its features, then the echo features with echo
+        self.n_row = N_MEAS_FEATURES + N_ECHO_FEATURES * bool(cfg.echo)
         p = {k: (v.detach().cpu().numpy() if hasattr(v, "detach") else np.asarray(v)).astype(np.float64)
              for k, v in state_dict.items()}
         d, h = cfg.d_model, cfg.n_heads
@@ -125,14 +126,14 @@ class NumpyPolicy:
         f["sp4"] = p["special"] @ A4[0] - bc2 @ A4[0]  # bc2 A4 comes back with the row term
         row_b = (bm2 @ wmo + bmo) @ A4[0] + c4[0] + bc2 @ A4[0]
         blocks = [self._block(p, pr, C, rd, W, b) for pr in pre]
-        # the measurement and global MLPs in two products over rows [measurement features | global features, 1]:
-        # hidden [measurement MLP | global MLP (the same in every row) | 1], then [measurement token (+ block 0's
-        # pool constant) | its option row term | global token]
-        ng = N_GLOBAL_FEATURES
-        e1 = np.zeros((N_MEAS_FEATURES + ng + 1, 2 * d + 1))
-        e1[:N_MEAS_FEATURES, :d] = wm1[:N_MEAS_FEATURES]
-        e1[N_MEAS_FEATURES:-1, :d] = wm1[N_MEAS_FEATURES:]
-        e1[N_MEAS_FEATURES:-1, d:2 * d] = W("glob_in.0")
+        # the measurement and global MLPs in two products over rows [measurement features (and echo features) |
+        # global features, 1]: hidden [measurement MLP | global MLP (the same in every row) | 1], then [measurement
+        # token (+ block 0's pool constant) | its option row term | global token]
+        ng, nr = N_GLOBAL_FEATURES, self.n_row
+        e1 = np.zeros((nr + ng + 1, 2 * d + 1))
+        e1[:nr, :d] = wm1[:nr]
+        e1[nr:-1, :d] = wm1[nr:]
+        e1[nr:-1, d:2 * d] = W("glob_in.0")
         e1[-1] = np.concatenate([b("meas_in.0"), b("glob_in.0"), [1.0]])
         e2 = np.zeros((2 * d + 1, 6 * d))
         e2[:d, :d] = wm2
@@ -251,14 +252,20 @@ class NumpyPolicy:
         cf[:, 10] = 1.0
         return cf
 
-    def measurement_features(self, meas, n_cand, best, can_defer, g, meas_mask=None):
-        """(n, N_MEAS_FEATURES + 7): each measurement's features and the global features ``g`` (7,) of
-        :meth:`global_features`. meas (n, 3) [range, bearing, age], n_cand (n,), best (n,) best d2 / gate (1.5
-        without candidates), can_defer (n,) DEFER allowed; meas_mask (n,) or None (all real)."""
+    def measurement_features(self, meas, n_cand, best, can_defer, g, meas_mask=None, echo=None):
+        """(n, n_row + 7): each measurement's features (with ``echo``, its echo features after them) and the global
+        features ``g`` (7,) of :meth:`global_features`. meas (n, 3) [range, bearing, age], n_cand (n,), best (n,)
+        best d2 / gate (1.5 without candidates), can_defer (n,) DEFER allowed; meas_mask (n,) or None (all real);
+        echo (n, N_ECHO_FEATURES) (:func:`baselines.features.echo_features`), required by an echo network."""
         cfg = self.cfg
         n = meas.shape[0]
-        mf = np.empty((n, N_MEAS_FEATURES + N_GLOBAL_FEATURES + 1), _F32)
-        mf[:, N_MEAS_FEATURES:] = g
+        nr = self.n_row
+        mf = np.empty((n, nr + N_GLOBAL_FEATURES + 1), _F32)
+        mf[:, nr:] = g
+        if nr > N_MEAS_FEATURES:
+            if echo is None:
+                raise ValueError("NumpyPolicy: this network reads the echo features (NetConfig.echo), none given")
+            mf[:, N_MEAS_FEATURES:nr] = echo
         mf[:, 0] = meas[:, 0] * _F32(1.0 / cfg.range_scale)
         np.cos(meas[:, 1], out=mf[:, 1])
         np.sin(meas[:, 1], out=mf[:, 2])
@@ -269,7 +276,7 @@ class NumpyPolicy:
         mf[:, 6] = best
         mf[:, 7] = can_defer
         if meas_mask is not None:
-            mf[:, :N_MEAS_FEATURES] *= meas_mask[:, None]
+            mf[:, :nr] *= meas_mask[:, None]
         return mf
 
     def global_features(self, pose_std, map_size, n_meas):
@@ -300,8 +307,9 @@ class NumpyPolicy:
                                      None if rival is None else rival[pi, pk], cmask[pi, pk])
         mm = obs["meas_mask"] > 0
         g = self.global_features(obs["pose_std"], obs["map_size"], mm.sum())
+        echo = obs.get(ECHO_KEY) if self.cfg.echo else None
         mf = self.measurement_features(obs["meas"], cmask.sum(-1), np.where(cmask, d2, _F32(1.5)).min(-1),
-                                       am[:, -1], g, None if mm.all() else mm)
+                                       am[:, -1], g, None if mm.all() else mm, echo)
         allowed = np.concatenate([am[:, :kmax].T, am[:, K: K + 3].T], 0)
         return dict(cf=cf, pk=pk, pi=pi, kmax=kmax, mf=mf, allowed=allowed, meas_mask=None if mm.all() else mm)
 
@@ -384,7 +392,8 @@ class NumpyPolicy:
         pose_std = np.minimum(np.sqrt(np.maximum(var, 0.0)), big).astype(_F32)
         conf = int(np.count_nonzero(problem.landmark_confirmed))
         g = self.global_features(pose_std, np.array([conf, problem.n_landmarks - conf], _F32), n)
-        mf = self.measurement_features(meas, np.bincount(ii, minlength=n), best, can_defer, g)
+        echo = echo_features(problem, M)[:n] if self.cfg.echo else None
+        mf = self.measurement_features(meas, np.bincount(ii, minlength=n), best, can_defer, g, echo=echo)
         allowed = np.empty((kmax + 3, n), bool)
         allowed[:kmax] = False
         allowed[rank, ii] = True
@@ -398,7 +407,7 @@ class NumpyPolicy:
         options at MASKED_LOGIT and ``bias`` ((K + 3,) or None) added to the others.
 
         cf (P, 11) features of the candidate tokens at slots ``pk`` of measurements ``pi``; kmax: candidate slots
-        kept; mf (n, 15) measurement and global features; allowed (kmax + 3, n) the kept slots' action mask
+        kept; mf (n, n_row + 7) measurement (and echo) and global features; allowed (kmax + 3, n) the kept slots' action mask
         (candidates, NEW, CLUTTER, DEFER); meas_mask (n,) marks the real measurement slots (None: all n are real)."""
         f, d, h = self.f, self.d, self.h
         K = self.cfg.n_candidates

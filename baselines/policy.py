@@ -34,7 +34,7 @@ def make_policy(cfg: NetConfig, state_dict: dict, kernels: str = "auto"):
     RuntimeWarning, once per process.
 
     Raises ValueError for ``kernels`` outside :data:`KERNELS` (nothing is built), ImportError for ``"numba"`` where
-    numba does not import, and NumpyPolicy's ValueError for an echo network.
+    numba does not import.
     """
     global _warned
     if not isinstance(kernels, str) or kernels not in KERNELS:

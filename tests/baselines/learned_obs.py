@@ -7,6 +7,27 @@ import numpy as np
 from baselines.features import RIVAL_KEY, rival_features
 
 M, K = 8, 4
+#: two allowed options closer than this may be ordered differently by two forwards (4x their logit tolerance, 1e-4)
+NEAR_TIE = 4e-4
+
+
+def near_tie(scores, tol=NEAR_TIE):
+    """Whether two allowed options of a row, or the best options of two rows that want a landmark (the order in
+    which they claim landmarks), are within ``tol``: there two forwards that agree to rounding may decide apart."""
+    live = scores > -1e8
+    top = np.sort(np.where(live, scores, -np.inf), axis=1)
+    claim = np.sort(top[scores.argmax(1) < scores.shape[1] - 3, -1])
+    return bool(np.any(top[:, -1] - top[:, -2] < tol) or np.any(np.diff(claim) < tol))
+
+
+def with_echo(obs, rng):
+    """The observation with random echo features (counts / CLAMP in [0, 1], d2 / gate in [0, 2]), (0, 2) in empty
+    slots as the wrapper gives them."""
+    from baselines.features import CLAMP, ECHO_KEY
+
+    echo = np.c_[rng.integers(0, CLAMP + 1, M) / CLAMP, rng.uniform(0, 2, M)].astype(np.float32)
+    echo[obs["meas_mask"] == 0] = (0.0, 2.0)
+    return dict(obs, **{ECHO_KEY: echo})
 
 
 def random_problem(rng: np.random.Generator):
@@ -61,4 +82,24 @@ def real_oracle_problems(n_steps=60):
         for _ in range(n_steps):
             out.append(env.problem)
             env.step(Decisions(oracle.act(env.problem, truth=env.oracle_view())))
+    return out
+
+
+def real_deferral_problems(n_steps=40):
+    """Problems of two real episodes played by the two-frame expert (baselines.deferral), which defers: measurements
+    of two frames pending together, so that the echo features are exercised."""
+    import gymnasium as gym
+
+    from baselines.deferral import DeferralExpert
+    from slam_gym import Decisions
+
+    out = []
+    for env_id, kw, seed in (("SlamGym/MdaDense-v0", dict(clutter_density=0.05), 10005),
+                             ("SlamGym/MdaDynamic-v0", {}, 10006)):
+        env = gym.make(env_id, episode_steps=n_steps, **kw).unwrapped
+        env.reset(seed=seed)
+        expert = DeferralExpert()
+        for _ in range(n_steps):
+            out.append(env.problem)
+            env.step(Decisions(expert.act(env.problem, env.oracle_view())))
     return out

@@ -25,12 +25,11 @@ from baselines.compiled import CompiledPolicy  # noqa: E402
 from baselines.features import RIVAL_KEY  # noqa: E402
 from baselines.network import MASKED_LOGIT, AssociationNet, NetConfig  # noqa: E402
 
-from learned_obs import K, M, random_problem, real_oracle_problems  # noqa: E402
+from learned_obs import (K, M, near_tie, random_problem, real_deferral_problems, real_oracle_problems,  # noqa: E402
+                         with_echo)
 
 LOGIT_ATOL, LOGIT_RTOL = 1e-4, 1e-5
 FEATURE_TOL = 1e-6
-#: two allowed options closer than this may be ordered differently by the two forwards (4x the logit tolerance)
-NEAR_TIE = 4e-4
 
 
 def _policies(seed, **cfg):
@@ -49,15 +48,19 @@ def _assert_same_logits(got, ref):
 
 
 @pytest.mark.parametrize("cfg", [dict(d_model=16, n_heads=2, n_blocks=1), dict(d_model=16, n_heads=2, n_blocks=2),
-                                 dict(d_model=32, n_heads=4, n_blocks=1)])
+                                 dict(d_model=32, n_heads=4, n_blocks=1),
+                                 dict(d_model=16, n_heads=2, n_blocks=1, echo=True)])
 def test_compiled_forward_gives_the_numpy_logits(cfg):
     """Random networks on random observations (padded measurement slots, 0 to K candidates, masked DEFER, shared
-    landmarks), with and without a decision bias."""
+    landmarks; random echo features for an echo network), with and without a decision bias."""
     ref, comp = _policies(7, **cfg)
     bias = np.r_[np.full(K, 0.3), 0.0, -0.2, 0.1].astype(np.float32)
     kmaxes, padded = set(), 0
     for seed in range(40):
-        obs, _ = random_problem(np.random.default_rng(seed))
+        rng = np.random.default_rng(seed)
+        obs, _ = random_problem(rng)
+        if cfg.get("echo"):
+            obs = with_echo(obs, rng)
         inputs = ref.features(obs)
         kmaxes.add(inputs["kmax"])
         padded += inputs["meas_mask"] is not None
@@ -119,6 +122,24 @@ def test_compiled_problem_inputs_are_the_numpy_ones(oracle_problems):
     assert rivals > 0  # the rival counts were exercised
 
 
+def test_compiled_problem_inputs_carry_the_echo_features():
+    """An echo network's compiled inputs: the reference's, echo features included, on problems with two frames
+    pending."""
+    ref, comp = _policies(0, d_model=16, n_heads=2, n_blocks=1, echo=True)
+    echoed = 0
+    for problem in real_deferral_problems():
+        want, _ = ref.problem_inputs(problem)
+        got, _ = comp.problem_inputs(problem)
+        for key in ("pk", "pi", "allowed"):
+            np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+        assert got["mf"].shape == want["mf"].shape == (min(problem.n_measurements, M), 8 + 2 + 7)
+        np.testing.assert_allclose(got["mf"], want["mf"], rtol=FEATURE_TOL, atol=FEATURE_TOL)
+        np.testing.assert_array_equal(got["mf"][:, 8:10], want["mf"][:, 8:10])  # computed once, in numpy
+        _assert_same_logits(comp.problem_logits(problem)[0], ref.forward(**want).T)
+        echoed += int(np.any(want["mf"][:, 8] > 0))
+    assert echoed >= 5
+
+
 def test_ties_of_d2_go_to_the_lower_column():
     """Exact d2 ties among a measurement's gated landmarks: the lower column first, the first K kept (as the
     reference's stable sort)."""
@@ -129,25 +150,18 @@ def test_ties_of_d2_go_to_the_lower_column():
     n = 2
     S = np.tile(np.eye(2), (n, L, 1, 1))
     out = problem_features(D, 9.21, S, np.zeros((n, L, 2)), np.ones(L, bool), np.ones((n, 2)), np.zeros(n, np.int64),
-                           0, np.ones(n, bool), np.eye(3), np.arange(3), n, 4, 64, 9.21, 20.0, 2, 1e6)
+                           0, np.ones(n, bool), np.eye(3), np.arange(3), n, 4, 64, 9.21, 20.0, 2, 1e6,
+                           np.zeros((n, 0), np.float32))
     cols = out[-1]
     np.testing.assert_array_equal(cols, [[1, 3, 5, 0], [3, 4, 6, 5]])
     assert out[3] == 4
-
-
-def _near_tie(scores):
-    """Whether two allowed options of a row, or the best options of two rows that want a landmark (the order in
-    which they claim landmarks), are within NEAR_TIE."""
-    live = scores > -1e8
-    top = np.sort(np.where(live, scores, -np.inf), axis=1)
-    claim = np.sort(top[scores.argmax(1) < scores.shape[1] - 3, -1])
-    return bool(np.any(top[:, -1] - top[:, -2] < NEAR_TIE) or np.any(np.diff(claim) < NEAR_TIE))
 
 
 @pytest.mark.parametrize("name,checkpoint,env_id,kw,steps", [
     ("learned-imitation", "MdaDense", "SlamGym/MdaDense-v0", dict(clutter_density=0.03), 300),
     ("learned-ppo", "MdaDense", "SlamGym/MdaDense-v0", dict(clutter_density=0.03), 300),
     ("learned-ppo", "MdaDynamic", "SlamGym/MdaDynamic-v0", {}, 100),
+    ("learned-imitation", "imitation_defer_MdaDynamic.pt", "SlamGym/MdaDynamic-v0", {}, 100),
 ])
 def test_shipped_checkpoints_decide_as_the_numpy_forward_over_whole_episodes(name, checkpoint, env_id, kw, steps):
     """The numpy forward plays a whole episode; on every problem the compiled agent gives the same logits (within
@@ -158,6 +172,10 @@ def test_shipped_checkpoints_decide_as_the_numpy_forward_over_whole_episodes(nam
     import agents
     from slam_gym import Decisions
 
+    from baselines.agent import CHECKPOINT_DIR
+
+    if checkpoint.endswith(".pt"):  # a shipped checkpoint that no scenario name resolves to
+        checkpoint = str(CHECKPOINT_DIR / checkpoint)
     ref = agents.make(name, checkpoint=checkpoint, kernels="numpy")
     comp = agents.make(name, checkpoint=checkpoint, kernels="numba")
     assert (ref.kernels, comp.kernels) == ("numpy", "numba")
@@ -171,7 +189,7 @@ def test_shipped_checkpoints_decide_as_the_numpy_forward_over_whole_episodes(nam
         np.testing.assert_array_equal(c_got, c_ref)
         _assert_same_logits(s_got, s_ref)
         d_ref = ref.act(problem)
-        if s_ref.shape[0] and _near_tie(s_ref):
+        if s_ref.shape[0] and near_tie(s_ref):
             near += 1
         else:
             np.testing.assert_array_equal(comp.act(problem), d_ref)

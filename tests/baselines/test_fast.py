@@ -13,17 +13,23 @@ from hypothesis import strategies as st  # noqa: E402
 from baselines.fast import NumpyPolicy  # noqa: E402
 from baselines.network import AssociationNet, NetConfig, obs_to_torch  # noqa: E402
 
-from learned_obs import K, M, random_problem, real_oracle_problems  # noqa: E402
+from learned_obs import (K, M, near_tie, random_problem, real_deferral_problems, real_oracle_problems,  # noqa: E402
+                         with_echo)
 
 
+@pytest.mark.parametrize("echo", [False, True])
 @pytest.mark.parametrize("n_blocks", [1, 2])
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
-def test_numpy_forward_matches_torch(n_blocks, seed):
+def test_numpy_forward_matches_torch(n_blocks, echo, seed):
     torch.manual_seed(seed % 997)
-    net = AssociationNet(NetConfig(max_measurements=M, n_candidates=K, d_model=16, n_heads=2, n_blocks=n_blocks))
+    net = AssociationNet(NetConfig(max_measurements=M, n_candidates=K, d_model=16, n_heads=2, n_blocks=n_blocks,
+                                   echo=echo))
     net.eval()
-    obs, _ = random_problem(np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    obs, _ = random_problem(rng)
+    if echo:
+        obs = with_echo(obs, rng)
     with torch.no_grad():
         ref = net(obs_to_torch(obs))[0][0].numpy()
     got = NumpyPolicy(net.cfg, net.state_dict()).logits(obs)
@@ -59,6 +65,71 @@ def test_problem_inputs_equal_the_observation_path(real_problems):
             np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
         shared += int(np.any(obs[RIVAL_KEY] > 0))
     assert shared > 0  # the rival counts were exercised
+
+
+@pytest.fixture(scope="module")
+def deferral_problems():
+    return real_deferral_problems()
+
+
+def test_problem_inputs_with_echo_equal_the_observation_path(deferral_problems):
+    """With an echo network the inputs from the problem carry the echo features of the observation wrapper
+    (features.echo_features) value for value, on problems with two frames pending."""
+    from baselines.features import ECHO_KEY, RIVAL_KEY, echo_features, rival_features
+    from slam_gym.observation import encode_observation
+
+    cfg = NetConfig(max_measurements=64, n_candidates=4, d_model=16, n_heads=2, n_blocks=1, echo=True)
+    pol = NumpyPolicy(cfg, AssociationNet(cfg).state_dict())
+    echoed = 0
+    for problem in deferral_problems:
+        obs, cols = encode_observation(problem, 64, 4)
+        obs[RIVAL_KEY] = rival_features(obs, cols)
+        obs[ECHO_KEY] = echo_features(problem, 64)
+        n = min(problem.n_measurements, 64)
+        short = {k: (v if k in ("pose_std", "map_size") else v[:n]) for k, v in obs.items()}
+        ref = pol.features(short)
+        got, _ = pol.problem_inputs(problem)
+        np.testing.assert_array_equal(got["mf"], ref["mf"])
+        assert got["mf"].shape == (n, 8 + 2 + 7)
+        np.testing.assert_array_equal(got["mf"][:, 8:10], obs[ECHO_KEY][:n])
+        echoed += int(np.any(obs[ECHO_KEY][:n, 0] > 0))
+    assert echoed >= 5  # echoes were found (a landmark's first return seen again)
+
+
+def test_an_echo_network_refuses_inputs_without_the_echo_features():
+    cfg = NetConfig(max_measurements=M, n_candidates=K, d_model=16, n_heads=2, n_blocks=1, echo=True)
+    pol = NumpyPolicy(cfg, AssociationNet(cfg).state_dict())
+    obs, _ = random_problem(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="echo features"):
+        pol.features(obs)
+
+
+def test_the_shipped_echo_checkpoint_plays_the_torch_networks_decisions(deferral_problems):
+    """The deferral checkpoint (an echo network) through the folded forward (the reference and the default) gives
+    the torch network's scores and decisions on problems with two frames pending."""
+    import agents
+    from baselines.agent import CHECKPOINT_DIR
+
+    ck = str(CHECKPOINT_DIR / "imitation_defer_MdaDynamic.pt")
+    ref = agents.make("learned-imitation", checkpoint=ck, backend="torch")
+    assert ref.net.cfg.echo
+    compared = near = 0
+    for kernels in ("numpy", "auto"):
+        fast = agents.make("learned-imitation", checkpoint=ck, kernels=kernels)
+        assert fast.backend == "numpy"
+        for problem in deferral_problems:
+            s_fast, c_fast = fast.scores(problem)
+            s_ref, c_ref = ref.scores(problem)
+            np.testing.assert_array_equal(c_fast, c_ref)
+            live = s_ref > -1e8
+            np.testing.assert_array_equal(s_fast > -1e8, live)
+            np.testing.assert_allclose(s_fast[live], s_ref[live], rtol=1e-5, atol=1e-4)
+            if s_ref.shape[0] and near_tie(s_ref):
+                near += 1  # the order of two options within rounding is the rounding's
+                continue
+            np.testing.assert_array_equal(fast.act(problem), ref.act(problem))
+            compared += 1
+    assert compared >= 0.97 * (compared + near), (compared, near)
 
 
 @pytest.mark.parametrize("kernels", ["numpy", "auto"])
