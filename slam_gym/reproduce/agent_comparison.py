@@ -4,7 +4,11 @@ comparison with nn and jcbb, baselines/README.md).
 Episodes are interleaved, seed by seed and every agent in turn, so that the agents' ms_per_step see the same load.
 Writes ``comparison.csv`` (one row per episode; a rerun with other ``--agents`` and the same env, parameters and
 seeds keeps the other agents' rows, and refuses a file of another comparison), ``comparison_summary.csv`` (mean,
-standard error and median per agent) and ``comparison.md``. The defaults are the published comparison: MdaDense-v0
+standard error and median per agent, and deferrals per episode), ``comparison_paired.csv`` (for each pair of agents,
+the paired difference of missed_assoc_pct over the shared seeds, its standard error and the seeds each wins) and
+``comparison.md``. With ``--deferral-profile K``, what each agent that defers defers, by the truth of the deferred
+measurement, on the first K seeds (:func:`baselines.deferral.deferral_profile`, harness side):
+``comparison_deferrals.csv``. The defaults are the published comparison: MdaDense-v0
 at clutter 0.03, 300 steps, held-out seeds 10000-10049 (training uses seeds < 10000).
 """
 
@@ -76,7 +80,7 @@ def _kept_rows(out: Path, env: str, env_kwargs: dict, seeds, names):
     return old
 
 
-def check(out_dir: Path, quick: bool, *, env, agents, seeds, env_kwarg, agent_kwarg) -> None:
+def check(out_dir: Path, quick: bool, *, env, agents, seeds, env_kwarg, agent_kwarg, deferral_profile=0) -> None:
     """Refuses, before anything runs, an --out whose comparison.csv is of another comparison."""
     env, env_kwargs, names = _resolve(quick, env, agents, env_kwarg)
     _kept_rows(Path(out_dir) / "comparison.csv", env, env_kwargs, seeds, names)
@@ -84,6 +88,18 @@ def check(out_dir: Path, quick: bool, *, env, agents, seeds, env_kwarg, agent_kw
         name, dot, _ = item.partition(".")
         if not dot or name not in names:
             raise ValueError(f"--agent-kwarg must look like AGENT.KEY=VALUE with AGENT in --agents, got {item!r}")
+
+
+def _non_negative_int(text: str) -> int:
+    import argparse
+
+    try:
+        k = int(text)
+    except ValueError:
+        k = -1
+    if k < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return k
 
 
 def add_options(p) -> None:
@@ -95,9 +111,13 @@ def add_options(p) -> None:
                    help="scenario parameter (default with the default env: its published ones; with --env: none)")
     p.add_argument("--agent-kwarg", action="append", default=[], metavar="AGENT.KEY=VALUE",
                    help="setting of one agent, e.g. learned-ppo.checkpoint=MdaDynamic")
+    p.add_argument("--deferral-profile", type=_non_negative_int, default=0, metavar="K",
+                   help="replay the first K seeds and count what each agent that defers defers, by the truth of the "
+                        "deferred measurement (default 0: off)")
 
 
-def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, seeds, env_kwarg, agent_kwarg) -> dict:
+def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, seeds, env_kwarg, agent_kwarg,
+        deferral_profile: int = 0) -> dict:
     import pandas as pd
 
     import slam_gym
@@ -135,22 +155,101 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     summary = rows.groupby("agent")[COLUMNS].agg(["mean", "sem", "median"])
     summary.columns = [f"{a}_{b}" for a, b in summary.columns]
     summary["episodes"] = rows.groupby("agent").size()
+    summary["deferrals_per_episode"] = rows.groupby("agent")["n_deferred"].mean()
     summary.to_csv(out_dir / "comparison_summary.csv")
-    body = markdown(summary, env, env_kwargs, seeds, settings)
+    ranked = names + sorted(set(rows.agent) - set(names))
+    paired = paired_differences(rows, ranked)
+    paired.to_csv(out_dir / "comparison_paired.csv", index=False)
+    profiles = None
+    if deferral_profile > 0:
+        profiles = _deferral_profiles(built, summary, env, env_kwargs, list(seeds)[:deferral_profile])
+        profiles.to_csv(out_dir / "comparison_deferrals.csv", index=False)
+    body = markdown(summary, env, env_kwargs, seeds, settings, paired, profiles)
     write_markdown(out_dir / "comparison.md", body, command or "")
     print(body)
     return {"rows": rows, "summary": summary}
 
 
-def markdown(summary, env: str, env_kwargs: dict, seeds, settings: dict) -> str:
-    table = markdown_table(["agent", "episodes"] + [f"{c} mean (sem)" for c in COLUMNS] + ["ms_per_step median"], [
+def paired_differences(rows, ranked) -> "pd.DataFrame":
+    """For each pair (a, b) of agents, a before b in ``ranked``: over the seeds both played, the mean and standard
+    error of missed_assoc_pct(a) - missed_assoc_pct(b), the seeds where a misses fewer (``a_wins``) and more
+    (``b_wins``), and ``a_below`` (a below b by more than two standard errors). Pairs with fewer than two shared seeds
+    are left out."""
+    import numpy as np
+    import pandas as pd
+
+    table = rows.pivot_table(index="seed", columns="agent", values="missed_assoc_pct", aggfunc="first")
+    out = []
+    for i, a in enumerate(ranked):
+        for b in ranked[i + 1:]:
+            if a not in table or b not in table:
+                continue
+            diff = (table[a] - table[b]).dropna().to_numpy()
+            if diff.size < 2:
+                continue
+            mean, se = float(diff.mean()), float(diff.std(ddof=1) / np.sqrt(diff.size))
+            out.append(dict(a=a, b=b, seeds=int(diff.size), a_minus_b_mean=mean, a_minus_b_se=se,
+                            a_wins=int(np.count_nonzero(diff < 0)), b_wins=int(np.count_nonzero(diff > 0)),
+                            a_below=bool(mean < -2.0 * se)))
+    return pd.DataFrame(out, columns=["a", "b", "seeds", "a_minus_b_mean", "a_minus_b_se", "a_wins", "b_wins",
+                                      "a_below"])
+
+
+def _deferral_profiles(built: dict, summary, env: str, env_kwargs: dict, seeds) -> "pd.DataFrame":
+    """One row per agent that deferred in the comparison: :func:`baselines.deferral.deferral_profile` on ``seeds``
+    (decisions at age 0, the deferred ones, and those by truth class and by one-frame ambiguity)."""
+    import pandas as pd
+
+    from baselines.deferral import DEFER_KINDS, TRUTH_CLASSES, deferral_profile
+
+    out = []
+    for name, agent in built.items():
+        if not summary.loc[name, "deferrals_per_episode"] > 0:
+            continue
+        prof = deferral_profile(agent, env, seeds, env_kwargs)
+        out.append(dict(agent=name, seeds=len(seeds), decisions=prof["decisions"], deferred=prof["deferred"],
+                        **{f"truth_{k}": prof["by_truth"][k] for k in TRUTH_CLASSES},
+                        **{f"kind_{k}": prof["by_kind"][k] for k in (*DEFER_KINDS, "clear")}))
+    cols = ["agent", "seeds", "decisions", "deferred", *(f"truth_{k}" for k in TRUTH_CLASSES),
+            *(f"kind_{k}" for k in (*DEFER_KINDS, "clear"))]
+    return pd.DataFrame(out, columns=cols)
+
+
+def markdown(summary, env: str, env_kwargs: dict, seeds, settings: dict, paired=None, profiles=None) -> str:
+    table = markdown_table(["agent", "episodes"] + [f"{c} mean (sem)" for c in COLUMNS]
+                           + ["ms_per_step median", "deferrals per episode"], [
         [name, int(r["episodes"])] + [f"{r[c + '_mean']:.4g} ({r[c + '_sem']:.2g})" for c in COLUMNS]
-        + [f"{r['ms_per_step_median']:.3g}"] for name, r in summary.iterrows()])
+        + [f"{r['ms_per_step_median']:.3g}", f"{r['deferrals_per_episode']:,.0f}"] for name, r in summary.iterrows()])
     contiguous = list(seeds) == list(range(seeds[0], seeds[-1] + 1))
     span = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
-    return (f"# Agents on the same episodes: {env}\n\nParameters {json.dumps(env_kwargs, sort_keys=True)}, seeds "
+    body = (f"# Agents on the same episodes: {env}\n\nParameters {json.dumps(env_kwargs, sort_keys=True)}, seeds "
             f"{span}, agent settings {json.dumps({k: v for k, v in settings.items() if v}, sort_keys=True)} "
             f"(comparison.csv: one row per episode).\n\n{table}\n")
+    if paired is not None and len(paired):
+        ptable = markdown_table(["a", "b", "seeds", "a - b mean (se)", "seeds a misses fewer / more",
+                                 "a below b by > 2 se"], [
+            [r.a, r.b, r.seeds, f"{r.a_minus_b_mean:+.3f} ({r.a_minus_b_se:.3f})", f"{r.a_wins} / {r.b_wins}",
+             "yes" if r.a_below else "no"] for r in paired.itertuples()])
+        body += ("\n## Paired differences of missed_assoc_pct (comparison_paired.csv)\n\nOver the seeds both agents "
+                 f"played; a negative mean: a misses fewer.\n\n{ptable}\n")
+    if profiles is not None and len(profiles):
+        from baselines.deferral import DEFER_KINDS, TRUTH_CLASSES
+
+        def pct(r, k):
+            return f"{100.0 * getattr(r, k) / max(r.deferred, 1):.1f} %"
+
+        dtable = markdown_table(
+            ["agent", "seeds", "decisions at age 0", "deferred"] + [f"of them {k}" for k in TRUTH_CLASSES]
+            + [f"of them {k}" for k in (*DEFER_KINDS, "clear")],
+            [[r.agent, r.seeds, f"{r.decisions:,}", f"{r.deferred:,} ({100.0 * r.deferred / max(r.decisions, 1):.1f} %)"]
+             + [pct(r, f"truth_{k}") for k in TRUTH_CLASSES] + [pct(r, f"kind_{k}") for k in (*DEFER_KINDS, "clear")]
+             for r in profiles.itertuples()])
+        body += ("\n## What each agent defers (comparison_deferrals.csv)\n\nReplayed on the first seeds, harness side "
+                 "(the agents never see the truth): each measurement deferred at its own frame, by its truth (a "
+                 "landmark already in the map, one not yet in it, clutter, a moving object) and by its one-frame "
+                 "ambiguity (inside two or more gates, inside none, a moving object in a gate, or clear).\n\n"
+                 f"{dtable}\n")
+    return body
 
 
 ENTRY = Entry(name="agent-comparison", kind="reproduce", run=run, add_options=add_options, check=check,

@@ -180,6 +180,39 @@ def test_agent_comparison_keeps_rows_of_the_same_comparison_only(capsys, tmp_pat
     assert set(pd.read_csv(csv).env_id) == {"SlamGym/MdaDense-v0"}
 
 
+def test_agent_comparison_pairs_the_agents_and_profiles_what_they_defer(tmp_path):
+    """The paired table is computed from the per-episode rows, and the deferral profile counts mda's deferrals
+    (it defers at its own frame every measurement of its window) but has no row for nn (which never defers)."""
+    out = tmp_path / "cmp"
+    assert main(["reproduce", "agent-comparison", "--env", "SlamGym/MdaCircle-v0", "--seeds", "0:3", "--env-kwarg",
+                 "episode_steps=6", "--env-kwarg", "clutter_density=0.02", "--agents", "nn", "mda",
+                 "--deferral-profile", "1", "--out", str(out)]) == 0
+    rows = pd.read_csv(out / "comparison.csv")
+    paired = pd.read_csv(out / "comparison_paired.csv")
+    assert list(zip(paired.a, paired.b)) == [("nn", "mda")]
+    t = rows.pivot(index="seed", columns="agent", values="missed_assoc_pct")
+    diff = (t["nn"] - t["mda"]).to_numpy()
+    assert paired.seeds[0] == 3
+    np.testing.assert_allclose(paired.a_minus_b_mean[0], diff.mean(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(paired.a_minus_b_se[0], diff.std(ddof=1) / np.sqrt(3), rtol=1e-12, atol=1e-12)
+    assert paired.a_wins[0] == np.count_nonzero(diff < 0) and paired.b_wins[0] == np.count_nonzero(diff > 0)
+    summary = pd.read_csv(out / "comparison_summary.csv").set_index("agent")
+    assert summary.loc["nn", "deferrals_per_episode"] == 0 and summary.loc["mda", "deferrals_per_episode"] > 0
+    prof = pd.read_csv(out / "comparison_deferrals.csv")
+    assert list(prof.agent) == ["mda"] and prof.seeds[0] == 1
+    r = prof.iloc[0]
+    assert 0 < r.deferred <= r.decisions
+    assert r.deferred == sum(r[c] for c in prof.columns if c.startswith("truth_"))
+    assert r.deferred == sum(r[c] for c in prof.columns if c.startswith("kind_"))
+    page = (out / "comparison.md").read_text()
+    assert "Paired differences" in page and "What each agent defers" in page
+
+
+def test_agent_comparison_refuses_a_negative_deferral_profile(capsys, tmp_path):
+    _argparse_error(capsys, lambda: main(["reproduce", "agent-comparison", "--quick", "--deferral-profile", "-1",
+                                          "--out", str(tmp_path / "c")]), "--deferral-profile", ">= 0")
+
+
 def test_agent_comparison_out_that_is_not_a_csv(capsys, tmp_path):
     out = tmp_path / "cmp"
     out.mkdir()
