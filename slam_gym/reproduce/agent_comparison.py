@@ -1,7 +1,9 @@
 """Score agents on the same held-out episodes: one CSV row per (agent, seed) plus a summary (the learned policies'
 comparison with nn and jcbb, baselines/README.md).
 
-Episodes are interleaved, seed by seed and every agent in turn, so that the agents' ms_per_step see the same load.
+Episodes are interleaved, seed by seed and every agent in turn, so that the agents' ms_per_step see the same load;
+each agent first plays an untimed 5-step episode, so that its first timed one does not pay for compiling its
+kernels.
 Writes ``comparison.csv`` (one row per episode; a rerun with other ``--agents`` and the same env, parameters and
 seeds keeps the other agents' rows, and refuses a file of another comparison), ``comparison_summary.csv`` (mean,
 standard error and median per agent, and deferrals per episode), ``comparison_paired.csv`` (for each pair of agents,
@@ -136,6 +138,12 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     built = {name: registry.make(name, **settings[name]) for name in names}
     out_dir.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
+
+    # untimed: a short episode per agent first, so that no agent's first timed episode pays for compiling (or
+    # loading) its kernels
+    warm = {**env_kwargs, "episode_steps": min(5, int(env_kwargs.get("episode_steps", 5)))}
+    for agent in built.values():
+        slam_gym.evaluate(agent, env, [seeds[0]], **warm)
 
     frames = []
     for seed in tqdm(seeds, desc="seeds", file=sys.stderr):

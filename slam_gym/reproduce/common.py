@@ -250,15 +250,15 @@ def pool_map(fn: Callable, tasks: Iterable, jobs: int = 1, ordered: bool = True)
 # ---- the stamp -----------------------------------------------------------------------------------------------------
 def git_commit(path: str | Path | None = None) -> str:
     """The commit checked out where ``path`` (default: this package's source) lies, with ``+ uncommitted changes``
-    when a tracked file outside ``docs/`` differs from it (pages and figures are what a run writes, not the code that
-    ran); ``unknown`` outside a git checkout or without git."""
+    when a tracked file outside ``docs/`` and ``baselines/results/`` differs from it (pages, tables and figures are
+    what a run writes, not the code that ran); ``unknown`` outside a git checkout or without git."""
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=30)
         if head.returncode != 0:
             return "unknown"
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
-                                ":(exclude,top)docs"], cwd=where, capture_output=True, text=True, timeout=30)
+                                ":(exclude,top)docs", ":(exclude,top)baselines/results"], cwd=where, capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     commit = head.stdout.strip()

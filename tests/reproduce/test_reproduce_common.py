@@ -102,8 +102,8 @@ def test_markdown_table():
 
 
 def test_commit_says_uncommitted_for_changed_code_but_not_for_changed_docs(tmp_path):
-    """A run that writes its page into docs/ of the checkout leaves the code it ran unchanged: no mark; an edited
-    source file is marked."""
+    """A run that writes its page into docs/ (or its tables into baselines/results/) of the checkout leaves the code
+    it ran unchanged: no mark; an edited source file is marked."""
     import subprocess
 
     def git(*args):
@@ -112,11 +112,19 @@ def test_commit_says_uncommitted_for_changed_code_but_not_for_changed_docs(tmp_p
     git("init", "-q")
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs" / "page.md").write_text("old\n")
+    (tmp_path / "baselines" / "results").mkdir(parents=True)
+    (tmp_path / "baselines" / "results" / "comparison.csv").write_text("a\n1\n")
+    (tmp_path / "baselines" / "agent.py").write_text("y = 1\n")
     (tmp_path / "code.py").write_text("x = 1\n")
     git("add", "-A")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
     (tmp_path / "docs" / "page.md").write_text("new figures\n")
+    (tmp_path / "baselines" / "results" / "comparison.csv").write_text("a\n2\n")  # the learned policies' tables
+    assert common.git_commit(tmp_path / "docs") == head
+    (tmp_path / "baselines" / "agent.py").write_text("y = 2\n")  # beside the results: code
+    assert common.git_commit(tmp_path / "docs") == head + " + uncommitted changes"
+    (tmp_path / "baselines" / "agent.py").write_text("y = 1\n")
     assert common.git_commit(tmp_path / "docs") == head
     (tmp_path / "code.py").write_text("x = 2\n")
     assert common.git_commit(tmp_path / "docs") == head + " + uncommitted changes"
