@@ -46,16 +46,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slam_gym.evaluation import DEFER_KINDS, DEFER_TRUTH_CLASSES, deferral_profile, one_frame_ambiguity
 from slam_gym.observation import encode_observation
 from slam_gym.oracle import oracle_decisions
 from slam_gym.problem import CLUTTER, DEFER, NEW, AssociationProblem
-from slam_gym.sources import ORIGIN_MOVING
 
 __all__ = ["DeferralRule", "DeferralExpert", "deferral_decisions", "decision_codes", "deferral_codes", "deferral_profile",
            "DEFER_KINDS", "TRUTH_CLASSES"]
 
-#: the kinds of one-frame ambiguity, as :func:`deferral_decisions` reports them (``kind`` codes 1, 2, 3; 0: none)
-DEFER_KINDS = ("two_gates", "no_gate", "moving_in_gate")
+#: the kinds of one-frame ambiguity, as :func:`deferral_decisions` reports them (``kind`` codes 1, 2, 3; 0: none);
+#: :func:`deferral_profile` (the harness's, :mod:`slam_gym.evaluation`) counts what an agent defers by them and by
+#: the truth classes ``TRUTH_CLASSES``
+TRUTH_CLASSES = DEFER_TRUTH_CLASSES
 
 
 @dataclass(frozen=True)
@@ -91,11 +93,7 @@ def deferral_decisions(problem: AssociationProblem, origin: np.ndarray, landmark
     n_gated = np.count_nonzero(problem.gated, axis=1) if problem.n_landmarks else np.zeros(n, dtype=np.int64)
     one_frame = truth.copy()
     one_frame[(n_gated == 0) & (truth == CLUTTER)] = NEW  # the ungated_new birth rule
-    kind = np.zeros(n, dtype=np.int8)
-    for code, (name, where) in enumerate(((DEFER_KINDS[0], n_gated >= 2), (DEFER_KINDS[1], n_gated == 0),
-                                          (DEFER_KINDS[2], (origin == ORIGIN_MOVING) & (n_gated >= 1))), start=1):
-        if getattr(rule, name):
-            kind[(kind == 0) & where] = code
+    kind = one_frame_ambiguity(problem, origin, [k for k in DEFER_KINDS if getattr(rule, k)])
     age = problem.z_age
     out = one_frame
     # decided after waiting: truth where a later frame holds the evidence
@@ -136,53 +134,6 @@ def deferral_codes(env, rule: DeferralRule = DeferralRule()) -> np.ndarray:
     origin, lm_truth = base.oracle_view()
     decisions, _ = deferral_decisions(problem, origin, lm_truth, rule)
     return decision_codes(problem, decisions, base.M, base.K)
-
-
-#: the truth classes of a deferred measurement in :func:`deferral_profile`
-TRUTH_CLASSES = ("mapped_landmark", "new_landmark", "clutter", "moving")
-
-
-def deferral_profile(agent, env_id: str, seeds, env_kwargs: dict | None = None) -> dict:
-    """What an agent defers, by the truth of each deferred measurement and by its one-frame ambiguity.
-
-    Plays ``agent`` (any slam-gym agent: ``act(problem)``) on each seed and, at every step, reads the truth of the
-    measurements it defers (harness side, the agent never sees it). Returns counts: ``decisions`` (pending
-    measurements at age 0, each decided or deferred once there), ``deferred`` (deferrals of age-0 measurements),
-    ``by_truth`` {class: deferred} over :data:`TRUTH_CLASSES` (a landmark already in the map, one not yet in it,
-    clutter, a moving object) and ``by_kind`` {kind: deferred} over :data:`DEFER_KINDS` and ``"clear"``."""
-    import gymnasium as gym
-
-    from slam_gym.problem import Decisions
-    from slam_gym.sources import ORIGIN_CLUTTER
-
-    env = gym.make(env_id, **(env_kwargs or {}))
-    base = env.unwrapped
-    out = {"decisions": 0, "deferred": 0, "by_truth": dict.fromkeys(TRUTH_CLASSES, 0),
-           "by_kind": dict.fromkeys((*DEFER_KINDS, "clear"), 0)}
-    for seed in seeds:
-        agent.reset(seed=int(seed))
-        env.reset(seed=int(seed))
-        done = False
-        while not done:
-            problem = base.problem
-            d = np.asarray(agent.act(problem))
-            origin, lm_truth = base.oracle_view()
-            _, kind = deferral_decisions(problem, origin, lm_truth, DeferralRule(moving_in_gate=True))
-            fresh = problem.z_age == 0
-            out["decisions"] += int(np.count_nonzero(fresh))
-            rows = np.flatnonzero(fresh & (d == DEFER))
-            out["deferred"] += int(rows.size)
-            mapped = np.isin(origin[rows], lm_truth)
-            for i, m in zip(rows, mapped):
-                o = origin[i]
-                cls = ("mapped_landmark" if m else "new_landmark") if o >= 0 else (
-                    "clutter" if o == ORIGIN_CLUTTER else "moving")
-                out["by_truth"][cls] += 1
-                out["by_kind"][DEFER_KINDS[kind[i] - 1] if kind[i] else "clear"] += 1
-            _, _, term, trunc, _ = env.step(Decisions(d))
-            done = term or trunc
-    env.close()
-    return out
 
 
 class DeferralExpert:

@@ -23,7 +23,8 @@ from .problem import Decisions
 from .registration import env_ids
 
 __all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "episode_row", "agent_params",
-           "package_versions", "canonical_json", "is_int"]
+           "package_versions", "canonical_json", "is_int", "deferral_profile", "one_frame_ambiguity", "DEFER_KINDS",
+           "DEFER_TRUTH_CLASSES"]
 
 #: the columns an agent's own estimate replaces (the back-end's values are kept as ``backend_<column>``)
 OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees", "gospa_observed")
@@ -246,3 +247,70 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     for col in ("agent_params", "env_params", "versions"):
         df[col] = df[col].map(canonical_json)
     return df
+
+
+# ---- what an agent defers (harness side) ---------------------------------------------------------------------
+#: the kinds of one-frame ambiguity of a measurement (:func:`one_frame_ambiguity` codes 1, 2, 3; 0: clear)
+DEFER_KINDS = ("two_gates", "no_gate", "moving_in_gate")
+#: the truth classes of a deferred measurement in :func:`deferral_profile`
+DEFER_TRUTH_CLASSES = ("mapped_landmark", "new_landmark", "clutter", "moving")
+
+
+def one_frame_ambiguity(problem, origin: np.ndarray, kinds=DEFER_KINDS) -> np.ndarray:
+    """(n,) int8 per pending measurement: 1 + the index in :data:`DEFER_KINDS` of the first of ``kinds`` that holds,
+    0 where none does (one frame is not ambiguous). The kinds, in this order: inside two or more landmark gates
+    (where an MHT branches), inside none (a first return of a landmark, clutter or a moving object look alike), a
+    moving object's return inside a gate (``origin``: the truth of each pending measurement; harness side)."""
+    from .sources import ORIGIN_MOVING
+
+    n = problem.n_measurements
+    n_gated = np.count_nonzero(problem.gated, axis=1) if problem.n_landmarks else np.zeros(n, dtype=np.int64)
+    holds = {"two_gates": n_gated >= 2, "no_gate": n_gated == 0,
+             "moving_in_gate": (np.asarray(origin) == ORIGIN_MOVING) & (n_gated >= 1)}
+    kind = np.zeros(n, dtype=np.int8)
+    for code, name in enumerate(DEFER_KINDS, start=1):
+        if name in kinds:
+            kind[(kind == 0) & holds[name]] = code
+    return kind
+
+
+def deferral_profile(agent, env_id: str, seeds, env_kwargs: dict | None = None) -> dict:
+    """What an agent defers, by the truth of each deferred measurement and by its one-frame ambiguity.
+
+    Plays ``agent`` (any slam-gym agent without truth: ``act(problem)``) on each seed and, at every step, reads the
+    truth of the measurements it defers (harness side, the agent never sees it). Returns counts: ``decisions``
+    (pending measurements at age 0, each decided or deferred once there), ``deferred`` (deferrals of age-0
+    measurements), ``by_truth`` {class: deferred} over :data:`DEFER_TRUTH_CLASSES` (a landmark already in the map, one
+    not yet in it, clutter, a moving object) and ``by_kind`` {kind: deferred} over :data:`DEFER_KINDS` and
+    ``"clear"`` (:func:`one_frame_ambiguity`)."""
+    from .problem import DEFER
+    from .sources import ORIGIN_CLUTTER
+
+    env = gym.make(env_id, **(env_kwargs or {}))
+    base = env.unwrapped
+    out = {"decisions": 0, "deferred": 0, "by_truth": dict.fromkeys(DEFER_TRUTH_CLASSES, 0),
+           "by_kind": dict.fromkeys((*DEFER_KINDS, "clear"), 0)}
+    for seed in seeds:
+        agent.reset(seed=int(seed))
+        env.reset(seed=int(seed))
+        done = False
+        while not done:
+            problem = base.problem
+            d = np.asarray(agent.act(problem))
+            origin, lm_truth = base.oracle_view()
+            kind = one_frame_ambiguity(problem, origin)
+            fresh = problem.z_age == 0
+            out["decisions"] += int(np.count_nonzero(fresh))
+            rows = np.flatnonzero(fresh & (d == DEFER))
+            out["deferred"] += int(rows.size)
+            mapped = np.isin(origin[rows], lm_truth)
+            for i, m in zip(rows, mapped):
+                o = origin[i]
+                cls = ("mapped_landmark" if m else "new_landmark") if o >= 0 else (
+                    "clutter" if o == ORIGIN_CLUTTER else "moving")
+                out["by_truth"][cls] += 1
+                out["by_kind"][DEFER_KINDS[kind[i] - 1] if kind[i] else "clear"] += 1
+            _, _, term, trunc, _ = env.step(Decisions(d))
+            done = term or trunc
+    env.close()
+    return out

@@ -9,7 +9,7 @@ seeds keeps the other agents' rows, and refuses a file of another comparison), `
 standard error and median per agent, and deferrals per episode), ``comparison_paired.csv`` (for each pair of agents,
 the paired difference of missed_assoc_pct over the shared seeds, its standard error and the seeds each wins) and
 ``comparison.md``. With ``--deferral-profile K``, what each agent that defers defers, by the truth of the deferred
-measurement, on the first K seeds (:func:`baselines.deferral.deferral_profile`, harness side):
+measurement, on the first K seeds (:func:`slam_gym.evaluation.deferral_profile`, harness side):
 ``comparison_deferrals.csv``. The defaults are the published comparison: MdaDense-v0
 at clutter 0.03, 300 steps, held-out seeds 10000-10049 (training uses seeds < 10000).
 """
@@ -204,11 +204,11 @@ def paired_differences(rows, ranked) -> "pd.DataFrame":
 
 
 def _deferral_profiles(built: dict, summary, env: str, env_kwargs: dict, seeds) -> "pd.DataFrame":
-    """One row per agent that deferred in the comparison: :func:`baselines.deferral.deferral_profile` on ``seeds``
+    """One row per agent that deferred in the comparison: :func:`slam_gym.evaluation.deferral_profile` on ``seeds``
     (decisions at age 0, the deferred ones, and those by truth class and by one-frame ambiguity)."""
     import pandas as pd
 
-    from baselines.deferral import DEFER_KINDS, TRUTH_CLASSES, deferral_profile
+    from ..evaluation import DEFER_KINDS, DEFER_TRUTH_CLASSES as TRUTH_CLASSES, deferral_profile
 
     out = []
     for name, agent in built.items():
@@ -241,7 +241,7 @@ def markdown(summary, env: str, env_kwargs: dict, seeds, settings: dict, paired=
         body += ("\n## Paired differences of missed_assoc_pct (comparison_paired.csv)\n\nOver the seeds both agents "
                  f"played; a negative mean: a misses fewer.\n\n{ptable}\n")
     if profiles is not None and len(profiles):
-        from baselines.deferral import DEFER_KINDS, TRUTH_CLASSES
+        from ..evaluation import DEFER_KINDS, DEFER_TRUTH_CLASSES as TRUTH_CLASSES
 
         def pct(r, k):
             return f"{100.0 * getattr(r, k) / max(r.deferred, 1):.1f} %"
