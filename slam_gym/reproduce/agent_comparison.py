@@ -19,9 +19,13 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import Entry
-from .common import FlattenLists, agents_arg, markdown_table, parse_kv, seeds_arg, write_markdown
+from .common import FlattenLists, agents_arg, markdown_table, paired_pairs, parse_kv, seeds_arg, write_markdown
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["ENTRY", "run", "FULL", "QUICK"]
 
@@ -181,24 +185,11 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
 def paired_differences(rows, ranked) -> "pd.DataFrame":
     """For each pair (a, b) of agents, a before b in ``ranked``: over the seeds both played, the mean and standard
     error of missed_assoc_pct(a) - missed_assoc_pct(b), the seeds where a misses fewer (``a_wins``) and more
-    (``b_wins``), and ``a_below`` (a below b by more than two standard errors). Pairs with fewer than two shared seeds
-    are left out."""
-    import numpy as np
+    (``b_wins``), and ``a_below`` (a below b by more than two standard errors); :func:`.common.paired_pairs`."""
     import pandas as pd
 
     table = rows.pivot_table(index="seed", columns="agent", values="missed_assoc_pct", aggfunc="first")
-    out = []
-    for i, a in enumerate(ranked):
-        for b in ranked[i + 1:]:
-            if a not in table or b not in table:
-                continue
-            diff = (table[a] - table[b]).dropna().to_numpy()
-            if diff.size < 2:
-                continue
-            mean, se = float(diff.mean()), float(diff.std(ddof=1) / np.sqrt(diff.size))
-            out.append(dict(a=a, b=b, seeds=int(diff.size), a_minus_b_mean=mean, a_minus_b_se=se,
-                            a_wins=int(np.count_nonzero(diff < 0)), b_wins=int(np.count_nonzero(diff > 0)),
-                            a_below=bool(mean < -2.0 * se)))
+    out = [dict(r, a_below=r.pop("below")) for r in paired_pairs(table, ranked)]
     return pd.DataFrame(out, columns=["a", "b", "seeds", "a_minus_b_mean", "a_minus_b_se", "a_wins", "b_wins",
                                       "a_below"])
 

@@ -155,6 +155,27 @@ class FlattenLists(argparse.Action):
         setattr(namespace, self.dest, [x for v in values for x in v])
 
 
+def paired_pairs(table, ranked) -> list[dict]:
+    """For each pair (a, b) of columns of ``table`` (rows: seeds, columns: agents, values: one metric per episode),
+    a before b in ``ranked`` (names not in ``table`` skipped): over the seeds both have, the mean and standard error
+    of a - b, the seeds where a is lower (``a_wins``) and higher (``b_wins``), and ``below`` (a below b by more than
+    two standard errors). Pairs with fewer than two shared seeds are left out."""
+    import numpy as np
+
+    out = []
+    names = [n for n in ranked if n in table]
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            diff = (table[a] - table[b]).dropna().to_numpy()
+            if diff.size < 2:
+                continue
+            mean, se = float(diff.mean()), float(diff.std(ddof=1) / np.sqrt(diff.size))
+            out.append(dict(a=a, b=b, seeds=int(diff.size), a_minus_b_mean=mean, a_minus_b_se=se,
+                            a_wins=int(np.count_nonzero(diff < 0)), b_wins=int(np.count_nonzero(diff > 0)),
+                            below=bool(mean < -2.0 * se)))
+    return out
+
+
 # ---- output files --------------------------------------------------------------------------------------------------
 def write_csv(path: str | Path, rows: list[dict], fieldnames: Iterable[str] | None = None) -> Path:
     """Rows (dicts) as a CSV with a header: ``fieldnames``, or the first row's keys; return the path."""

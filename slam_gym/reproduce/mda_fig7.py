@@ -26,8 +26,8 @@ import numpy as np
 
 from . import Entry
 from .association import run_grid, task
-from .common import (FlattenLists, agents_arg, markdown_table, numbers_arg, positive_int, pyplot, save_figure,
-                     write_markdown)
+from .common import (FlattenLists, agents_arg, markdown_table, numbers_arg, paired_pairs, positive_int, pyplot,
+                     save_figure, write_markdown)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -129,16 +129,7 @@ def paired_differences(runs: "pd.DataFrame", names) -> "pd.DataFrame":
     out = []
     for d, g in runs.groupby("param"):
         table = g.pivot_table(index="seed", columns="label", values="missed_assoc_pct", aggfunc="first")
-        for i, a in enumerate(ranked):
-            for b in ranked[i + 1:]:
-                if a not in table or b not in table:
-                    continue
-                diff = (table[a] - table[b]).dropna().to_numpy()
-                if diff.size < 2:
-                    continue
-                mean, se = diff.mean(), diff.std(ddof=1) / np.sqrt(diff.size)
-                out.append(dict(clutter_density=d, a=a, b=b, seeds=diff.size, a_minus_b_mean=mean,
-                                a_minus_b_se=se, below=bool(mean < -2.0 * se)))
+        out += [dict(clutter_density=d, **r) for r in paired_pairs(table, ranked)]
     return pd.DataFrame(out, columns=["clutter_density", "a", "b", "seeds", "a_minus_b_mean", "a_minus_b_se",
                                       "below"])
 

@@ -104,6 +104,25 @@ def test_an_echo_network_refuses_inputs_without_the_echo_features():
         pol.features(obs)
 
 
+def _assert_plays_like(fast, ref, problems):
+    """``fast`` gives ``ref``'s candidate columns and masked options, its scores within float32 rounding, and its
+    decisions wherever no two options are within rounding of each other (near-ties, which must be rare)."""
+    compared = near = 0
+    for problem in problems:
+        s_fast, c_fast = fast.scores(problem)
+        s_ref, c_ref = ref.scores(problem)
+        np.testing.assert_array_equal(c_fast, c_ref)
+        live = s_ref > -1e8
+        np.testing.assert_array_equal(s_fast > -1e8, live)
+        np.testing.assert_allclose(s_fast[live], s_ref[live], rtol=1e-5, atol=1e-4)
+        if s_ref.shape[0] and near_tie(s_ref):
+            near += 1  # the order of two options within rounding is the rounding's
+            continue
+        np.testing.assert_array_equal(fast.act(problem), ref.act(problem))
+        compared += 1
+    assert compared >= 0.97 * (compared + near), (compared, near)
+
+
 def test_the_shipped_echo_checkpoint_plays_the_torch_networks_decisions(deferral_problems):
     """The deferral checkpoint (an echo network) through the folded forward (the reference and the default) gives
     the torch network's scores and decisions on problems with two frames pending."""
@@ -113,23 +132,10 @@ def test_the_shipped_echo_checkpoint_plays_the_torch_networks_decisions(deferral
     ck = str(CHECKPOINT_DIR / "imitation_defer_MdaDynamic.pt")
     ref = agents.make("learned-imitation", checkpoint=ck, backend="torch")
     assert ref.net.cfg.echo
-    compared = near = 0
     for kernels in ("numpy", "auto"):
         fast = agents.make("learned-imitation", checkpoint=ck, kernels=kernels)
         assert fast.backend == "numpy"
-        for problem in deferral_problems:
-            s_fast, c_fast = fast.scores(problem)
-            s_ref, c_ref = ref.scores(problem)
-            np.testing.assert_array_equal(c_fast, c_ref)
-            live = s_ref > -1e8
-            np.testing.assert_array_equal(s_fast > -1e8, live)
-            np.testing.assert_allclose(s_fast[live], s_ref[live], rtol=1e-5, atol=1e-4)
-            if s_ref.shape[0] and near_tie(s_ref):
-                near += 1  # the order of two options within rounding is the rounding's
-                continue
-            np.testing.assert_array_equal(fast.act(problem), ref.act(problem))
-            compared += 1
-    assert compared >= 0.97 * (compared + near), (compared, near)
+        _assert_plays_like(fast, ref, deferral_problems)
 
 
 @pytest.mark.parametrize("kernels", ["numpy", "auto"])
@@ -142,14 +148,7 @@ def test_agent_scores_and_decisions_match_the_torch_network(real_problems, algo,
 
     fast = agents.make(f"learned-{algo}", kernels=kernels)
     ref = agents.make(f"learned-{algo}", backend="torch")
-    for problem in real_problems:
-        s_fast, c_fast = fast.scores(problem)
-        s_ref, c_ref = ref.scores(problem)
-        np.testing.assert_array_equal(c_fast, c_ref)
-        live = s_ref > -1e8
-        np.testing.assert_array_equal(s_fast > -1e8, live)
-        np.testing.assert_allclose(s_fast[live], s_ref[live], rtol=1e-5, atol=1e-4)
-        np.testing.assert_array_equal(fast.act(problem), ref.act(problem))
+    _assert_plays_like(fast, ref, real_problems)
 
 
 def test_forward_keeps_only_the_candidate_slots_in_use():
