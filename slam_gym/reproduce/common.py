@@ -279,7 +279,8 @@ def git_commit(path: str | Path | None = None) -> str:
         if head.returncode != 0:
             return "unknown"
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
-                                ":(exclude,top)docs", ":(exclude,top)baselines/results"], cwd=where, capture_output=True, text=True, timeout=30)
+                                ":(exclude,top)docs", ":(exclude,top)baselines/results"], cwd=where,
+                               capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     commit = head.stdout.strip()
