@@ -407,8 +407,9 @@ class NumpyPolicy:
         options at MASKED_LOGIT and ``bias`` ((K + 3,) or None) added to the others.
 
         cf (P, 11) features of the candidate tokens at slots ``pk`` of measurements ``pi``; kmax: candidate slots
-        kept; mf (n, n_row + 7) measurement (and echo) and global features; allowed (kmax + 3, n) the kept slots' action mask
-        (candidates, NEW, CLUTTER, DEFER); meas_mask (n,) marks the real measurement slots (None: all n are real)."""
+        kept; mf (n, n_row + 7) measurement (and echo) and global features; allowed (kmax + 3, n) the kept slots'
+        action mask (candidates, NEW, CLUTTER, DEFER); meas_mask (n,) marks the real measurement slots (None: all n
+        are real)."""
         f, d, h = self.f, self.d, self.h
         K = self.cfg.n_candidates
         n = mf.shape[0]
