@@ -24,11 +24,14 @@ agent's decisions: the agent's figures do not change (it is scored on its own es
 on the decisions), but the back-end stays at dead reckoning instead of carrying a growing map. ``agent`` plays the
 decisions as any agent would.
 
-Output in ``--out``: ``runs.csv`` (one row per run; a rerun resumes from it, skipping runs already there;
-``--rows`` and ``--seeds`` pick a subset; ``--merge DIR ...`` adds the runs of other output folders, e.g. made on
-another machine, without repeating any), ``table3.csv``, ``table3.md`` (with the paper's figures beside ours, each row
-saying how many runs it holds), ``table3.png`` (the paths of run ``--plot-seed`` over GPS, and the per-run RMSE of
-every row) and ``path_<filter>_N<N>.csv`` (the path of that run, written when it ends).
+Output in ``--out``: ``runs.csv`` (one row per run, with the commit that made it; a rerun resumes from it, skipping
+runs already there; ``--rows`` and ``--seeds`` pick a subset; ``--merge DIR ...`` adds the runs of other output
+folders, e.g. made on another machine, without repeating any), ``table3.csv``, ``table3.md`` (with the paper's
+figures beside ours, each row saying how many runs it holds; then the runs each row still lacks of ``--seeds``, with
+their CPU hours priced by :func:`cpu_price`, and the commits the runs were made at), ``table3.png`` (the paths of run
+``--plot-seed`` over GPS, and the per-run RMSE of every row) and ``path_<filter>_N<N>.csv`` (the path of that run,
+written when it ends). The published page is ``docs/results/phd-table3/``, its runs.csv committed beside it, so that
+a later run resumes from it.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from . import Entry
-from .common import positive_int, pyplot, save_figure, seeds_arg, write_csv, write_markdown
+from .common import git_commit, positive_int, pyplot, save_figure, seeds_arg, write_csv, write_markdown
 from .phd_tables import TimedAgent
 
 __all__ = ["ENTRY", "run", "run_one", "parse_rows", "summarise", "write_table", "PAPER_TABLE_III", "DEFAULT_ROWS",
@@ -61,7 +64,10 @@ PAPER_TABLE_III = {
 DEFAULT_ROWS = (("phd3", 1), ("phd3", 10), ("phd3", 5), ("phd2b", 1), ("phd1", 1))
 FILTERS = ("phd1", "phd2b", "phd3")
 RUN_FIELDS = ["filter", "particles", "seed", "steps", "scored", "pos_ms", "pos_rmse", "resampled_pct", "ess_pct",
-              "n_components", "map_size", "cpu_ms_per_step", "ms_per_step", "wall_s", "cpu_s", "backend_decisions"]
+              "n_components", "map_size", "cpu_ms_per_step", "ms_per_step", "wall_s", "cpu_s", "backend_decisions",
+              "commit"]
+#: columns a runs.csv of an earlier version may lack (read as empty)
+OPTIONAL_FIELDS = ("commit",)
 
 
 def run_one(job: dict) -> tuple[dict, np.ndarray | None]:
@@ -93,7 +99,7 @@ def run_one(job: dict) -> tuple[dict, np.ndarray | None]:
         "pos_ms": float(result["pos_rmse"]) ** 2, "pos_rmse": float(result["pos_rmse"]),
         "resampled_pct": st["resampled_pct"], "ess_pct": st["ess_pct"], "n_components": st["n_components"],
         "map_size": st["map_size"], "cpu_ms_per_step": 1e3 * played.cpu_s / k, "ms_per_step": result["ms_per_step"],
-        "wall_s": wall, "cpu_s": cpu, "backend_decisions": job["backend"],
+        "wall_s": wall, "cpu_s": cpu, "backend_decisions": job["backend"], "commit": job.get("commit", ""),
     }
     env.close()
     return row, (np.array(path) if job.get("path") else None)
@@ -131,15 +137,34 @@ def _read_runs(path: Path) -> list[dict]:
         return []
     with path.open() as fh:
         rows = list(csv.DictReader(fh))
-    if rows and set(RUN_FIELDS) - set(rows[0]):
-        raise ValueError(f"{path} is not a runs.csv of phd-table3 (missing {sorted(set(RUN_FIELDS) - set(rows[0]))})")
+    lacking = set(RUN_FIELDS) - set(OPTIONAL_FIELDS) - set(rows[0]) if rows else set()
+    if lacking:
+        raise ValueError(f"{path} is not a runs.csv of phd-table3 (missing {sorted(lacking)})")
     for r in rows:
+        for k in OPTIONAL_FIELDS:
+            r[k] = r.get(k) or ""
         for k in RUN_FIELDS:
-            if k not in ("filter", "backend_decisions"):
+            if k not in ("filter", "backend_decisions", *OPTIONAL_FIELDS):
                 r[k] = float(r[k]) if r[k] not in ("", "nan") else float("nan")
         for k in ("particles", "seed", "steps", "scored"):
             r[k] = int(r[k])
     return rows
+
+
+def _header(path: Path) -> list[str]:
+    with path.open() as fh:
+        return next(csv.reader(fh), [])
+
+
+def _rewrite(path: Path, rows: list[dict]) -> None:
+    """Write ``rows`` to ``path`` with RUN_FIELDS as its header, through a temporary file (nothing half-written)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=RUN_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in RUN_FIELDS})
+    tmp.replace(path)
 
 
 def _key(r: dict) -> tuple:
@@ -193,8 +218,63 @@ def _order(rows: list[dict], wanted) -> list[tuple[str, int]]:
     return sorted(have | set(wanted), key=lambda fn: (fn[1], rank.get(fn[0], 99)))
 
 
-def write_table(rows: list[dict], out: Path, wanted, command: str = "") -> tuple[str, list[dict]]:
-    """``table3.csv`` and ``table3.md`` from the runs; returns the page's body and the summaries."""
+def missing_runs(rows: list[dict], wanted, seeds, steps: int) -> dict[tuple[str, int], list[int]]:
+    """(filter, N) -> the seeds of ``seeds`` that ``rows`` holds no run of ``steps`` steps for, for each wanted row."""
+    have = {(r["filter"], r["particles"], r["seed"]) for r in rows if r["steps"] == steps}
+    return {(f, n): [s for s in seeds if (f, n, s) not in have] for f, n in wanted}
+
+
+def cpu_price(summ: list[dict], name: str, N: int) -> float | None:
+    """CPU seconds one run of (name, N) takes: the row's own mean where it has runs, else interpolated linearly in N
+    between the nearest rows of the same filter that have runs (the filter's cost grows with its particles); None
+    where neither exists."""
+    known = {s["particles"]: s["cpu_s_per_run"] for s in summ if s["filter"] == name}
+    if N in known:
+        return known[N]
+    lo, hi = [n for n in known if n < N], [n for n in known if n > N]
+    if not lo or not hi:
+        return None
+    a, b = max(lo), min(hi)
+    return known[a] + (known[b] - known[a]) * (N - a) / (b - a)
+
+
+def _still_missing(rows: list[dict], wanted, seeds, summ: list[dict]) -> list[str]:
+    steps = max((s["steps"] for s in summ), default=None)
+    if steps is None:
+        return [f"No run yet of the {len(seeds)} seeds each row asks for."]
+    gaps = {fn: m for fn, m in missing_runs(rows, wanted, seeds, steps).items() if m}
+    if not gaps:
+        return [f"Every row holds its {len(seeds)} runs (seeds {_seed_ranges(sorted(seeds))})."]
+    out, total, unpriced = ["Still to run, of seeds " + _seed_ranges(sorted(seeds)) + ":", ""], 0.0, []
+    for (f, n), m in gaps.items():
+        price = cpu_price(summ, f, n)
+        cost = "unpriced" if price is None else f"about {len(m) * price / 3600:.1f} CPU hours at {price:.0f} s a run"
+        out.append(f"- {f} N = {n}: {_runs(len(m))} (seeds {_seed_ranges(m)}), {cost}")
+        if price is None:
+            unpriced.append(f"{f} N = {n}")
+        else:
+            total += len(m) * price
+    out += ["", f"In all about {total / 3600:.1f} CPU hours on the machine of the CPU columns"
+            + (f", besides {', '.join(unpriced)}" if unpriced else "") + ". A rerun of the command resumes from "
+            "runs.csv; runs made elsewhere join with `--merge DIR`."]
+    return out
+
+
+def _made_at(rows: list[dict]) -> str:
+    counts: dict[str, int] = {}
+    for r in rows:
+        c = r.get("commit") or "not recorded"
+        counts[c] = counts.get(c, 0) + 1
+    return "The runs were made at: " + "; ".join(f"{c} ({_runs(k)})" for c, k in sorted(counts.items())) + "."
+
+
+def _runs(k: int) -> str:
+    return f"{k} run" + ("" if k == 1 else "s")
+
+
+def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=None) -> tuple[str, list[dict]]:
+    """``table3.csv`` and ``table3.md`` from the runs; returns the page's body and the summaries. With ``seeds``, the
+    page says which runs each wanted row still lacks and about how many CPU hours they take (:func:`cpu_price`)."""
     summ = [s for fn in _order(rows, wanted) if (s := summarise(rows, *fn)) is not None]
     write_csv(out / "table3.csv", summ)
     lines = [
@@ -218,6 +298,9 @@ def write_table(rows: list[dict], out: Path, wanted, command: str = "") -> tuple
     missing = [fn for fn in _order(rows, wanted) if summarise(rows, *fn) is None]
     if missing:
         lines += ["", "Not run yet: " + ", ".join(f"{f} N = {n}" for f, n in missing) + "."]
+    if seeds is not None:
+        lines += ["", *_still_missing(rows, wanted, seeds, summ)]
+    lines += ["", _made_at(rows)]
     body = "\n".join(lines) + "\n"
     write_markdown(out / "table3.md", body, command)
     return body, summ
@@ -323,7 +406,12 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, rows, seeds, 
     print(f"{len(todo)} runs to do ({len(done_rows)} in {runs_path}, {len(merged)} merged), {jobs} workers",
           file=sys.stderr)
     all_rows = done_rows + merged
+    if done_rows and any(k not in _header(runs_path) for k in OPTIONAL_FIELDS):
+        _rewrite(runs_path, done_rows)  # an earlier version's runs.csv: give it the new columns before appending
     new_file = not runs_path.is_file()
+    commit = git_commit()
+    for job in todo:
+        job["commit"] = commit
     t0 = time.perf_counter()
     with runs_path.open("a", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=RUN_FIELDS)
@@ -342,7 +430,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, rows, seeds, 
             print(f"[{i + 1}/{len(todo)} {time.perf_counter() - t0:7.0f} s] {row['filter']} N={row['particles']} "
                   f"seed {row['seed']}: pos {row['pos_rmse']:.2f} m, resampled {row['resampled_pct']:.2f} %, "
                   f"{row['cpu_ms_per_step']:.2f} CPU ms/step, {row['cpu_s']:.0f} CPU s", file=sys.stderr)
-    body, summ = write_table(all_rows, out, wanted, command or "")
+    body, summ = write_table(all_rows, out, wanted, command or "", seeds)
     plot(out, all_rows, summ, plot_seed)
     print(body)
     return {"rows": all_rows, "summary": summ}

@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from slam_gym import reproduce
+from slam_gym.reproduce import phd_table3 as t3
 from slam_gym.cli import main
 
 PACKAGE = Path(reproduce.__file__).parent
@@ -320,6 +321,44 @@ def test_phd_table3_resumes_and_merges(tmp_path, data_dir):
     assert len(again["rows"]) == 2 and len(pd.read_csv(tmp_path / "b" / "runs.csv")) == 2
     page = (tmp_path / "b" / "table3.md").read_text()
     assert "| phd1 | 1 | 2 (1-2) | 12 (" in page and "(154.49)" in page and "Not run yet" not in page
+
+
+def test_phd_table3_upgrades_an_old_runs_csv_and_says_what_is_missing(tmp_path, data_dir):
+    """A runs.csv without the commit column (an earlier version's) is read, and rewritten with it before new runs are
+    appended; each new run records its commit; the page lists the seeds each row still lacks, priced at the row's
+    CPU seconds a run, and the commits the runs were made at."""
+    out = tmp_path / "t3"
+    reproduce.run("reproduce", "phd-table3", out, quick=True, rows=[("phd1", 1)], seeds=[1], steps=12)
+    old = pd.read_csv(out / "runs.csv").drop(columns="commit")
+    old.to_csv(out / "runs.csv", index=False)
+    r = reproduce.run("reproduce", "phd-table3", out, quick=True, rows=[("phd1", 1)], seeds=[1, 2, 4], steps=12)
+    runs = pd.read_csv(out / "runs.csv", keep_default_na=False)
+    assert list(runs.columns) == t3.RUN_FIELDS and sorted(runs.seed) == [1, 2, 4]
+    assert runs.set_index("seed").commit[1] == "" and runs.set_index("seed").commit[2] != ""
+    (s,) = r["summary"]
+    assert s["cpu_s_per_run"] == pytest.approx(runs.cpu_s.mean(), rel=1e-12)
+    page = (out / "table3.md").read_text()
+    assert "Every row holds its 3 runs (seeds 1-2 4)." in page
+    assert "not recorded (1 run)" in page and f"{runs.commit[runs.seed == 2].item()} (2 runs)" in page
+    reproduce.run("reproduce", "phd-table3", out, quick=True, rows=[("phd1", 1), ("phd1", 3)], seeds=[1, 2, 3, 4],
+                  steps=12, summarise_only=True)
+    page = (out / "table3.md").read_text()
+    hours = 1 * runs.cpu_s.mean() / 3600
+    assert f"- phd1 N = 1: 1 run (seeds 3), about {hours:.1f} CPU hours" in page
+    assert "- phd1 N = 3: 4 runs (seeds 1-4), unpriced" in page and "besides phd1 N = 3" in page
+
+
+def test_phd_table3_prices_a_row_without_runs_between_its_neighbours():
+    summ = [{"filter": "phd3", "particles": 1, "cpu_s_per_run": 50.0},
+            {"filter": "phd3", "particles": 10, "cpu_s_per_run": 185.0},
+            {"filter": "phd2b", "particles": 1, "cpu_s_per_run": 40.0}]
+    assert t3.cpu_price(summ, "phd3", 5) == pytest.approx(50.0 + 135.0 * 4 / 9)
+    assert t3.cpu_price(summ, "phd3", 10) == 185.0
+    assert t3.cpu_price(summ, "phd2b", 5) is None and t3.cpu_price(summ, "phd1", 1) is None
+    rows = [{"filter": "phd3", "particles": 1, "seed": s, "steps": 7} for s in (1, 2, 5)]
+    assert t3.missing_runs(rows, [("phd3", 1), ("phd3", 5)], range(1, 7), 7) == {("phd3", 1): [3, 4, 6],
+                                                                                  ("phd3", 5): [1, 2, 3, 4, 5, 6]}
+    assert t3.missing_runs(rows, [("phd3", 1)], [1, 2], 8) == {("phd3", 1): [1, 2]}  # another length is not a run
 
 
 # ---- the figures themselves ------------------------------------------------------------------------------------
