@@ -23,8 +23,8 @@ from .problem import Decisions
 from .registration import env_ids
 
 __all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "episode_row", "agent_params",
-           "package_versions", "canonical_json", "is_int", "deferral_profile", "one_frame_ambiguity", "DEFER_KINDS",
-           "DEFER_TRUTH_CLASSES"]
+           "package_versions", "canonical_json", "is_int", "deferral_profile", "DeferralCounter", "one_frame_ambiguity",
+           "DEFER_KINDS", "DEFER_TRUTH_CLASSES"]
 
 #: the columns an agent's own estimate replaces (the back-end's values are kept as ``backend_<column>``)
 OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees", "gospa_observed")
@@ -196,8 +196,19 @@ def _step_bar(bar, n_episodes: int):
     return for_episode
 
 
+def _both(first: Callable, second: Callable | None) -> Callable:
+    if second is None:
+        return first
+
+    def call(rec: StepRecord) -> None:
+        first(rec)
+        second(rec)
+
+    return call
+
+
 def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, progress: bool = False,
-             allow_import: bool = False, **env_kwargs):
+             allow_import: bool = False, on_step: Callable[[StepRecord], None] | None = None, **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
     Parameters
@@ -208,6 +219,8 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     seeds : an int n >= 1 (seeds 0..n-1) or a non-empty iterable of ints >= 0
     agent_kwargs : settings when the agent is given by name
     progress : show a progress bar over the episodes' steps on standard error (the results are the same)
+    on_step : called after every step of every episode with its :class:`StepRecord` (:func:`run_episode`), e.g. a
+        :class:`DeferralCounter`; outside the agent's timed call, so ``ms_per_step`` does not include it
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
     Returns
@@ -235,13 +248,14 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
         from tqdm import tqdm
 
         with tqdm(desc=f"{name} on {env_id}", unit="step", file=sys.stderr) as bar:
-            on_step = _step_bar(bar, len(seeds))
+            bar_step = _step_bar(bar, len(seeds))
             for k, s in enumerate(seeds):
                 bar.set_postfix_str(f"episode {k + 1}/{len(seeds)}, seed {s}", refresh=False)
-                rows.append(episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env, on_step(k)))
+                rows.append(episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env,
+                                        _both(bar_step(k), on_step)))
             bar.total = bar.n  # the steps played, where an episode ended sooner or its length was not known
     else:
-        rows = [episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env) for s in seeds]
+        rows = [episode_row(agent, name, agent_kwargs, env_id, env_kwargs, s, env, on_step) for s in seeds]
     env.close()
     df = pd.DataFrame(rows)
     for col in ("agent_params", "env_params", "versions"):
@@ -274,43 +288,57 @@ def one_frame_ambiguity(problem, origin: np.ndarray, kinds=DEFER_KINDS) -> np.nd
     return kind
 
 
+class DeferralCounter:
+    """An ``on_step`` callback (:func:`run_episode`, :func:`evaluate`) that counts what an agent defers, by the truth
+    of each deferred measurement and by its one-frame ambiguity, from the step records (harness side: the truth is the
+    record's, the agent never sees it). It adds up over every step it is handed, episode after episode;
+    :meth:`profile` gives the counts as :func:`deferral_profile` returns them."""
+
+    def __init__(self):
+        self.decisions = 0
+        self.deferred = 0
+        self.by_truth = dict.fromkeys(DEFER_TRUTH_CLASSES, 0)
+        self.by_kind = dict.fromkeys((*DEFER_KINDS, "clear"), 0)
+
+    def __call__(self, rec: StepRecord) -> None:
+        from .problem import DEFER
+        from .sources import ORIGIN_CLUTTER
+
+        problem, d = rec.problem, rec.decisions
+        origin, lm_truth = rec.truth
+        fresh = problem.z_age == 0
+        self.decisions += int(np.count_nonzero(fresh))
+        rows = np.flatnonzero(fresh & (d == DEFER))
+        if not rows.size:
+            return
+        self.deferred += int(rows.size)
+        kind = one_frame_ambiguity(problem, origin)
+        mapped = np.isin(origin[rows], lm_truth)
+        for i, m in zip(rows, mapped):
+            o = origin[i]
+            cls = ("mapped_landmark" if m else "new_landmark") if o >= 0 else (
+                "clutter" if o == ORIGIN_CLUTTER else "moving")
+            self.by_truth[cls] += 1
+            self.by_kind[DEFER_KINDS[kind[i] - 1] if kind[i] else "clear"] += 1
+
+    def profile(self) -> dict:
+        return {"decisions": self.decisions, "deferred": self.deferred, "by_truth": dict(self.by_truth),
+                "by_kind": dict(self.by_kind)}
+
+
 def deferral_profile(agent, env_id: str, seeds, env_kwargs: dict | None = None) -> dict:
     """What an agent defers, by the truth of each deferred measurement and by its one-frame ambiguity.
 
-    Plays ``agent`` (any slam-gym agent without truth: ``act(problem)``) on each seed and, at every step, reads the
-    truth of the measurements it defers (harness side, the agent never sees it). Returns counts: ``decisions``
-    (pending measurements at age 0, each decided or deferred once there), ``deferred`` (deferrals of age-0
-    measurements), ``by_truth`` {class: deferred} over :data:`DEFER_TRUTH_CLASSES` (a landmark already in the map, one
-    not yet in it, clutter, a moving object) and ``by_kind`` {kind: deferred} over :data:`DEFER_KINDS` and
-    ``"clear"`` (:func:`one_frame_ambiguity`)."""
-    from .problem import DEFER
-    from .sources import ORIGIN_CLUTTER
-
+    Plays ``agent`` (any slam-gym agent without truth: ``act(problem)``) on each seed through :func:`run_episode`
+    with a :class:`DeferralCounter`, which at every step reads the truth of the measurements it defers. Returns
+    counts: ``decisions`` (pending measurements at age 0, each decided or deferred once there), ``deferred``
+    (deferrals of age-0 measurements), ``by_truth`` {class: deferred} over :data:`DEFER_TRUTH_CLASSES` (a landmark
+    already in the map, one not yet in it, clutter, a moving object) and ``by_kind`` {kind: deferred} over
+    :data:`DEFER_KINDS` and ``"clear"`` (:func:`one_frame_ambiguity`). To count during episodes played anyway, hand a
+    :class:`DeferralCounter` to :func:`evaluate` as ``on_step``."""
     env = gym.make(env_id, **(env_kwargs or {}))
-    base = env.unwrapped
-    out = {"decisions": 0, "deferred": 0, "by_truth": dict.fromkeys(DEFER_TRUTH_CLASSES, 0),
-           "by_kind": dict.fromkeys((*DEFER_KINDS, "clear"), 0)}
+    counter = DeferralCounter()
     for seed in seeds:
-        agent.reset(seed=int(seed))
-        env.reset(seed=int(seed))
-        done = False
-        while not done:
-            problem = base.problem
-            d = np.asarray(agent.act(problem))
-            origin, lm_truth = base.oracle_view()
-            kind = one_frame_ambiguity(problem, origin)
-            fresh = problem.z_age == 0
-            out["decisions"] += int(np.count_nonzero(fresh))
-            rows = np.flatnonzero(fresh & (d == DEFER))
-            out["deferred"] += int(rows.size)
-            mapped = np.isin(origin[rows], lm_truth)
-            for i, m in zip(rows, mapped):
-                o = origin[i]
-                cls = ("mapped_landmark" if m else "new_landmark") if o >= 0 else (
-                    "clutter" if o == ORIGIN_CLUTTER else "moving")
-                out["by_truth"][cls] += 1
-                out["by_kind"][DEFER_KINDS[kind[i] - 1] if kind[i] else "clear"] += 1
-            _, _, term, trunc, _ = env.step(Decisions(d))
-            done = term or trunc
+        run_episode(env, agent, int(seed), on_step=counter)
     env.close()
-    return out
+    return counter.profile()

@@ -260,6 +260,12 @@ def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypat
     assert "nn on SlamGym/MdaCircle-v0: 100%" in err and "60/60" in err and "episode 2/2, seed 2" in err
     timed = ["ms_per_step"]  # the agent's measured time is the one column that differs between runs
     pd.testing.assert_frame_equal(quiet.drop(columns=timed), shown.drop(columns=timed))
+    # a user's on_step beside the bar: called once per step of every episode, the bar still advanced
+    seen, updates[:] = [], []
+    both = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", seeds=[1, 2], episode_steps=30, progress=True,
+                             on_step=lambda rec: seen.append(rec.step))
+    assert seen == list(range(30)) * 2 and len(updates) == 60
+    pd.testing.assert_frame_equal(quiet.drop(columns=timed), both.drop(columns=timed))
 
 
 def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):

@@ -9,7 +9,8 @@ seeds keeps the other agents' rows, and refuses a file of another comparison), `
 standard error and median per agent, and deferrals per episode), ``comparison_paired.csv`` (for each pair of agents,
 the paired difference of missed_assoc_pct over the shared seeds, its standard error and the seeds each wins) and
 ``comparison.md``. With ``--deferral-profile K``, what each agent that defers defers, by the truth of the deferred
-measurement, on the first K seeds (:func:`slam_gym.evaluation.deferral_profile`, harness side):
+measurement, on the first K seeds, counted during their timed episodes (:class:`slam_gym.evaluation.DeferralCounter`,
+harness side):
 ``comparison_deferrals.csv``. The defaults are the published comparison: MdaDense-v0
 at clutter 0.03, 300 steps, held-out seeds 10000-10049 (training uses seeds < 10000).
 """
@@ -22,7 +23,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import Entry
-from .common import FlattenLists, agents_arg, markdown_table, paired_pairs, parse_kv, seeds_arg, write_markdown
+from .common import (FlattenLists, agents_arg, int_at_least, markdown_table, paired_pairs, parse_kv, seeds_arg,
+                     write_markdown)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -96,18 +98,6 @@ def check(out_dir: Path, quick: bool, *, env, agents, seeds, env_kwarg, agent_kw
             raise ValueError(f"--agent-kwarg must look like AGENT.KEY=VALUE with AGENT in --agents, got {item!r}")
 
 
-def _non_negative_int(text: str) -> int:
-    import argparse
-
-    try:
-        k = int(text)
-    except ValueError:
-        k = -1
-    if k < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return k
-
-
 def add_options(p) -> None:
     p.add_argument("--env", default=None, help=f"env id (default: {FULL[0]}; with --quick: {QUICK[0]})")
     p.add_argument("--agents", type=agents_arg, nargs="+", action=FlattenLists, default=None,
@@ -117,9 +107,9 @@ def add_options(p) -> None:
                    help="scenario parameter (default with the default env: its published ones; with --env: none)")
     p.add_argument("--agent-kwarg", action="append", default=[], metavar="AGENT.KEY=VALUE",
                    help="setting of one agent, e.g. learned-ppo.checkpoint=MdaDynamic")
-    p.add_argument("--deferral-profile", type=_non_negative_int, default=0, metavar="K",
-                   help="replay the first K seeds and count what each agent that defers defers, by the truth of the "
-                        "deferred measurement (default 0: off)")
+    p.add_argument("--deferral-profile", type=int_at_least(0), default=0, metavar="K",
+                   help="count, during the first K seeds' episodes, what each agent that defers defers, by the truth "
+                        "of the deferred measurement (default 0: off)")
 
 
 def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, seeds, env_kwarg, agent_kwarg,
@@ -128,6 +118,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
 
     import slam_gym
     from .. import registry
+    from ..evaluation import DeferralCounter
 
     env, env_kwargs, names = _resolve(quick, env, agents, env_kwarg)
     out_dir = Path(out_dir)
@@ -149,10 +140,14 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     for agent in built.values():
         slam_gym.evaluate(agent, env, [seeds[0]], **warm)
 
+    # the deferral profile counts during the timed episodes of its first K seeds (outside the agents' timed calls)
+    counters = {name: DeferralCounter() for name in names}
+    profiled = set(list(seeds)[:deferral_profile])
     frames = []
     for seed in tqdm(seeds, desc="seeds", file=sys.stderr):
         for name, agent in built.items():
-            df = slam_gym.evaluate(agent, env, [seed], **env_kwargs)
+            df = slam_gym.evaluate(agent, env, [seed], on_step=counters[name] if seed in profiled else None,
+                                   **env_kwargs)
             df["agent"] = name
             frames.append(df)
     rows = pd.concat(frames, ignore_index=True)
@@ -174,7 +169,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     paired.to_csv(out_dir / "comparison_paired.csv", index=False)
     profiles = None
     if deferral_profile > 0:
-        profiles = _deferral_profiles(built, summary, env, env_kwargs, list(seeds)[:deferral_profile])
+        profiles = _deferral_profiles(counters, summary, len(profiled))
         profiles.to_csv(out_dir / "comparison_deferrals.csv", index=False)
     body = markdown(summary, env, env_kwargs, seeds, settings, paired, profiles)
     write_markdown(out_dir / "comparison.md", body, command or "")
@@ -194,19 +189,20 @@ def paired_differences(rows, ranked) -> "pd.DataFrame":
                                       "a_below"])
 
 
-def _deferral_profiles(built: dict, summary, env: str, env_kwargs: dict, seeds) -> "pd.DataFrame":
-    """One row per agent that deferred in the comparison: :func:`slam_gym.evaluation.deferral_profile` on ``seeds``
-    (decisions at age 0, the deferred ones, and those by truth class and by one-frame ambiguity)."""
+def _deferral_profiles(counters: dict, summary, n_seeds: int) -> "pd.DataFrame":
+    """One row per agent that deferred in the comparison, from its :class:`~slam_gym.evaluation.DeferralCounter` over
+    the first ``n_seeds`` seeds (decisions at age 0, the deferred ones, and those by truth class and by one-frame
+    ambiguity)."""
     import pandas as pd
 
-    from ..evaluation import DEFER_KINDS, DEFER_TRUTH_CLASSES as TRUTH_CLASSES, deferral_profile
+    from ..evaluation import DEFER_KINDS, DEFER_TRUTH_CLASSES as TRUTH_CLASSES
 
     out = []
-    for name, agent in built.items():
+    for name, counter in counters.items():
         if not summary.loc[name, "deferrals_per_episode"] > 0:
             continue
-        prof = deferral_profile(agent, env, seeds, env_kwargs)
-        out.append(dict(agent=name, seeds=len(seeds), decisions=prof["decisions"], deferred=prof["deferred"],
+        prof = counter.profile()
+        out.append(dict(agent=name, seeds=n_seeds, decisions=prof["decisions"], deferred=prof["deferred"],
                         **{f"truth_{k}": prof["by_truth"][k] for k in TRUTH_CLASSES},
                         **{f"kind_{k}": prof["by_kind"][k] for k in (*DEFER_KINDS, "clear")}))
     cols = ["agent", "seeds", "decisions", "deferred", *(f"truth_{k}" for k in TRUTH_CLASSES),

@@ -21,10 +21,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-__all__ = ["parse_seeds", "parse_kv", "parse_numbers", "positive_int", "ints_arg", "seeds_arg", "numbers_arg",
-           "agents_arg", "FlattenLists", "write_csv", "pyplot", "save_figure", "one_blas_thread", "pool_map",
-           "git_commit", "package_versions", "machine", "stamp", "write_markdown", "markdown_table", "BLAS_VARIABLES",
-           "STAMP_PACKAGES"]
+__all__ = ["parse_seeds", "parse_kv", "parse_numbers", "int_at_least", "positive_int", "ints_arg", "seeds_arg",
+           "numbers_arg", "agents_arg", "FlattenLists", "write_csv", "pyplot", "save_figure", "one_blas_thread",
+           "pool_map", "git_commit", "package_versions", "machine", "stamp", "write_markdown", "markdown_table",
+           "BLAS_VARIABLES", "STAMP_PACKAGES"]
 
 #: environment variables that set the BLAS / OpenMP thread count of a process started after they are set
 BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -95,15 +95,22 @@ def parse_numbers(text: str, low: float | None = None) -> list[float]:
 
 
 # ---- argparse types: a bad value is an argparse error naming the option ------------------------------------------
-def positive_int(text: str) -> int:
-    """An integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
-    return value
+def int_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {text!r}")
+        return value
+
+    return parse
+
+
+#: an integer >= 1
+positive_int = int_at_least(1)
 
 
 def ints_arg(text: str) -> list[int]:

@@ -205,13 +205,15 @@ def test_agent_comparison_pairs_the_agents_and_profiles_what_they_defer(tmp_path
     assert 0 < r.deferred <= r.decisions
     assert r.deferred == sum(r[c] for c in prof.columns if c.startswith("truth_"))
     assert r.deferred == sum(r[c] for c in prof.columns if c.startswith("kind_"))
+    # counted during the comparison's own episode of the first seed, not a replay of it
+    assert r.deferred == rows[(rows.agent == "mda") & (rows.seed == 0)].n_deferred.item()
     page = (out / "comparison.md").read_text()
     assert "Paired differences" in page and "What each agent defers" in page
 
 
 def test_agent_comparison_refuses_a_negative_deferral_profile(capsys, tmp_path):
     _argparse_error(capsys, lambda: main(["reproduce", "agent-comparison", "--quick", "--deferral-profile", "-1",
-                                          "--out", str(tmp_path / "c")]), "--deferral-profile", ">= 0")
+                                          "--out", str(tmp_path / "c")]), "--deferral-profile", "at least 0")
 
 
 def test_agent_comparison_out_that_is_not_a_csv(capsys, tmp_path):
