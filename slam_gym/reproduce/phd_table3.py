@@ -45,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from . import Entry
-from .common import git_commit, positive_int, pyplot, save_figure, seeds_arg, write_csv, write_markdown
+from .common import (git_commit, markdown_table, positive_int, pyplot, save_figure, seeds_arg, write_csv,
+                     write_markdown)
 from .phd_tables import TimedAgent
 
 __all__ = ["ENTRY", "run", "run_one", "parse_rows", "summarise", "write_table", "PAPER_TABLE_III", "DEFAULT_ROWS",
@@ -272,6 +273,36 @@ def _runs(k: int) -> str:
     return f"{k} run" + ("" if k == 1 else "s")
 
 
+def settings_section() -> list[str]:
+    """The page's account of the settings: each filter setting of ``settings="victoria-park"`` that differs from the
+    synthetic-world one, read from the agents as the registry makes them (not typed in), and what the env does."""
+    import dataclasses
+
+    from .. import registry
+
+    def values(**kw) -> dict:
+        return dataclasses.asdict(registry.make("phd3", **kw).settings)["filter"]
+
+    base, vp = values(), values(settings=PRESET)
+    fmt = lambda v: ", ".join(f"{x:.4g}" for x in v) if isinstance(v, (tuple, list)) else (  # noqa: E731
+        f"{v:.4g}" if isinstance(v, float) else str(v))
+    changed = [[k, fmt(base[k]), fmt(vp[k])] for k in base if k != "n_particles" and base[k] != vp[k]]
+    return [
+        "## Settings",
+        "",
+        f"Each filter is made as `registry.make(filter, settings=\"{PRESET}\", n_particles=N)` (`agents.phd.presets`). "
+        "The filter settings this changes from the synthetic world's, as the agent reports them (SI units, angles in "
+        "rad; noise as standard deviations):",
+        "",
+        markdown_table(["setting", "synthetic world", PRESET], changed),
+        "",
+        "The env keeps the detections within the field of view (50 m, +-85 deg), skips scans with no tree left and "
+        "adds Poisson(5) clutter per kept scan, uniform in range and bearing over the field of view; the R, Q_u, "
+        "lambda_c and field of view it declares are the preset's. The p_D model, the map-management thresholds and "
+        "the resampling rule belong to the filter.",
+    ]
+
+
 def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=None) -> tuple[str, list[dict]]:
     """``table3.csv`` and ``table3.md`` from the runs; returns the page's body and the summaries. With ``seeds``, the
     page says which runs each wanted row still lacks and about how many CPU hours they take (:func:`cpu_price`)."""
@@ -300,7 +331,7 @@ def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=No
         lines += ["", "Not run yet: " + ", ".join(f"{f} N = {n}" for f, n in missing) + "."]
     if seeds is not None:
         lines += ["", *_still_missing(rows, wanted, seeds, summ)]
-    lines += ["", _made_at(rows)]
+    lines += ["", _made_at(rows), "", *settings_section()]
     body = "\n".join(lines) + "\n"
     write_markdown(out / "table3.md", body, command)
     return body, summ

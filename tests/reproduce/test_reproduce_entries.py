@@ -342,6 +342,7 @@ def test_phd_table3_upgrades_an_old_runs_csv_and_says_what_is_missing(tmp_path, 
     page = (out / "table3.md").read_text()
     assert "Every row holds its 3 runs (seeds 1-2 4)." in page
     assert "not recorded (1 run)" in page and f"{runs.commit[runs.seed == 2].item()} (2 runs)" in page
+    assert "| p_detect_model | constant | linear |" in page  # the preset's settings, read from the agent
     reproduce.run("reproduce", "phd-table3", out, quick=True, rows=[("phd1", 1), ("phd1", 3)], seeds=[1, 2, 3, 4],
                   steps=12, summarise_only=True)
     page = (out / "table3.md").read_text()
