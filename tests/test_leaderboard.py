@@ -268,6 +268,37 @@ def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypat
     pd.testing.assert_frame_equal(quiet.drop(columns=timed), both.drop(columns=timed))
 
 
+def test_each_agent_is_warmed_up_once_per_process_and_env_untimed_and_results_do_not_change(monkeypatch):
+    """The first task of an (agent, settings, env id) in a process plays an untimed warm-up episode first (so that
+    loading its kernels is not in ms_per_step); later ones do not; the episode's metrics are those of a plain run."""
+    from slam_gym.leaderboard import backends
+    from slam_gym.leaderboard.grid import Task
+    from slam_gym.metrics import METRIC_COLUMNS
+
+    monkeypatch.setattr(backends, "_WARMED", set())
+    played = []
+    real = backends.warm_up
+
+    def spy(task, allow_import=False):
+        s = real(task, allow_import)
+        played.append((task.agent, task.seed, s > 0))
+        return s
+
+    monkeypatch.setattr(backends, "warm_up", spy)
+    kw = {"episode_steps": 12, "clutter_density": 0.01}
+    rows = [backends.run_task(Task("SlamGym/MdaCircle-v0", agent, seed, kw)) for agent, seed in
+            [("nn", 3), ("nn", 4), ("jcbb", 3), ("nn", 3)]]
+    assert played == [("nn", 3, True), ("nn", 4, False), ("jcbb", 3, True), ("nn", 3, False)]
+    assert [r["warm_up_s"] > 0 for r in rows] == [True, False, True, False] and all(r["error"] is None for r in rows)
+    plain = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", [3], **kw).iloc[0]
+    for c in (c for c in METRIC_COLUMNS if c != "ms_per_step"):
+        assert rows[0][c] == pytest.approx(plain[c], rel=0, abs=0, nan_ok=True), c  # the same episode, bit for bit
+        assert rows[3][c] == pytest.approx(rows[0][c], rel=0, abs=0, nan_ok=True), c
+    failing = Task("SlamGym/MdaCircle-v0", "nn", 1, {"episode_steps": 12, "no_such_parameter": 1})
+    row = backends.run_task(failing)  # the warm-up's failure is passed over; the episode records it
+    assert row["error"] and "no_such_parameter" in row["error"]
+
+
 def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):
     """A core install (no torch): "*" skips the learned agents and says why, instead of failing every episode."""
     import importlib.util
