@@ -24,7 +24,7 @@ from .registration import env_ids
 
 __all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "episode_row", "agent_params",
            "package_versions", "canonical_json", "is_int", "deferral_profile", "DeferralCounter", "one_frame_ambiguity",
-           "DEFER_KINDS", "DEFER_TRUTH_CLASSES"]
+           "DEFER_KINDS", "DEFER_TRUTH_CLASSES", "WARM_UP_STEPS", "warm_up_kwargs"]
 
 #: the columns an agent's own estimate replaces (the back-end's values are kept as ``backend_<column>``)
 OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees", "gospa_observed")
@@ -46,6 +46,18 @@ class StepRecord:
     agent_s: float
     env_s: float
     n_steps: int | None  #: the episode's length in steps where the source knows it up front, else None
+
+
+#: steps of an untimed warm-up episode (:func:`warm_up_kwargs`): enough to call every kernel of an agent once
+WARM_UP_STEPS = 5
+
+
+def warm_up_kwargs(env_kwargs: dict, steps: int = WARM_UP_STEPS) -> dict:
+    """The env parameters of an untimed warm-up episode: ``env_kwargs`` with ``episode_steps`` at most ``steps``
+    (``steps`` where it is not given or None). An agent's compiled kernels load, or compile, on its first call in a
+    process; a short episode first keeps that out of the timed ones."""
+    n = env_kwargs.get("episode_steps")
+    return {**env_kwargs, "episode_steps": steps if n is None else min(steps, int(n))}
 
 
 def _episode_length(base) -> int | None:

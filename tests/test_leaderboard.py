@@ -280,23 +280,30 @@ def test_each_agent_is_warmed_up_once_per_process_and_env_untimed_and_results_do
     real = backends.warm_up
 
     def spy(task, allow_import=False):
-        s = real(task, allow_import)
+        s, error = real(task, allow_import)
         played.append((task.agent, task.seed, s > 0))
-        return s
+        return s, error
 
     monkeypatch.setattr(backends, "warm_up", spy)
     kw = {"episode_steps": 12, "clutter_density": 0.01}
     rows = [backends.run_task(Task("SlamGym/MdaCircle-v0", agent, seed, kw)) for agent, seed in
             [("nn", 3), ("nn", 4), ("jcbb", 3), ("nn", 3)]]
     assert played == [("nn", 3, True), ("nn", 4, False), ("jcbb", 3, True), ("nn", 3, False)]
-    assert [r["warm_up_s"] > 0 for r in rows] == [True, False, True, False] and all(r["error"] is None for r in rows)
+    assert [r["warm_up_s"] > 0 for r in rows] == [True, False, True, False]
+    assert all(r["error"] is None and r["warm_up_error"] is None for r in rows)
     plain = slam_gym.evaluate("nn", "SlamGym/MdaCircle-v0", [3], **kw).iloc[0]
     for c in (c for c in METRIC_COLUMNS if c != "ms_per_step"):
         assert rows[0][c] == pytest.approx(plain[c], rel=0, abs=0, nan_ok=True), c  # the same episode, bit for bit
         assert rows[3][c] == pytest.approx(rows[0][c], rel=0, abs=0, nan_ok=True), c
-    failing = Task("SlamGym/MdaCircle-v0", "nn", 1, {"episode_steps": 12, "no_such_parameter": 1})
-    row = backends.run_task(failing)  # the warm-up's failure is passed over; the episode records it
-    assert row["error"] and "no_such_parameter" in row["error"]
+    # a warm-up that fails is recorded, the episode records its own error, and the next task tries again
+    failing = Task("SlamGym/MdaCircle-v0", "ip", 1, {"episode_steps": 12, "no_such_parameter": 1})
+    for _ in range(2):
+        row = backends.run_task(failing)
+        assert "no_such_parameter" in row["warm_up_error"] and "no_such_parameter" in row["error"]
+    assert played[-2:] == [("ip", 1, True), ("ip", 1, True)]
+    # an env whose episode_steps is None (the whole log) is warmed up on the first steps
+    assert backends.warm_up_kwargs({"episode_steps": None, "a": 1}) == {"episode_steps": 5, "a": 1}
+    assert backends.warm_up_kwargs({"episode_steps": 3}) == {"episode_steps": 3}
 
 
 def test_star_leaves_out_agents_whose_extra_is_missing(monkeypatch):

@@ -9,48 +9,43 @@ import time
 import traceback
 
 from .. import registry
-from ..evaluation import episode_row, package_versions
+from ..evaluation import canonical_json, episode_row, package_versions, run_episode, warm_up_kwargs
 from ..metrics import METRIC_COLUMNS
 from ..reproduce.common import pool_map
 from .grid import Task, resolve_agent
 
-__all__ = ["run_task", "warm_up", "run_local", "run_ray", "WARM_UP_STEPS"]
+__all__ = ["run_task", "warm_up", "run_local", "run_ray"]
 
 
-#: steps of the untimed warm-up episode (:func:`warm_up`)
-WARM_UP_STEPS = 5
 #: the (agent, agent settings, env id) this process has warmed up (a process plays a grid's few agents and envs)
 _WARMED: set[tuple[str, str, str]] = set()
 
 
-def warm_up(task: Task, allow_import: bool = False) -> float:
-    """Play the task's agent on its env for :data:`WARM_UP_STEPS` untimed steps, once per process and (agent,
-    settings, env id); return the seconds it took (0.0 when this process had already done it).
+def warm_up(task: Task, allow_import: bool = False) -> tuple[float, str | None]:
+    """Play the task's agent on its env for :data:`slam_gym.evaluation.WARM_UP_STEPS` untimed steps, once per
+    process and (agent, settings, env id); return the seconds it took (0.0 when this process had already done it)
+    and the error that stopped it, if one did (then the next task of that key tries again).
 
     The agents' compiled kernels (numba) load, or compile, on their first call in a process: in a fresh worker that
     first episode's ``ms_per_step`` read the load, not the agent (up to 20x its median in the quick preset). The
-    warm-up uses its own agent and env objects, so the timed episode plays as it would without it. A warm-up that
-    fails is passed over: the timed episode then records the error.
+    warm-up uses its own agent and env objects, so the timed episode plays as it would without it.
     """
     import gymnasium as gym
 
-    from ..evaluation import canonical_json, run_episode
-
     key = (task.agent, canonical_json(task.agent_kwargs), task.env_id)
     if key in _WARMED:
-        return 0.0
-    _WARMED.add(key)
+        return 0.0, None
     t0 = time.perf_counter()
     try:
-        steps = min(WARM_UP_STEPS, int(task.env_kwargs.get("episode_steps", WARM_UP_STEPS)))
-        env = gym.make(task.env_id, **{**task.env_kwargs, "episode_steps": steps})
+        env = gym.make(task.env_id, **warm_up_kwargs(task.env_kwargs))
         try:
             run_episode(env, resolve_agent(task.agent, allow_import, **task.agent_kwargs), task.seed)
         finally:
             env.close()
-    except Exception:  # noqa: BLE001  (the timed episode meets the same error and records it)
-        pass
-    return time.perf_counter() - t0
+    except Exception as exc:  # recorded in the row; the timed episode meets the same error, or plays untouched
+        return time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
+    _WARMED.add(key)
+    return time.perf_counter() - t0, None
 
 
 def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None = None) -> dict:
@@ -58,8 +53,8 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
 
     The row holds the episode record (:func:`slam_gym.evaluation.episode_row`), the task ``key``, ``wall_s`` (wall
     time [s]) and ``cpu_s`` (the CPU time of the process [s], which other load on the machine does not inflate), both
-    of the episode alone, and ``warm_up_s``: the untimed warm-up before it (:func:`warm_up`, 0.0 where this process
-    had warmed the agent up on this env already).
+    of the episode alone, ``warm_up_s``: the untimed warm-up before it (:func:`warm_up`, 0.0 where this process had
+    warmed the agent up on this env already) and ``warm_up_error`` (None, or what stopped the warm-up).
 
     ``runtime_agents``: agents registered at run time in the parent process (:func:`registry.runtime_entries`),
     installed here first, so that a worker process knows the names the grid was built with.
@@ -70,7 +65,7 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
 
     if runtime_agents:
         registry.install_runtime_entries(runtime_agents)
-    warm_s = warm_up(task, allow_import)
+    warm_s, warm_error = warm_up(task, allow_import)
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         env = gym.make(task.env_id, **task.env_kwargs)
@@ -87,6 +82,7 @@ def run_task(task: Task, allow_import: bool = False, runtime_agents: dict | None
     row["wall_s"] = time.perf_counter() - t0
     row["cpu_s"] = time.process_time() - c0  # this process's CPU time: the episode's cost, whatever else runs
     row["warm_up_s"] = warm_s
+    row["warm_up_error"] = warm_error
     return row
 
 

@@ -118,7 +118,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
 
     import slam_gym
     from .. import registry
-    from ..evaluation import DeferralCounter
+    from ..evaluation import DeferralCounter, warm_up_kwargs
 
     env, env_kwargs, names = _resolve(quick, env, agents, env_kwarg)
     out_dir = Path(out_dir)
@@ -136,7 +136,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
 
     # untimed: a short episode per agent first, so that no agent's first timed episode pays for compiling (or
     # loading) its kernels
-    warm = {**env_kwargs, "episode_steps": min(5, int(env_kwargs.get("episode_steps", 5)))}
+    warm = warm_up_kwargs(env_kwargs)
     for agent in built.values():
         slam_gym.evaluate(agent, env, [seeds[0]], **warm)
 
@@ -236,13 +236,15 @@ def markdown(summary, env: str, env_kwargs: dict, seeds, settings: dict, paired=
         dtable = markdown_table(
             ["agent", "seeds", "decisions at age 0", "deferred"] + [f"of them {k}" for k in TRUTH_CLASSES]
             + [f"of them {k}" for k in (*DEFER_KINDS, "clear")],
-            [[r.agent, r.seeds, f"{r.decisions:,}", f"{r.deferred:,} ({100.0 * r.deferred / max(r.decisions, 1):.1f} %)"]
+            [[r.agent, r.seeds, f"{r.decisions:,}",
+              f"{r.deferred:,} ({100.0 * r.deferred / max(r.decisions, 1):.1f} %)"]
              + [pct(r, f"truth_{k}") for k in TRUTH_CLASSES] + [pct(r, f"kind_{k}") for k in (*DEFER_KINDS, "clear")]
              for r in profiles.itertuples()])
-        body += ("\n## What each agent defers (comparison_deferrals.csv)\n\nReplayed on the first seeds, harness side "
-                 "(the agents never see the truth): each measurement deferred at its own frame, by its truth (a "
-                 "landmark already in the map, one not yet in it, clutter, a moving object) and by its one-frame "
-                 "ambiguity (inside two or more gates, inside none, a moving object in a gate, or clear).\n\n"
+        body += ("\n## What each agent defers (comparison_deferrals.csv)\n\nCounted during the first seeds' episodes, "
+                 "harness side (the agents never see the truth): each measurement deferred at its own frame, by its "
+                 "truth (a landmark already in the map, one not yet in it, clutter, a moving object) and by its "
+                 "one-frame ambiguity (inside two or more gates, inside none, a moving object in a gate, or clear)."
+                 "\n\n"
                  f"{dtable}\n")
     return body
 

@@ -3,8 +3,8 @@
 On SlamGym/MdaDense-v0, one process, one BLAS thread; ``ms_per_step`` is the agent's own decision time (the episode
 runner times ``act``). Also recorded: JCBB's tree nodes per step (mean and largest) and the steps its node budget
 cut short, and MDA's LP variables per step: the search-space growth behind the times. Before the timed grid each
-agent plays one untimed episode of ``WARM_UP_STEPS`` steps at the densest clutter, so that the first call's loading
-(or, in a fresh install, compiling) of numba kernels is not charged to the first point. Writes ``fig10.csv``,
+agent plays one untimed episode of ``slam_gym.evaluation.WARM_UP_STEPS`` steps at the densest clutter, so that the
+first call's loading (or, in a fresh install, compiling) of numba kernels is not charged to the first point. Writes ``fig10.csv``,
 ``fig10.png`` (log scale) and ``fig10.md``. Timings depend on the machine and on what else runs on it.
 """
 
@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ..evaluation import WARM_UP_STEPS, warm_up_kwargs
 from . import Entry
 from .association import run_grid, task
 from .common import (FlattenLists, agents_arg, markdown_table, numbers_arg, positive_int, pyplot, save_figure,
@@ -22,7 +23,6 @@ __all__ = ["ENTRY", "run", "table", "DENSITIES"]
 
 DENSITIES = (0.0025, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 AGENTS = ("nn", "jcbb", "mda", "ip")
-WARM_UP_STEPS = 5  #: the untimed episode per agent before the grid
 
 
 def add_options(p) -> None:
@@ -46,7 +46,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, runs: int, st
                   {"max_nodes": jcbb_max_nodes} if n == "jcbb" else {})
              for d in densities for n in names for s in range(runs)]
     out_dir.mkdir(parents=True, exist_ok=True)
-    run_grid([dict(t, env_kwargs=dict(t["env_kwargs"], clutter_density=max(densities), episode_steps=WARM_UP_STEPS))
+    run_grid([dict(t, env_kwargs=warm_up_kwargs(dict(t["env_kwargs"], clutter_density=max(densities))))
               for t in tasks if t["seed"] == 0 and t["param"] == densities[0]], progress=False)  # untimed warm-up
     t0 = time.perf_counter()
     result = table(pd.DataFrame(run_grid(tasks, jobs=1)), names)  # one process: the timings are the figure

@@ -225,11 +225,11 @@ def missing_runs(rows: list[dict], wanted, seeds, steps: int) -> dict[tuple[str,
     return {(f, n): [s for s in seeds if (f, n, s) not in have] for f, n in wanted}
 
 
-def cpu_price(summ: list[dict], name: str, N: int) -> float | None:
-    """CPU seconds one run of (name, N) takes: the row's own mean where it has runs, else interpolated linearly in N
-    between the nearest rows of the same filter that have runs (the filter's cost grows with its particles); None
-    where neither exists."""
-    known = {s["particles"]: s["cpu_s_per_run"] for s in summ if s["filter"] == name}
+def cpu_price(summ: list[dict], name: str, N: int, steps: int) -> float | None:
+    """CPU seconds one run of (name, N) of ``steps`` steps takes: the row's own mean where its summary is of runs of
+    that length, else interpolated linearly in N between the nearest rows of the same filter that are (the filter's
+    cost grows with its particles); None where neither exists."""
+    known = {s["particles"]: s["cpu_s_per_run"] for s in summ if s["filter"] == name and s["steps"] == steps}
     if N in known:
         return known[N]
     lo, hi = [n for n in known if n < N], [n for n in known if n > N]
@@ -239,18 +239,15 @@ def cpu_price(summ: list[dict], name: str, N: int) -> float | None:
     return known[a] + (known[b] - known[a]) * (N - a) / (b - a)
 
 
-def _still_missing(rows: list[dict], wanted, seeds, summ: list[dict]) -> list[str]:
-    steps = max((s["steps"] for s in summ), default=None)
-    if steps is None:
-        return [f"No run yet of the {len(seeds)} seeds each row asks for."]
+def _still_missing(rows: list[dict], wanted, seeds, summ: list[dict], steps: int) -> list[str]:
     gaps = {fn: m for fn, m in missing_runs(rows, wanted, seeds, steps).items() if m}
     if not gaps:
         return [f"Every row holds its {len(seeds)} runs (seeds {_seed_ranges(sorted(seeds))})."]
     out, total, unpriced = ["Still to run, of seeds " + _seed_ranges(sorted(seeds)) + ":", ""], 0.0, []
     for (f, n), m in gaps.items():
-        price = cpu_price(summ, f, n)
+        price = cpu_price(summ, f, n, steps)
         cost = "unpriced" if price is None else f"about {len(m) * price / 3600:.1f} CPU hours at {price:.0f} s a run"
-        out.append(f"- {f} N = {n}: {_runs(len(m))} (seeds {_seed_ranges(m)}), {cost}")
+        out.append(f"- {f} N = {n}: {_runs(len(m))} of {steps} steps (seeds {_seed_ranges(sorted(m))}), {cost}")
         if price is None:
             unpriced.append(f"{f} N = {n}")
         else:
@@ -261,9 +258,11 @@ def _still_missing(rows: list[dict], wanted, seeds, summ: list[dict]) -> list[st
     return out
 
 
-def _made_at(rows: list[dict]) -> str:
+def _made_at(rows: list[dict], summ: list[dict]) -> str:
+    """Which commits made the runs the table holds (each row's runs of its length)."""
+    shown = {(s["filter"], s["particles"], s["steps"]) for s in summ}
     counts: dict[str, int] = {}
-    for r in rows:
+    for r in (r for r in rows if (r["filter"], r["particles"], r["steps"]) in shown):
         c = r.get("commit") or "not recorded"
         counts[c] = counts.get(c, 0) + 1
     return "The runs were made at: " + "; ".join(f"{c} ({_runs(k)})" for c, k in sorted(counts.items())) + "."
@@ -275,7 +274,8 @@ def _runs(k: int) -> str:
 
 def settings_section() -> list[str]:
     """The page's account of the settings: each filter setting of ``settings="victoria-park"`` that differs from the
-    synthetic-world one, read from the agents as the registry makes them (not typed in), and what the env does."""
+    synthetic-world one, read from the agents as the registry makes them, and what the env does, read from its
+    scenario."""
     import dataclasses
 
     from .. import registry
@@ -283,7 +283,12 @@ def settings_section() -> list[str]:
     def values(**kw) -> dict:
         return dataclasses.asdict(registry.make("phd3", **kw).settings)["filter"]
 
+    import gymnasium as gym
+
     base, vp = values(), values(settings=PRESET)
+    env = gym.make(ENV_ID, episode_steps=1)
+    sc = env.unwrapped.scenario
+    env.close()
     fmt = lambda v: ", ".join(f"{x:.4g}" for x in v) if isinstance(v, (tuple, list)) else (  # noqa: E731
         f"{v:.4g}" if isinstance(v, float) else str(v))
     changed = [[k, fmt(base[k]), fmt(vp[k])] for k in base if k != "n_particles" and base[k] != vp[k]]
@@ -296,16 +301,20 @@ def settings_section() -> list[str]:
         "",
         markdown_table(["setting", "synthetic world", PRESET], changed),
         "",
-        "The env keeps the detections within the field of view (50 m, +-85 deg), skips scans with no tree left and "
-        "adds Poisson(5) clutter per kept scan, uniform in range and bearing over the field of view; the R, Q_u, "
-        "lambda_c and field of view it declares are the preset's. The p_D model, the map-management thresholds and "
+        f"The env (its scenario, as `gym.make(\"{ENV_ID}\")` makes it) keeps the detections within the field of "
+        f"view ({sc.max_range:g} m, +-{math.degrees(sc.half_fov):g} deg), skips scans with no tree left and adds "
+        f"Poisson({sc.clutter_rate:g}) clutter per kept scan, uniform in range and bearing over the field of view "
+        f"(lambda_c = {sc.filter_clutter_density:.4g} m^-2 declared to the filter); the R, Q_u, lambda_c and field of "
+        "view it declares reach the filter through the problem. The p_D model, the map-management thresholds and "
         "the resampling rule belong to the filter.",
     ]
 
 
-def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=None) -> tuple[str, list[dict]]:
-    """``table3.csv`` and ``table3.md`` from the runs; returns the page's body and the summaries. With ``seeds``, the
-    page says which runs each wanted row still lacks and about how many CPU hours they take (:func:`cpu_price`)."""
+def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=None,
+                steps: int | None = None) -> tuple[str, list[dict]]:
+    """``table3.csv`` and ``table3.md`` from the runs; returns the page's body and the summaries. With ``seeds`` and
+    ``steps`` (a run's length), the page says which runs of that length each wanted row still lacks and about how
+    many CPU hours they take (:func:`cpu_price`)."""
     summ = [s for fn in _order(rows, wanted) if (s := summarise(rows, *fn)) is not None]
     write_csv(out / "table3.csv", summ)
     lines = [
@@ -329,9 +338,9 @@ def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=No
     missing = [fn for fn in _order(rows, wanted) if summarise(rows, *fn) is None]
     if missing:
         lines += ["", "Not run yet: " + ", ".join(f"{f} N = {n}" for f, n in missing) + "."]
-    if seeds is not None:
-        lines += ["", *_still_missing(rows, wanted, seeds, summ)]
-    lines += ["", _made_at(rows), "", *settings_section()]
+    if seeds is not None and steps is not None:
+        lines += ["", *_still_missing(rows, wanted, seeds, summ, steps)]
+    lines += ["", _made_at(rows, summ), "", *settings_section()]
     body = "\n".join(lines) + "\n"
     write_markdown(out / "table3.md", body, command)
     return body, summ
@@ -437,7 +446,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, rows, seeds, 
     print(f"{len(todo)} runs to do ({len(done_rows)} in {runs_path}, {len(merged)} merged), {jobs} workers",
           file=sys.stderr)
     all_rows = done_rows + merged
-    if done_rows and any(k not in _header(runs_path) for k in OPTIONAL_FIELDS):
+    if runs_path.is_file() and any(k not in _header(runs_path) for k in OPTIONAL_FIELDS):
         _rewrite(runs_path, done_rows)  # an earlier version's runs.csv: give it the new columns before appending
     new_file = not runs_path.is_file()
     commit = git_commit()
@@ -461,7 +470,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, rows, seeds, 
             print(f"[{i + 1}/{len(todo)} {time.perf_counter() - t0:7.0f} s] {row['filter']} N={row['particles']} "
                   f"seed {row['seed']}: pos {row['pos_rmse']:.2f} m, resampled {row['resampled_pct']:.2f} %, "
                   f"{row['cpu_ms_per_step']:.2f} CPU ms/step, {row['cpu_s']:.0f} CPU s", file=sys.stderr)
-    body, summ = write_table(all_rows, out, wanted, command or "", seeds)
+    body, summ = write_table(all_rows, out, wanted, command or "", seeds, n_steps)
     plot(out, all_rows, summ, plot_seed)
     print(body)
     return {"rows": all_rows, "summary": summ}

@@ -205,7 +205,7 @@ def test_agent_comparison_pairs_the_agents_and_profiles_what_they_defer(tmp_path
     assert 0 < r.deferred <= r.decisions
     assert r.deferred == sum(r[c] for c in prof.columns if c.startswith("truth_"))
     assert r.deferred == sum(r[c] for c in prof.columns if c.startswith("kind_"))
-    # counted during the comparison's own episode of the first seed, not a replay of it
+    # the profile's deferrals are the deferrals of the comparison's episode of the first seed
     assert r.deferred == rows[(rows.agent == "mda") & (rows.seed == 0)].n_deferred.item()
     page = (out / "comparison.md").read_text()
     assert "Paired differences" in page and "What each agent defers" in page
@@ -347,17 +347,49 @@ def test_phd_table3_upgrades_an_old_runs_csv_and_says_what_is_missing(tmp_path, 
                   steps=12, summarise_only=True)
     page = (out / "table3.md").read_text()
     hours = 1 * runs.cpu_s.mean() / 3600
-    assert f"- phd1 N = 1: 1 run (seeds 3), about {hours:.1f} CPU hours" in page
-    assert "- phd1 N = 3: 4 runs (seeds 1-4), unpriced" in page and "besides phd1 N = 3" in page
+    assert f"- phd1 N = 1: 1 run of 12 steps (seeds 3), about {hours:.1f} CPU hours" in page
+    assert "- phd1 N = 3: 4 runs of 12 steps (seeds 1-4), unpriced" in page and "besides phd1 N = 3" in page
+    # an earlier version's runs.csv that holds only its header (stopped before its first run) is upgraded too
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "runs.csv").write_text(",".join(k for k in t3.RUN_FIELDS if k != "commit") + "\n")
+    reproduce.run("reproduce", "phd-table3", empty, quick=True, rows=[("phd1", 1)], seeds=[1], steps=12)
+    runs = pd.read_csv(empty / "runs.csv", keep_default_na=False)
+    assert list(runs.columns) == t3.RUN_FIELDS and runs.commit[0] != ""
+
+
+def test_phd_table3_still_missing_prices_each_row_at_the_page_run_length():
+    """Made-up runs: the price is the row's own CPU seconds a run at the page's length (a run of another length is
+    neither counted nor priced), a row without runs is priced between its neighbours in N, and the seeds are listed
+    in order whatever order --seeds gave."""
+    def run(f, n, seed, steps, cpu_s):
+        return {"filter": f, "particles": n, "seed": seed, "steps": steps, "scored": 10, "pos_ms": 1.0,
+                "pos_rmse": 1.0, "resampled_pct": 0.0, "ess_pct": 1.0, "n_components": 1.0, "map_size": 1.0,
+                "cpu_ms_per_step": 1.0, "ms_per_step": 1.0, "wall_s": cpu_s, "cpu_s": cpu_s, "commit": "abc"}
+
+    rows = [run("phd3", 1, s, 7228, 3600.0) for s in (1, 2)] + [run("phd3", 10, 1, 7228, 36000.0)]
+    rows += [run("phd3", 1, s, 30, 1.0) for s in (3, 4, 5)]  # short runs: the most common length of phd3 N = 1
+    summ = [t3.summarise(rows, "phd3", 1), t3.summarise(rows, "phd3", 10)]
+    assert summ[0]["steps"] == 30  # so N = 1 has no summary at the page's length and is priced from its neighbours
+    lines = t3._still_missing(rows, [("phd3", 1), ("phd3", 10), ("phd3", 5)], [5, 3, 1, 2, 4], summ, 7228)
+    text = "\n".join(lines)
+    assert "- phd3 N = 1: 3 runs of 7228 steps (seeds 3-5), unpriced" in text
+    assert "- phd3 N = 10: 4 runs of 7228 steps (seeds 2-5), about 40.0 CPU hours at 36000 s a run" in text
+    assert "- phd3 N = 5: 5 runs of 7228 steps (seeds 1-5), unpriced" in text  # no N = 1 price at this length
+    full = [run("phd3", 1, s, 7228, 3600.0) for s in (1, 2)] + [run("phd3", 10, 1, 7228, 36000.0)]
+    summ = [t3.summarise(full, "phd3", 1), t3.summarise(full, "phd3", 10)]
+    text = "\n".join(t3._still_missing(full, [("phd3", 5)], [1, 2], summ, 7228))
+    assert "- phd3 N = 5: 2 runs of 7228 steps (seeds 1-2), about 10.0 CPU hours at 18000 s a run" in text
 
 
 def test_phd_table3_prices_a_row_without_runs_between_its_neighbours():
-    summ = [{"filter": "phd3", "particles": 1, "cpu_s_per_run": 50.0},
-            {"filter": "phd3", "particles": 10, "cpu_s_per_run": 185.0},
-            {"filter": "phd2b", "particles": 1, "cpu_s_per_run": 40.0}]
-    assert t3.cpu_price(summ, "phd3", 5) == pytest.approx(50.0 + 135.0 * 4 / 9)
-    assert t3.cpu_price(summ, "phd3", 10) == 185.0
-    assert t3.cpu_price(summ, "phd2b", 5) is None and t3.cpu_price(summ, "phd1", 1) is None
+    summ = [{"filter": "phd3", "particles": 1, "steps": 7, "cpu_s_per_run": 50.0},
+            {"filter": "phd3", "particles": 10, "steps": 7, "cpu_s_per_run": 185.0},
+            {"filter": "phd2b", "particles": 1, "steps": 7, "cpu_s_per_run": 40.0}]
+    assert t3.cpu_price(summ, "phd3", 5, 7) == pytest.approx(50.0 + 135.0 * 4 / 9)
+    assert t3.cpu_price(summ, "phd3", 10, 7) == 185.0
+    assert t3.cpu_price(summ, "phd2b", 5, 7) is None and t3.cpu_price(summ, "phd1", 1, 7) is None
+    assert t3.cpu_price(summ, "phd3", 10, 8) is None  # a summary of runs of another length is no price
     rows = [{"filter": "phd3", "particles": 1, "seed": s, "steps": 7} for s in (1, 2, 5)]
     assert t3.missing_runs(rows, [("phd3", 1), ("phd3", 5)], range(1, 7), 7) == {("phd3", 1): [3, 4, 6],
                                                                                   ("phd3", 5): [1, 2, 3, 4, 5, 6]}
