@@ -272,10 +272,10 @@ def _runs(k: int) -> str:
     return f"{k} run" + ("" if k == 1 else "s")
 
 
-def settings_section() -> list[str]:
+def settings_section(scenario) -> list[str]:
     """The page's account of the settings: each filter setting of ``settings="victoria-park"`` that differs from the
     synthetic-world one, read from the agents as the registry makes them, and what the env does, read from its
-    scenario."""
+    ``scenario`` (the env's, as :func:`run` made it)."""
     import dataclasses
 
     from .. import registry
@@ -283,12 +283,7 @@ def settings_section() -> list[str]:
     def values(**kw) -> dict:
         return dataclasses.asdict(registry.make("phd3", **kw).settings)["filter"]
 
-    import gymnasium as gym
-
     base, vp = values(), values(settings=PRESET)
-    env = gym.make(ENV_ID, episode_steps=1)
-    sc = env.unwrapped.scenario
-    env.close()
     fmt = lambda v: ", ".join(f"{x:.4g}" for x in v) if isinstance(v, (tuple, list)) else (  # noqa: E731
         f"{v:.4g}" if isinstance(v, float) else str(v))
     changed = [[k, fmt(base[k]), fmt(vp[k])] for k in base if k != "n_particles" and base[k] != vp[k]]
@@ -302,19 +297,20 @@ def settings_section() -> list[str]:
         markdown_table(["setting", "synthetic world", PRESET], changed),
         "",
         f"The env (its scenario, as `gym.make(\"{ENV_ID}\")` makes it) keeps the detections within the field of "
-        f"view ({sc.max_range:g} m, +-{math.degrees(sc.half_fov):g} deg), skips scans with no tree left and adds "
-        f"Poisson({sc.clutter_rate:g}) clutter per kept scan, uniform in range and bearing over the field of view "
-        f"(lambda_c = {sc.filter_clutter_density:.4g} m^-2 declared to the filter); the R, Q_u, lambda_c and field of "
-        "view it declares reach the filter through the problem. The p_D model, the map-management thresholds and "
+        f"view ({scenario.max_range:g} m, +-{math.degrees(scenario.half_fov):g} deg), skips scans with no tree left "
+        f"and adds Poisson({scenario.clutter_rate:g}) clutter per kept scan, uniform in range and bearing over the "
+        f"field of view (lambda_c = {scenario.filter_clutter_density:.4g} m^-2 declared to the filter); the R, Q_u, "
+        "lambda_c and field of view it declares reach the filter through the problem. The p_D model, the "
+        "map-management thresholds and "
         "the resampling rule belong to the filter.",
     ]
 
 
 def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=None,
-                steps: int | None = None) -> tuple[str, list[dict]]:
+                steps: int | None = None, *, scenario) -> tuple[str, list[dict]]:
     """``table3.csv`` and ``table3.md`` from the runs; returns the page's body and the summaries. With ``seeds`` and
     ``steps`` (a run's length), the page says which runs of that length each wanted row still lacks and about how
-    many CPU hours they take (:func:`cpu_price`)."""
+    many CPU hours they take (:func:`cpu_price`). ``scenario``: the env's, for the settings section."""
     summ = [s for fn in _order(rows, wanted) if (s := summarise(rows, *fn)) is not None]
     write_csv(out / "table3.csv", summ)
     lines = [
@@ -340,7 +336,7 @@ def write_table(rows: list[dict], out: Path, wanted, command: str = "", seeds=No
         lines += ["", "Not run yet: " + ", ".join(f"{f} N = {n}" for f, n in missing) + "."]
     if seeds is not None and steps is not None:
         lines += ["", *_still_missing(rows, wanted, seeds, summ, steps)]
-    lines += ["", _made_at(rows, summ), "", *settings_section()]
+    lines += ["", _made_at(rows, summ), "", *settings_section(scenario)]
     body = "\n".join(lines) + "\n"
     write_markdown(out / "table3.md", body, command)
     return body, summ
@@ -433,7 +429,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, rows, seeds, 
                 done.add(_key(r))
                 merged.append(r)
     env = gym.make(ENV_ID)
-    frames = env.unwrapped.source.n_frames
+    frames, scenario = env.unwrapped.source.n_frames, env.unwrapped.scenario
     env.close()
     n_steps = frames if steps is None else min(steps, frames)  # a run's length, as runs.csv records it
     todo = []
@@ -470,7 +466,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, rows, seeds, 
             print(f"[{i + 1}/{len(todo)} {time.perf_counter() - t0:7.0f} s] {row['filter']} N={row['particles']} "
                   f"seed {row['seed']}: pos {row['pos_rmse']:.2f} m, resampled {row['resampled_pct']:.2f} %, "
                   f"{row['cpu_ms_per_step']:.2f} CPU ms/step, {row['cpu_s']:.0f} CPU s", file=sys.stderr)
-    body, summ = write_table(all_rows, out, wanted, command or "", seeds, n_steps)
+    body, summ = write_table(all_rows, out, wanted, command or "", seeds, n_steps, scenario=scenario)
     plot(out, all_rows, summ, plot_seed)
     print(body)
     return {"rows": all_rows, "summary": summ}
