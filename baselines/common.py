@@ -64,6 +64,10 @@ class TrainingConfig(Hyperparameters):
     net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks; ignored with an initial
         checkpoint)
     env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, kernels, ...)
+    per_env_kwargs : a list of mappings added to ``env_kwargs`` env by env (env j takes entry j mod its length), for
+        example one MRCLAM robot per env; the held-out evaluations take them in turn too (episode j: entry j mod its
+        length), so a log kept out of training (MRCLAM robot 5) is kept out of validation as well. Empty (the
+        default): every env has ``env_kwargs``
     """
 
     n_envs: int = 4
@@ -72,12 +76,21 @@ class TrainingConfig(Hyperparameters):
     eval_episodes: int = 2
     net: dict = field(default_factory=dict)
     env_kwargs: dict = field(default_factory=dict)
+    per_env_kwargs: list = field(default_factory=list)
 
     def __post_init__(self):
         self.require(("n_envs", "batch_size", "eval_episodes"), positive_int, "an integer >= 1")
         self.require(("eval_every",), lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
                      "an integer >= 0")
         self.require(("net", "env_kwargs"), lambda v: isinstance(v, dict), "a mapping")
+        self.require(("per_env_kwargs",), lambda v: isinstance(v, list) and all(isinstance(e, dict) for e in v),
+                     "a list of mappings")
+
+    def env_kwargs_for(self, j: int) -> dict:
+        """The kwargs of training env j (and of held-out episode j): ``env_kwargs`` with ``per_env_kwargs[j mod
+        its length]`` added."""
+        extra = self.per_env_kwargs[j % len(self.per_env_kwargs)] if self.per_env_kwargs else {}
+        return {**self.env_kwargs, **extra}
 
 
 def positive_int(v) -> bool:
@@ -128,13 +141,17 @@ def act_batch(net: AssociationNet, obs: dict, deterministic: bool = True, genera
     return out
 
 
-def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> dict:
-    """Greedy play on held-out seeds; mean of the episode metrics (missed_assoc_pct, assoc_tpr, ...)."""
-    env = make_env(env_id, env_kwargs, expose_truth=True, echo=net.cfg.echo)
+def evaluate_net(net: AssociationNet, env_id: str, env_kwargs, seeds) -> dict:
+    """Greedy play on held-out seeds; mean of the episode metrics (missed_assoc_pct, assoc_tpr, ...).
+
+    ``env_kwargs``: one mapping for every episode, or a callable from the episode's number j (0, 1, ...) to its
+    mapping (:meth:`TrainingConfig.env_kwargs_for`)."""
+    kwargs_for = env_kwargs if callable(env_kwargs) else (lambda j: env_kwargs)
     rows = []
     was_training = net.training
     net.eval()
-    for s in seeds:
+    for j, s in enumerate(seeds):
+        env = make_env(env_id, kwargs_for(j), expose_truth=True, echo=net.cfg.echo)
         obs, _ = env.reset(seed=int(s))
         done = False
         ret = 0.0
@@ -146,7 +163,7 @@ def evaluate_net(net: AssociationNet, env_id: str, env_kwargs: dict, seeds) -> d
         m = info["episode_metrics"]
         rows.append({"missed_assoc_pct": m["missed_assoc_pct"], "assoc_tpr": m["assoc_tpr"],
                      "assoc_tnr": m["assoc_tnr"], "return": ret, "n_deferred": m.get("n_deferred", 0)})
-    env.close()
+        env.close()
     net.train(was_training)
     return {f"eval_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]}
 

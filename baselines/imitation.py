@@ -164,7 +164,7 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
         echo = net.cfg.echo
     else:
         echo = bool(cfg.net.get("echo", False))
-    envs = [make_env(env_id, cfg.env_kwargs, expose_truth=True, echo=echo) for _ in range(cfg.n_envs)]
+    envs = [make_env(env_id, cfg.env_kwargs_for(j), expose_truth=True, echo=echo) for j in range(cfg.n_envs)]
     if not init:
         net = AssociationNet(NetConfig.for_env(envs[0], **cfg.net))
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -225,7 +225,7 @@ def train_imitation(env_id: str, cfg: ImitationConfig, out: Path, seed: int = 0,
                "reward_per_step": rew / max(n_rew, 1), "buffer": buf.n,
                **{k: float(np.mean([s[k] for s in stats])) for k in stats[0]}}
         if steps >= next_eval or steps >= cfg.total_steps:
-            row.update(evaluate_net(net, env_id, cfg.env_kwargs, range(EVAL_SEED_BASE, EVAL_SEED_BASE + cfg.eval_episodes)))
+            row.update(evaluate_net(net, env_id, cfg.env_kwargs_for, range(EVAL_SEED_BASE, EVAL_SEED_BASE + cfg.eval_episodes)))
             next_eval += cfg.eval_every or cfg.total_steps
             save_checkpoint(out, net, algo="imitation", env_id=env_id, env_steps=steps, **meta)
         log.write(row)

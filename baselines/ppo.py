@@ -258,9 +258,12 @@ class _EnvFactory:
         return RivalFeatureWrapper(Monitor(gym.make(self.env_id, **self.env_kwargs)), echo=self.echo)
 
 
-def make_vec_env(env_id: str, n_envs: int, env_kwargs: dict | None = None, seed: int = 0,
+def make_vec_env(env_id: str, n_envs: int, env_kwargs=None, seed: int = 0,
                  gamma: float = 0.9, vec_env: str = "subproc", echo: bool = False) -> VecNormalize:
     """n_envs monitored envs with the rival feature, rewards normalised (VecNormalize).
+
+    ``env_kwargs``: one mapping for every env, or a callable from the env's number j to its mapping
+    (:meth:`baselines.common.TrainingConfig.env_kwargs_for`).
 
     ``vec_env="subproc"``: one process per env (SB3's ``SubprocVecEnv``, started by forkserver where the platform
     has it), so that on a machine with several cores the envs step in parallel and beside the policy's process;
@@ -268,7 +271,8 @@ def make_vec_env(env_id: str, n_envs: int, env_kwargs: dict | None = None, seed:
     """
     if vec_env not in VEC_ENVS:
         raise ValueError(f"make_vec_env: vec_env must be one of {VEC_ENVS}, got {vec_env!r}")
-    factories = [_EnvFactory(env_id, env_kwargs or {}, echo) for _ in range(n_envs)]
+    kwargs_for = env_kwargs if callable(env_kwargs) else (lambda j: env_kwargs or {})
+    factories = [_EnvFactory(env_id, kwargs_for(j), echo) for j in range(n_envs)]
     venv = SubprocVecEnv(factories) if vec_env == "subproc" else DummyVecEnv(factories)
     venv.seed(seed)
     # rewards are sums over a frame's measurements (tens per step): scale them for the critic
@@ -303,7 +307,7 @@ class _Progress(BaseCallback):
                **{k.replace("train/", ""): v for k, v in self.logger.name_to_value.items() if k.startswith("train/")}}
         if self.num_timesteps >= self.next_eval:
             net = self.model.policy.association_net
-            row.update(evaluate_net(net, self.env_id, self.cfg.env_kwargs,
+            row.update(evaluate_net(net, self.env_id, self.cfg.env_kwargs_for,
                                     range(EVAL_SEED_BASE, EVAL_SEED_BASE + self.cfg.eval_episodes)))
             save_checkpoint(self.out, net, algo="ppo", env_id=self.env_id, env_steps=self.num_timesteps, **self.meta)
             self.next_eval += self.cfg.eval_every or self.cfg.total_timesteps
@@ -327,12 +331,12 @@ def build_ppo(env_id: str, cfg: PPOConfig, seed: int = 0, init: str | None = Non
         net_kwargs = {k: c[k] for k in ("d_model", "n_heads", "n_blocks", "gate", "range_scale", "max_deferral",
                                         "echo")}
     else:
-        probe = make_env(env_id, cfg.env_kwargs)
+        probe = make_env(env_id, cfg.env_kwargs_for(0))
         sc = probe.unwrapped.scenario
         probe.close()
         net_kwargs = {"gate": float(sc.gate), "range_scale": float(sc.max_range), "max_deferral": int(sc.max_deferral),
                       **net_kwargs}
-    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs, seed, cfg.gamma, cfg.vec_env,
+    venv = make_vec_env(env_id, cfg.n_envs, cfg.env_kwargs_for, seed, cfg.gamma, cfg.vec_env,
                         echo=bool(net_kwargs.get("echo", False)))
     model = MaskablePPO(
         MaskableAssociationPolicy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,

@@ -39,6 +39,27 @@ SlamGym/MdaDynamic-v0:
   net: {d_model: 32, n_heads: 4, n_blocks: 1, echo: true}
   env_kwargs: {episode_steps: 300}
 
+# MRCLAM data set 7 (its barcodes as truth): one training robot per env, robots 1-4; robot 5 is held out of
+# training and of the logged validation (which takes robots 1-4 in turn). Needs the data (SLAM_GYM_DATA).
+SlamGym/Mrclam-v0:
+  total_steps: 24000
+  n_envs: 4
+  rollout_steps: 50
+  grad_steps: 25
+  batch_size: 16
+  lr: 0.001
+  buffer_size: 24000
+  beta_start: 1.0
+  beta_end: 0.0
+  beta_decay_frac: 0.4
+  assoc_weight: 2.0
+  new_weight: 20.0
+  birth_rule: defer
+  eval_every: 12000
+  eval_episodes: 4
+  net: {d_model: 32, n_heads: 4, n_blocks: 1, echo: true}
+  per_env_kwargs: [{robot: 1}, {robot: 2}, {robot: 3}, {robot: 4}]
+
 # the learning-works test's scenario
 SlamGym/MdaCircle-v0:
   total_steps: 320

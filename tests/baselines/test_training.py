@@ -162,3 +162,35 @@ def test_bench_training_writes_its_page(tmp_path):
     assert list(df.config) == ["batched/dummy"] and int(df.env_steps[0]) >= 64
     assert df.cpu_ms_per_step[0] > 0 and df.steps_per_s[0] > 0
     assert (tmp_path / "bench_training.md").read_text().startswith("Command: `slam-gym bench-training --steps 64")
+
+
+def test_per_env_kwargs_give_each_training_env_and_validation_episode_its_own_log(monkeypatch):
+    """per_env_kwargs (one MRCLAM robot per env): env j takes entry j mod its length, in training (the vectorised
+    envs) and in the logged validation, so an entry that is not in the list (a held-out robot) is never played."""
+    import baselines.common as common
+    from baselines.common import evaluate_net
+    from baselines.network import AssociationNet, NetConfig
+
+    cfg = ImitationConfig(n_envs=3, env_kwargs={"episode_steps": 4},
+                          per_env_kwargs=[{"clutter_density": 0.01}, {"clutter_density": 0.02}])
+    assert [cfg.env_kwargs_for(j) for j in range(3)] == [
+        {"episode_steps": 4, "clutter_density": 0.01}, {"episode_steps": 4, "clutter_density": 0.02},
+        {"episode_steps": 4, "clutter_density": 0.01}]
+    assert ImitationConfig().env_kwargs_for(5) == {}
+    with pytest.raises(ValueError, match="per_env_kwargs"):
+        ImitationConfig(per_env_kwargs={"robot": 1})
+
+    made = []
+    real = common.make_env
+    monkeypatch.setattr(common, "make_env", lambda env_id, kw=None, **k: made.append(dict(kw)) or real(env_id, kw, **k))
+    probe = real(ENV, cfg.env_kwargs_for(0))
+    net = AssociationNet(NetConfig.for_env(probe, d_model=8, n_heads=2, n_blocks=1))
+    evaluate_net(net, ENV, cfg.env_kwargs_for, [20000, 20001, 20002])
+    assert [m["clutter_density"] for m in made] == [0.01, 0.02, 0.01]
+
+    pytest.importorskip("sb3_contrib")
+    from baselines.ppo import make_vec_env
+
+    venv = make_vec_env(ENV, 3, cfg.env_kwargs_for, vec_env="dummy")
+    assert [e.unwrapped.scenario.clutter_density for e in venv.venv.envs] == [0.01, 0.02, 0.01]
+    venv.close()
