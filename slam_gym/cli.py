@@ -53,7 +53,7 @@ def cmd_run(args) -> int:
     import gymnasium as gym
     from tqdm import tqdm
 
-    from .evaluation import run_episode
+    from .evaluation import play_warm_up, run_episode
 
     if args.env not in env_ids():
         raise SystemExit(f"slam-gym: unknown env id {args.env!r}; registered: {env_ids()}")
@@ -71,6 +71,10 @@ def cmd_run(args) -> int:
         env = gym.make(args.env, **env_kwargs)
         agent = registry.make(args.agent, allow_import=args.allow_import, **agent_kwargs)
     except (ValueError, TypeError, FileNotFoundError, ImportError, gym.error.Error) as exc:
+        raise SystemExit(f"slam-gym: {exc}") from exc
+    try:  # untimed: the agent's compiled kernels load (or compile) here, not in the first episode's ms_per_step
+        play_warm_up(env, agent, args.seed)
+    except gym.error.Error as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
     rows = []
     # one bar over the steps of all episodes (an mda episode of a few thousand steps takes a minute)

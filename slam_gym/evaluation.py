@@ -24,7 +24,7 @@ from .registration import env_ids
 
 __all__ = ["run_episode", "StepRecord", "OWN_ESTIMATE_COLUMNS", "evaluate", "episode_row", "agent_params",
            "package_versions", "canonical_json", "is_int", "deferral_profile", "DeferralCounter", "one_frame_ambiguity",
-           "DEFER_KINDS", "DEFER_TRUTH_CLASSES", "WARM_UP_STEPS", "warm_up_kwargs"]
+           "DEFER_KINDS", "DEFER_TRUTH_CLASSES", "WARM_UP_STEPS", "warm_up_kwargs", "play_warm_up"]
 
 #: the columns an agent's own estimate replaces (the back-end's values are kept as ``backend_<column>``)
 OWN_ESTIMATE_COLUMNS = ("pos_rmse", "heading_rmse", "gospa", "nees", "gospa_observed")
@@ -58,6 +58,27 @@ def warm_up_kwargs(env_kwargs: dict, steps: int = WARM_UP_STEPS) -> dict:
     process; a short episode first keeps that out of the timed ones."""
     n = env_kwargs.get("episode_steps")
     return {**env_kwargs, "episode_steps": steps if n is None else min(steps, int(n))}
+
+
+def play_warm_up(env: gym.Env, agent, seed: int, steps: int = WARM_UP_STEPS) -> int:
+    """Play the first ``steps`` steps of a seeded episode of ``env``, untimed and unscored, and return how many were
+    played (fewer where the episode ends sooner).
+
+    The agent's compiled kernels (numba) load, or compile, on its first call in a process; this keeps that out of
+    the timed episodes that follow. Those start with ``env.reset(seed=...)`` and ``agent.reset(seed=...)``, which
+    rebuild the episode and the agent's state, so they play as they would without it (tested).
+    """
+    base = env.unwrapped
+    agent.reset(seed=seed)
+    env.reset(seed=seed)
+    uses_truth = bool(getattr(agent, "uses_truth", False))
+    for k in range(steps):
+        problem = base.problem
+        decisions = agent.act(problem, truth=base.oracle_view()) if uses_truth else agent.act(problem)
+        _, _, terminated, truncated, _ = env.step(Decisions(np.asarray(decisions)))
+        if terminated or truncated:
+            return k + 1
+    return steps
 
 
 def _episode_length(base) -> int | None:
@@ -220,7 +241,8 @@ def _both(first: Callable, second: Callable | None) -> Callable:
 
 
 def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None, *, progress: bool = False,
-             allow_import: bool = False, on_step: Callable[[StepRecord], None] | None = None, **env_kwargs):
+             allow_import: bool = False, on_step: Callable[[StepRecord], None] | None = None,
+             warm_up: bool = True, **env_kwargs):
     """Play ``agent_or_name`` on ``env_id`` for each seed; one DataFrame row per episode.
 
     Parameters
@@ -233,6 +255,9 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     progress : show a progress bar over the episodes' steps on standard error (the results are the same)
     on_step : called after every step of every episode with its :class:`StepRecord` (:func:`run_episode`), e.g. a
         :class:`DeferralCounter`; outside the agent's timed call, so ``ms_per_step`` does not include it
+    warm_up : first play :data:`WARM_UP_STEPS` untimed steps of the first seed's episode (:func:`play_warm_up`), so that
+        the first episode's ``ms_per_step`` does not include loading the agent's compiled kernels; the episodes and
+        their metrics are the same either way
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
     Returns
@@ -255,6 +280,8 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
         name = getattr(agent, "name", type(agent).__name__)
     check_render_mode(env_kwargs.get("render_mode"))
     env = gym.make(env_id, **env_kwargs)
+    if warm_up:
+        play_warm_up(env, agent, seeds[0])
     rows = []
     if progress:
         from tqdm import tqdm

@@ -268,6 +268,44 @@ def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypat
     pd.testing.assert_frame_equal(quiet.drop(columns=timed), both.drop(columns=timed))
 
 
+@pytest.mark.parametrize("agent", ["jcbb", "mda", "phd2b"])
+def test_evaluate_warms_the_agent_up_untimed_and_its_episodes_do_not_change(agent):
+    """evaluate's warm-up (the first steps of the first seed's episode, untimed) leaves every episode and every
+    metric as without it; only the agents' measured time may differ."""
+    kw = dict(seeds=[2, 3], episode_steps=25, clutter_density=0.02)
+    warm = slam_gym.evaluate(agent, "SlamGym/MdaCircle-v0", **kw)
+    cold = slam_gym.evaluate(agent, "SlamGym/MdaCircle-v0", warm_up=False, **kw)
+    pd.testing.assert_frame_equal(warm.drop(columns=["ms_per_step"]), cold.drop(columns=["ms_per_step"]))
+
+
+def test_evaluate_warm_up_plays_the_first_steps_of_the_first_seed():
+    from leaderboard_agents import AllClutter
+    from slam_gym.evaluation import WARM_UP_STEPS, play_warm_up
+
+    class Counting(AllClutter):
+        def __init__(self):
+            super().__init__()
+            self.acts, self.seeds = 0, []
+
+        def reset(self, seed=None):
+            self.seeds.append(seed)
+
+        def act(self, problem):
+            self.acts += 1
+            return super().act(problem)
+
+    a = Counting()
+    slam_gym.evaluate(a, "SlamGym/MdaCircle-v0", seeds=[7, 8], episode_steps=10)
+    assert a.acts == WARM_UP_STEPS + 20 and a.seeds == [7, 7, 8]
+    b = Counting()
+    slam_gym.evaluate(b, "SlamGym/MdaCircle-v0", seeds=[7], episode_steps=10, warm_up=False)
+    assert b.acts == 10 and b.seeds == [7]
+    import gymnasium as gym
+
+    c = Counting()  # an episode shorter than the warm-up: it stops where the episode ends
+    assert play_warm_up(gym.make("SlamGym/MdaCircle-v0", episode_steps=3), c, 0) == 3 and c.acts == 3
+
+
 def test_each_agent_is_warmed_up_once_per_process_and_env_untimed_and_results_do_not_change(monkeypatch):
     """The first task of an (agent, settings, env id) in a process plays an untimed warm-up episode first (so that
     loading its kernels is not in ms_per_step); later ones do not; the episode's metrics are those of a plain run."""

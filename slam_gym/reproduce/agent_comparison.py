@@ -138,7 +138,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     # loading) its kernels
     warm = warm_up_kwargs(env_kwargs)
     for agent in built.values():
-        slam_gym.evaluate(agent, env, [seeds[0]], **warm)
+        slam_gym.evaluate(agent, env, [seeds[0]], warm_up=False, **warm)
 
     # the deferral profile counts during the timed episodes of its first K seeds (outside the agents' timed calls)
     counters = {name: DeferralCounter() for name in names}
@@ -147,7 +147,7 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     for seed in tqdm(seeds, desc="seeds", file=sys.stderr):
         for name, agent in built.items():
             df = slam_gym.evaluate(agent, env, [seed], on_step=counters[name] if seed in profiled else None,
-                                   **env_kwargs)
+                                   warm_up=False, **env_kwargs)
             df["agent"] = name
             frames.append(df)
     rows = pd.concat(frames, ignore_index=True)
