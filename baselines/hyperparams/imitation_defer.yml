@@ -2,6 +2,10 @@
 # Keys: the fields of baselines.imitation.ImitationConfig. Use with --hyperparams baselines/hyperparams/imitation_defer.yml.
 # Sized for one process on the shared 2-core machine at load ~10 (< 40 min a run: about 3 min per 1,000 steps at
 # clutter 0.1 there).
+# MdaDense at clutter 0.1: about 66 returns a frame, and 100-130 pending with a frame deferred, so the observation
+# has 192 measurement slots. At the preset's 64 the pending measurements beyond the slots are CLUTTER: with a policy
+# trained there, 39 % of the landmark returns of a validation episode were lost that way. new_weight 20 from the
+# start, as for MdaDynamic.
 SlamGym/MdaDense-v0:
   total_steps: 8000
   n_envs: 4
@@ -17,8 +21,9 @@ SlamGym/MdaDense-v0:
   birth_rule: defer
   eval_every: 4000
   eval_episodes: 1
+  new_weight: 20.0
   net: {d_model: 32, n_heads: 4, n_blocks: 1, echo: true}
-  env_kwargs: {clutter_density: 0.1, episode_steps: 300}
+  env_kwargs: {clutter_density: 0.1, episode_steps: 300, max_measurements: 192}
 
 SlamGym/MdaDynamic-v0:
   total_steps: 6000
