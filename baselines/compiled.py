@@ -35,10 +35,10 @@ from numba import njit
 from slam_gym.kernels.pairs import clip
 
 from .fast import CF_HI, CF_LO
-from .features import CLAMP, echo_features
+from .features import CLAMP, echo_points
 from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES
 
-__all__ = ["CompiledPolicy", "problem_features", "forward_tokens", "problem_logits"]
+__all__ = ["CompiledPolicy", "problem_features", "forward_tokens", "problem_logits", "echo_features"]
 
 _F32 = np.float32
 #: the forward's loops may reassociate sums (vectorised reductions) and fuse multiply-adds: float32 rounding in
@@ -50,6 +50,49 @@ GLOBAL_KEYS = ("c1", "cand4", "sp4", "emb1m", "emb1g", "emb2m", "emb2mb", "emb2g
 BLOCK_KEYS = ("oo", "of1res", "of1b", "of2", "poolz", "poolb", "Am", "cm", "mo", "mf1res", "mf1b", "mf2", "mln2w",
               "mln2b", "next_z", "next_m", "next_mb")
 _NG, _NB = len(GLOBAL_KEYS), len(BLOCK_KEYS)
+
+
+def echo_features(problem, max_measurements: int) -> np.ndarray:
+    """:func:`baselines.features.echo_features` with its pairs in one compiled loop (:func:`_echo_pairs`) instead of
+    (n, n, 2, 2) arrays: the same points (:func:`baselines.features.echo_points`) and the same expressions in the
+    same order, without fastmath, so the same values for finite inputs (tested)."""
+    out = np.zeros((max_measurements, 2), dtype=_F32)
+    out[:, 1] = 2.0
+    points = echo_points(problem, max_measurements)
+    if points is not None:
+        m, C, frames = points
+        _echo_pairs(m, C, frames, float(problem.gate), CLAMP, out)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _echo_pairs(m, C, frames, gate, clamp, out):
+    """out[i] = (min(#{j: frame j != frame i, d2_ij <= gate}, clamp) / clamp, min(min_j d2_ij / gate, 2)), with
+    d2_ij = (S11 d0^2 - 2 S01 d0 d1 + S00 d1^2) / det S for S = C_i + C_j, d = m_i - m_j, pairs with det S <= 0 left
+    out (as the reference's infinite d2)."""
+    n = frames.shape[0]
+    for i in range(n):
+        count = 0
+        best = np.inf
+        for j in range(n):
+            if frames[j] == frames[i]:
+                continue
+            s00 = C[i, 0, 0] + C[j, 0, 0]
+            s01 = C[i, 0, 1] + C[j, 0, 1]
+            s10 = C[i, 1, 0] + C[j, 1, 0]
+            s11 = C[i, 1, 1] + C[j, 1, 1]
+            det = s00 * s11 - s01 * s10
+            if not det > 0:
+                continue
+            d0 = m[i, 0] - m[j, 0]
+            d1 = m[i, 1] - m[j, 1]
+            d2 = (s11 * (d0 * d0) - 2 * s01 * d0 * d1 + s00 * (d1 * d1)) / det
+            if d2 <= gate:
+                count += 1
+            if d2 < best:
+                best = d2
+        out[i, 0] = min(count, clamp) / clamp
+        out[i, 1] = min(best / gate, 2.0)
 
 
 class CompiledPolicy:
@@ -114,7 +157,7 @@ class CompiledPolicy:
     def _problem_args(self, problem, big):
         cfg = self.cfg
         n = min(problem.n_measurements, cfg.max_measurements)
-        echo = echo_features(problem, cfg.max_measurements)[:n] if cfg.echo else self._no_echo[:n]
+        echo = echo_features(problem, cfg.max_measurements)[:n] if cfg.echo else self._no_echo[:n]  # compiled
         return (problem.d2, float(problem.gate), problem.S, problem.innovation, problem.landmark_confirmed, problem.z,
                 problem.z_frame, int(problem.frame), problem.can_defer, problem.state_cov, problem.pose_index,
                 n, cfg.n_candidates, cfg.max_measurements, float(cfg.gate), float(cfg.range_scale), cfg.max_deferral,
@@ -164,7 +207,7 @@ def problem_features(D, gate, S, innovation, confirmed, z, z_frame, frame, can_d
     D (n_all, L) d2, S (n_all, L, 2, 2), innovation (n_all, L, 2), confirmed (L,), z (n_all, 2), z_frame (n_all,),
     can_defer (n_all,), state_cov (d, d), pose_index (3,) the current pose's state entries; gate the problem's
     gate, net_gate the network's (NetConfig.gate, which scales d2), range_scale and max_deferral the network's;
-    echo (n, e) the measurements' echo features (:func:`baselines.features.echo_features`, computed in numpy), e = 0
+    echo (n, e) the measurements' echo features (:func:`echo_features`, its pairs compiled), e = 0
     for a network without them. Returns cf (P, 11), pk (P,), pi (P,), kmax, mf (n, 8 + e + 7), allowed (kmax + 3, n),
     cols (n, K).
 

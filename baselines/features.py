@@ -15,7 +15,7 @@ from gymnasium import spaces
 
 from slam_gym.observation import encode_observation
 
-__all__ = ["rival_features", "echo_features", "RivalFeatureWrapper", "RIVAL_KEY", "ECHO_KEY", "CLAMP"]
+__all__ = ["rival_features", "echo_features", "echo_points", "RivalFeatureWrapper", "RIVAL_KEY", "ECHO_KEY", "CLAMP"]
 
 RIVAL_KEY = "cand_rival"
 ECHO_KEY = "meas_echo"
@@ -56,26 +56,17 @@ def echo_features(problem, max_measurements: int) -> np.ndarray:
     cross-covariance is left out). Columns: the number of other-frame measurements with ``d2_ij <= gate`` (clipped
     to CLAMP, over CLAMP) and the smallest ``d2_ij / gate`` (clipped to 2; 2 when there is none). A landmark's
     first return has such an echo in the next frame; clutter does not.
+
+    This is the reference; :func:`baselines.compiled.echo_features` evaluates the same pairs in a compiled loop
+    (the default path of the learned agents).
     """
-    M = max_measurements
-    out = np.zeros((M, 2), dtype=np.float32)
+    points = echo_points(problem, max_measurements)
+    out = np.zeros((max_measurements, 2), dtype=np.float32)
     out[:, 1] = 2.0
-    n = min(problem.n_measurements, M)
-    if n < 2:
+    if points is None:
         return out
-    frames = problem.z_frame[:n]
-    if np.all(frames == frames[0]):
-        return out
-    sm = problem.sensor_model
-    x, P, R = problem.state_mean, problem.state_cov, problem.R
-    m = np.empty((n, 2))
-    C = np.empty((n, 2, 2))
-    for f in np.unique(frames):
-        rows = np.flatnonzero(frames == f)
-        pi = problem.z_pose_index[rows[0]]
-        mf, Gx, Gz = sm.inverse(x[pi], problem.z[rows])
-        m[rows] = mf
-        C[rows] = Gx @ P[np.ix_(pi, pi)] @ np.swapaxes(Gx, 1, 2) + Gz @ R @ np.swapaxes(Gz, 1, 2)
+    m, C, frames = points
+    n = frames.shape[0]
     other = frames[:, None] != frames[None, :]
     dm = m[:, None, :] - m[None, :, :]
     S = C[:, None] + C[None, :]
@@ -86,6 +77,28 @@ def echo_features(problem, max_measurements: int) -> np.ndarray:
     out[:n, 0] = np.minimum(np.count_nonzero(d2 <= problem.gate, axis=1), CLAMP) / CLAMP
     out[:n, 1] = np.minimum(d2.min(axis=1) / problem.gate, 2.0)
     return out
+
+
+def echo_points(problem, max_measurements: int):
+    """The inverse-sensor points of :func:`echo_features` for the first min(n, M) pending measurements: (m (n, 2),
+    C (n, 2, 2), frames (n,)), or None where fewer than two measurements or a single frame leave no pair to test."""
+    n = min(problem.n_measurements, max_measurements)
+    if n < 2:
+        return None
+    frames = problem.z_frame[:n]
+    if np.all(frames == frames[0]):
+        return None
+    sm = problem.sensor_model
+    x, P, R = problem.state_mean, problem.state_cov, problem.R
+    m = np.empty((n, 2))
+    C = np.empty((n, 2, 2))
+    for f in np.unique(frames):
+        rows = np.flatnonzero(frames == f)
+        pi = problem.z_pose_index[rows[0]]
+        mf, Gx, Gz = sm.inverse(x[pi], problem.z[rows])
+        m[rows] = mf
+        C[rows] = Gx @ P[np.ix_(pi, pi)] @ np.swapaxes(Gx, 1, 2) + Gz @ R @ np.swapaxes(Gz, 1, 2)
+    return m, C, frames
 
 
 class RivalFeatureWrapper(gym.ObservationWrapper):

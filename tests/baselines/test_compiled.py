@@ -134,10 +134,39 @@ def test_compiled_problem_inputs_carry_the_echo_features():
             np.testing.assert_array_equal(got[key], want[key], err_msg=key)
         assert got["mf"].shape == want["mf"].shape == (min(problem.n_measurements, M), 8 + 2 + 7)
         np.testing.assert_allclose(got["mf"], want["mf"], rtol=FEATURE_TOL, atol=FEATURE_TOL)
-        np.testing.assert_array_equal(got["mf"][:, 8:10], want["mf"][:, 8:10])  # computed once, in numpy
+        np.testing.assert_array_equal(got["mf"][:, 8:10], want["mf"][:, 8:10])  # the compiled pairs: the same values
         _assert_same_logits(comp.problem_logits(problem)[0], ref.forward(**want).T)
         echoed += int(np.any(want["mf"][:, 8] > 0))
     assert echoed >= 5
+
+
+def test_compiled_echo_features_are_the_numpy_ones():
+    """The echo features with their pairs compiled equal the reference's value for value: on problems with two frames
+    pending, and on a clutter-0.1 rollout that defers (about a hundred pending, more than the slots: only the first
+    M are featured), for several slot counts."""
+    import gymnasium as gym
+
+    from baselines.compiled import echo_features as compiled_echo
+    from baselines.features import echo_features
+    from slam_gym.problem import CLUTTER, DEFER, Decisions
+
+    problems = list(real_deferral_problems())
+    env = gym.make("SlamGym/MdaDense-v0", clutter_density=0.1, episode_steps=6).unwrapped
+    env.reset(seed=3)
+    for t in range(5):  # defer what can be deferred, so that two frames are pending
+        p = env.problem
+        problems.append(p)
+        env.step(Decisions(np.where(p.can_defer, DEFER, CLUTTER)))
+    assert max(p.n_measurements for p in problems) > 100
+    echoed = 0
+    for p in problems:
+        for slots in (M, 192):
+            want = echo_features(p, slots)
+            got = compiled_echo(p, slots)
+            assert got.dtype == want.dtype == np.float32 and got.shape == want.shape == (slots, 2)
+            np.testing.assert_array_equal(got, want)
+            echoed += int(np.count_nonzero(want[:, 0] > 0))
+    assert echoed > 50  # echoes were found, not only the empty default
 
 
 def test_ties_of_d2_go_to_the_lower_column():
