@@ -64,10 +64,13 @@ class TrainingConfig(Hyperparameters):
     net : NetConfig fields other than those the env fixes (d_model, n_heads, n_blocks; ignored with an initial
         checkpoint)
     env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, kernels, ...)
-    per_env_kwargs : a list of mappings added to ``env_kwargs`` env by env (env j takes entry j mod its length), for
-        example one MRCLAM robot per env; the held-out evaluations take them in turn too (episode j: entry j mod its
-        length), so a log kept out of training (MRCLAM robot 5) is kept out of validation as well. Empty (the
-        default): every env has ``env_kwargs``
+    per_env_kwargs : at most n_envs mappings, added to ``env_kwargs`` env by env (env j takes entry j mod their
+        number; an entry's key overrides ``env_kwargs``'), for example one MRCLAM robot per env; the logged
+        evaluations take them in turn too (episode j: entry j mod their number), so a log kept out of training
+        (MRCLAM robot 5) is kept out of them as well. On a recorded log the seed changes nothing but the order of a
+        frame's measurements (and any added clutter), so such an evaluation replays the training logs: a fit, not a
+        held-out figure. The entries must not change the observation's shape (``max_measurements``,
+        ``n_candidates``). Empty (the default): every env has ``env_kwargs``
     """
 
     n_envs: int = 4
@@ -85,6 +88,8 @@ class TrainingConfig(Hyperparameters):
         self.require(("net", "env_kwargs"), lambda v: isinstance(v, dict), "a mapping")
         self.require(("per_env_kwargs",), lambda v: isinstance(v, list) and all(isinstance(e, dict) for e in v),
                      "a list of mappings")
+        self.require(("per_env_kwargs",), lambda v: len(v) <= self.n_envs,
+                     f"at most n_envs = {self.n_envs} entries (so that every entry is trained on)")
 
     def env_kwargs_for(self, j: int) -> dict:
         """The kwargs of training env j (and of held-out episode j): ``env_kwargs`` with ``per_env_kwargs[j mod

@@ -34,8 +34,9 @@ from numba import njit
 
 from slam_gym.kernels.pairs import clip
 
+from . import features as _features
 from .fast import CF_HI, CF_LO
-from .features import CLAMP, echo_points
+from .features import CLAMP
 from .network import MASKED_LOGIT, N_CAND_FEATURES, N_GLOBAL_FEATURES, N_MEAS_FEATURES
 
 __all__ = ["CompiledPolicy", "problem_features", "forward_tokens", "problem_logits", "echo_features"]
@@ -54,15 +55,9 @@ _NG, _NB = len(GLOBAL_KEYS), len(BLOCK_KEYS)
 
 def echo_features(problem, max_measurements: int) -> np.ndarray:
     """:func:`baselines.features.echo_features` with its pairs in one compiled loop (:func:`_echo_pairs`) instead of
-    (n, n, 2, 2) arrays: the same points (:func:`baselines.features.echo_points`) and the same expressions in the
-    same order, without fastmath, so the same values for finite inputs (tested)."""
-    out = np.zeros((max_measurements, 2), dtype=_F32)
-    out[:, 1] = 2.0
-    points = echo_points(problem, max_measurements)
-    if points is not None:
-        m, C, frames = points
-        _echo_pairs(m, C, frames, float(problem.gate), CLAMP, out)
-    return out
+    (n, n, 2, 2) arrays: the same points and the same expressions in the same order, without fastmath, so the same
+    values for finite inputs and gate (tested; with a NaN point numpy's minimum spreads the NaN, the loop skips it)."""
+    return _features.echo_features(problem, max_measurements, pairs=_echo_pairs)
 
 
 @njit(cache=True, error_model="numpy")

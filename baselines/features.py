@@ -15,7 +15,7 @@ from gymnasium import spaces
 
 from slam_gym.observation import encode_observation
 
-__all__ = ["rival_features", "echo_features", "echo_points", "RivalFeatureWrapper", "RIVAL_KEY", "ECHO_KEY", "CLAMP"]
+__all__ = ["rival_features", "echo_features", "echo_points", "echo_pairs", "RivalFeatureWrapper", "RIVAL_KEY", "ECHO_KEY", "CLAMP"]
 
 RIVAL_KEY = "cand_rival"
 ECHO_KEY = "meas_echo"
@@ -45,7 +45,7 @@ def rival_features(obs: dict, cand_cols: np.ndarray) -> np.ndarray:
     return out
 
 
-def echo_features(problem, max_measurements: int) -> np.ndarray:
+def echo_features(problem, max_measurements: int, pairs=None) -> np.ndarray:
     """(M, 2) float32: does a pending measurement of another frame land where this one does?
 
     The two-frame compatibility test of MDA's track initiation (Wijesoma, Perera and Adams 2006, eq. 26-28; the
@@ -57,15 +57,22 @@ def echo_features(problem, max_measurements: int) -> np.ndarray:
     to CLAMP, over CLAMP) and the smallest ``d2_ij / gate`` (clipped to 2; 2 when there is none). A landmark's
     first return has such an echo in the next frame; clutter does not.
 
-    This is the reference; :func:`baselines.compiled.echo_features` evaluates the same pairs in a compiled loop
-    (the default path of the learned agents).
+    ``pairs``: the function that fills the rows of the pending measurements from their points, ``pairs(m, C, frames,
+    gate, clamp, out)``; None: :func:`echo_pairs`, the numpy reference. :func:`baselines.compiled.echo_features`
+    passes its compiled loop (the default path of the learned agents).
     """
-    points = echo_points(problem, max_measurements)
     out = np.zeros((max_measurements, 2), dtype=np.float32)
     out[:, 1] = 2.0
-    if points is None:
-        return out
-    m, C, frames = points
+    points = echo_points(problem, max_measurements)
+    if points is not None:
+        m, C, frames = points
+        (pairs or echo_pairs)(m, C, frames, float(problem.gate), CLAMP, out)
+    return out
+
+
+def echo_pairs(m, C, frames, gate: float, clamp: int, out) -> None:
+    """Rows 0..n-1 of ``out`` (:func:`echo_features`'s columns) from the points m (n, 2), their covariances C
+    (n, 2, 2) and their frames (n,), for a finite gate; a pair whose S = C_i + C_j has det S <= 0 is left out."""
     n = frames.shape[0]
     other = frames[:, None] != frames[None, :]
     dm = m[:, None, :] - m[None, :, :]
@@ -74,9 +81,8 @@ def echo_features(problem, max_measurements: int) -> np.ndarray:
     d2 = (S[..., 1, 1] * dm[..., 0] ** 2 - 2 * S[..., 0, 1] * dm[..., 0] * dm[..., 1]
           + S[..., 0, 0] * dm[..., 1] ** 2) / np.where(det > 0, det, np.inf)
     d2 = np.where(other & (det > 0), d2, np.inf)
-    out[:n, 0] = np.minimum(np.count_nonzero(d2 <= problem.gate, axis=1), CLAMP) / CLAMP
-    out[:n, 1] = np.minimum(d2.min(axis=1) / problem.gate, 2.0)
-    return out
+    out[:n, 0] = np.minimum(np.count_nonzero(d2 <= gate, axis=1), clamp) / clamp
+    out[:n, 1] = np.minimum(d2.min(axis=1) / gate, 2.0)
 
 
 def echo_points(problem, max_measurements: int):

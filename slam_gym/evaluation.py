@@ -60,21 +60,27 @@ def warm_up_kwargs(env_kwargs: dict, steps: int = WARM_UP_STEPS) -> dict:
     return {**env_kwargs, "episode_steps": steps if n is None else min(steps, int(n))}
 
 
+def _act(agent, problem, truth, uses_truth: bool):
+    """The agent's decisions for a problem: only an agent with ``uses_truth`` (the oracle) is handed the truth."""
+    return agent.act(problem, truth=truth) if uses_truth else agent.act(problem)
+
+
 def play_warm_up(env: gym.Env, agent, seed: int, steps: int = WARM_UP_STEPS) -> int:
     """Play the first ``steps`` steps of a seeded episode of ``env``, untimed and unscored, and return how many were
     played (fewer where the episode ends sooner).
 
     The agent's compiled kernels (numba) load, or compile, on its first call in a process; this keeps that out of
-    the timed episodes that follow. Those start with ``env.reset(seed=...)`` and ``agent.reset(seed=...)``, which
-    rebuild the episode and the agent's state, so they play as they would without it (tested).
+    the timed episodes that follow. Those start with ``env.reset(seed=...)`` and ``agent.reset(seed=...)``: the env's
+    reset rebuilds the episode, and an agent whose ``reset`` restores its state (the registered ones: tested) then
+    plays them as it would have without the warm-up. An agent that keeps state across ``reset`` should be warmed up
+    as a separate object (what :func:`evaluate` does for an agent given by name).
     """
     base = env.unwrapped
     agent.reset(seed=seed)
     env.reset(seed=seed)
     uses_truth = bool(getattr(agent, "uses_truth", False))
     for k in range(steps):
-        problem = base.problem
-        decisions = agent.act(problem, truth=base.oracle_view()) if uses_truth else agent.act(problem)
+        decisions = _act(agent, base.problem, base.oracle_view() if uses_truth else None, uses_truth)
         _, _, terminated, truncated, _ = env.step(Decisions(np.asarray(decisions)))
         if terminated or truncated:
             return k + 1
@@ -115,10 +121,7 @@ def run_episode(env: gym.Env, agent, seed: int, on_step: Callable[[StepRecord], 
         problem = base.problem
         truth = base.oracle_view() if (uses_truth or on_step is not None) else None
         t0 = time.perf_counter()
-        if uses_truth:
-            decisions = agent.act(problem, truth=truth)
-        else:
-            decisions = agent.act(problem)
+        decisions = _act(agent, problem, truth, uses_truth)
         dt_agent = time.perf_counter() - t0
         agent_time += dt_agent
         if own is not None:
@@ -256,8 +259,9 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     on_step : called after every step of every episode with its :class:`StepRecord` (:func:`run_episode`), e.g. a
         :class:`DeferralCounter`; outside the agent's timed call, so ``ms_per_step`` does not include it
     warm_up : first play :data:`WARM_UP_STEPS` untimed steps of the first seed's episode (:func:`play_warm_up`), so that
-        the first episode's ``ms_per_step`` does not include loading the agent's compiled kernels; the episodes and
-        their metrics are the same either way
+        the first episode's ``ms_per_step`` does not include loading the agent's compiled kernels. An agent given by
+        name is warmed up as a separate instance, so its episodes are the same either way; an agent object is warmed
+        up itself, so they are the same where its ``reset(seed)`` restores its state (the registered agents' do)
     env_kwargs : scenario parameters (e.g. ``clutter_density=0.01``)
 
     Returns
@@ -281,7 +285,8 @@ def evaluate(agent_or_name, env_id: str, seeds, agent_kwargs: dict | None = None
     check_render_mode(env_kwargs.get("render_mode"))
     env = gym.make(env_id, **env_kwargs)
     if warm_up:
-        play_warm_up(env, agent, seeds[0])
+        own = isinstance(agent_or_name, str)
+        play_warm_up(env, registry.make(name, allow_import=allow_import, **agent_kwargs) if own else agent, seeds[0])
     rows = []
     if progress:
         from tqdm import tqdm

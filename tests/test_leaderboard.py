@@ -268,14 +268,22 @@ def test_evaluate_progress_bar_reaches_the_total_and_changes_no_result(monkeypat
     pd.testing.assert_frame_equal(quiet.drop(columns=timed), both.drop(columns=timed))
 
 
-@pytest.mark.parametrize("agent", ["jcbb", "mda", "phd2b"])
+@pytest.mark.parametrize("agent", ["jcbb", "mda", "phd2b", "learned-imitation"])
 def test_evaluate_warms_the_agent_up_untimed_and_its_episodes_do_not_change(agent):
     """evaluate's warm-up (the first steps of the first seed's episode, untimed) leaves every episode and every
-    metric as without it; only the agents' measured time may differ."""
+    metric as without it, for an agent given by name (warmed up as its own instance) and for the same agent given as
+    an object (warmed up itself, then reset); only the agents' measured time may differ."""
+    from slam_gym import registry
+
+    if agent.startswith("learned"):
+        pytest.importorskip("torch")
     kw = dict(seeds=[2, 3], episode_steps=25, clutter_density=0.02)
-    warm = slam_gym.evaluate(agent, "SlamGym/MdaCircle-v0", **kw)
-    cold = slam_gym.evaluate(agent, "SlamGym/MdaCircle-v0", warm_up=False, **kw)
-    pd.testing.assert_frame_equal(warm.drop(columns=["ms_per_step"]), cold.drop(columns=["ms_per_step"]))
+    cold = slam_gym.evaluate(agent, "SlamGym/MdaCircle-v0", warm_up=False, **kw).drop(columns=["ms_per_step"])
+    warm = slam_gym.evaluate(agent, "SlamGym/MdaCircle-v0", **kw).drop(columns=["ms_per_step"])
+    pd.testing.assert_frame_equal(warm, cold)
+    obj = slam_gym.evaluate(registry.make(agent), "SlamGym/MdaCircle-v0", **kw).drop(columns=["ms_per_step"])
+    cols = [c for c in cold.columns if c not in ("agent_params",)]
+    pd.testing.assert_frame_equal(obj[cols], cold[cols])
 
 
 def test_evaluate_warm_up_plays_the_first_steps_of_the_first_seed():

@@ -1,7 +1,7 @@
 # Imitation of the two-frame expert (baselines.deferral: birth_rule "defer"), with the echo features (net.echo).
 # Keys: the fields of baselines.imitation.ImitationConfig. Use with --hyperparams baselines/hyperparams/imitation_defer.yml.
-# Sized for one process on the shared 2-core machine at load ~10 (< 40 min a run: about 3 min per 1,000 steps at
-# clutter 0.1 there).
+# Sized for one process on the shared 2-core machine (< 40 min a run: about 3 min per 1,000 steps at clutter 0.1
+# with 64 slots at load ~10 on the Intel machine; 8,000 steps with 192 slots took 2.9 min at load ~3 on the AMD one).
 # MdaDense at clutter 0.1: about 66 returns a frame, and 100-130 pending with a frame deferred, so the observation
 # has 192 measurement slots. At the preset's 64 the pending measurements beyond the slots are CLUTTER: with a policy
 # trained there, 39 % of the landmark returns of a validation episode were lost that way. new_weight 20 from the
@@ -45,7 +45,8 @@ SlamGym/MdaDynamic-v0:
   env_kwargs: {episode_steps: 300}
 
 # MRCLAM data set 7 (its barcodes as truth): one training robot per env, robots 1-4; robot 5 is held out of
-# training and of the logged validation (which takes robots 1-4 in turn). Needs the data (SLAM_GYM_DATA).
+# training and of the logged evaluations (which take robots 1-4 in turn, so they replay the training logs: a fit).
+# Needs the data (SLAM_GYM_DATA).
 SlamGym/Mrclam-v0:
   total_steps: 24000
   n_envs: 4

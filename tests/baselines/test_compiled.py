@@ -169,6 +169,31 @@ def test_compiled_echo_features_are_the_numpy_ones():
     assert echoed > 50  # echoes were found, not only the empty default
 
 
+def test_compiled_echo_pairs_leave_out_degenerate_pairs_as_numpy_does():
+    """The two pair functions on made-up points: three frames, near and far pairs, and points whose covariance is
+    zero (det S = 0 for a pair of two of them: left out by both, the row's minimum then 2)."""
+    from baselines.compiled import _echo_pairs
+    from baselines.features import CLAMP, echo_pairs
+
+    rng = np.random.default_rng(5)
+    n = 40
+    m = rng.normal(scale=2.0, size=(n, 2))
+    m[20:] = m[:20] + rng.normal(scale=0.05, size=(20, 2))  # echoes of the first 20
+    A = rng.normal(size=(n, 2, 2))
+    C = A @ np.swapaxes(A, 1, 2) * 0.05 + 0.01 * np.eye(2)
+    C[[3, 25, 30]] = 0.0  # 30 with 25: det S = 0
+    m[36:] += 1000.0  # far from every other frame's points: no echo, the minimum clipped to 2
+    frames = np.repeat(np.arange(3), [15, 15, 10])
+    want = np.zeros((n + 4, 2), np.float32)
+    want[:, 1] = 2.0
+    got = want.copy()
+    echo_pairs(m, C, frames, 9.21, CLAMP, want)
+    _echo_pairs(m, C, frames, 9.21, CLAMP, got)
+    np.testing.assert_array_equal(got, want)
+    assert np.count_nonzero(want[:n, 0] > 0) > 10
+    assert np.all(want[36:n] == [0.0, 2.0]) and np.all(want[n:] == [0.0, 2.0])
+
+
 def test_ties_of_d2_go_to_the_lower_column():
     """Exact d2 ties among a measurement's gated landmarks: the lower column first, the first K kept (as the
     reference's stable sort)."""

@@ -179,6 +179,8 @@ def test_per_env_kwargs_give_each_training_env_and_validation_episode_its_own_lo
     assert ImitationConfig().env_kwargs_for(5) == {}
     with pytest.raises(ValueError, match="per_env_kwargs"):
         ImitationConfig(per_env_kwargs={"robot": 1})
+    with pytest.raises(ValueError, match="at most n_envs = 2"):  # an entry no env would train on
+        ImitationConfig(n_envs=2, per_env_kwargs=[{"robot": 1}, {"robot": 2}, {"robot": 3}])
 
     made = []
     real = common.make_env
