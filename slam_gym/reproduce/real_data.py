@@ -140,13 +140,20 @@ def _check_rows(dataset, robot, env) -> list[dict]:
     return rows, {"dead-reckoning": dead_reckoning(src)}
 
 
+#: the agents this process has warmed up (:func:`slam_gym.evaluation.play_warm_up`)
+_WARMED: set[str] = set()
+
+
 def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, writer, paths) -> None:
     """The check rows and one row per agent on one recorded env; each row goes to ``writer``, the paths to
-    ``paths[(dataset, robot)]`` (an agent with its own estimate: its poses, else the back-end's)."""
+    ``paths[(dataset, robot)]`` (an agent with its own estimate: its poses, else the back-end's). The first time this
+    process meets an agent, a separate instance of it plays the first steps untimed first
+    (:func:`slam_gym.evaluation.play_warm_up`), so that its first log's ms_per_step does not include loading its
+    compiled kernels."""
     import gymnasium as gym
 
     from .. import registry
-    from ..evaluation import run_episode
+    from ..evaluation import play_warm_up, run_episode
     from ..leaderboard.grid import phd_settings
 
     env = gym.make(env_id, **env_kwargs)
@@ -161,6 +168,12 @@ def evaluate(env_id: str, dataset: str, robot, agent_names, seed, env_kwargs, wr
         try:
             settings = phd_settings(env_id).get(name, {})
             agent = registry.make(name, **settings)
+            if name not in _WARMED:  # untimed, its own instance: the kernels load here, not in the first log's time
+                try:
+                    play_warm_up(env, registry.make(name, **settings), seed)
+                    _WARMED.add(name)
+                except Exception:  # noqa: BLE001  (the timed episode below meets the same error, or plays untouched)
+                    pass
             row["agent_settings"] = ", ".join(f"{k}={v}" for k, v in settings.items())
             own = callable(getattr(agent, "estimate", None))
             poses: list[np.ndarray] = []
