@@ -15,7 +15,8 @@ from gymnasium import spaces
 
 from slam_gym.observation import encode_observation
 
-__all__ = ["rival_features", "echo_features", "echo_points", "echo_pairs", "RivalFeatureWrapper", "RIVAL_KEY", "ECHO_KEY", "CLAMP"]
+__all__ = ["rival_features", "echo_features", "echo_points", "echo_pairs", "RivalFeatureWrapper", "RIVAL_KEY",
+           "ECHO_KEY", "CLAMP"]
 
 RIVAL_KEY = "cand_rival"
 ECHO_KEY = "meas_echo"
