@@ -65,7 +65,7 @@ class TrainingConfig(Hyperparameters):
         checkpoint)
     env_kwargs : scenario parameters of the training envs (episode_steps, clutter_density, kernels, ...)
     per_env_kwargs : at most n_envs mappings, added to ``env_kwargs`` env by env (env j takes entry j mod their
-        number; an entry's key overrides ``env_kwargs``'), for example one MRCLAM robot per env; the logged
+        number; an entry's key overrides ``env_kwargs``), for example one MRCLAM robot per env; the logged
         evaluations take them in turn too (episode j: entry j mod their number), so a log kept out of training
         (MRCLAM robot 5) is kept out of them as well. On a recorded log the seed changes nothing but the order of a
         frame's measurements (and any added clutter), so such an evaluation replays the training logs: a fit, not a

@@ -72,8 +72,8 @@ def cmd_run(args) -> int:
         agent = registry.make(args.agent, allow_import=args.allow_import, **agent_kwargs)
     except (ValueError, TypeError, FileNotFoundError, ImportError, gym.error.Error) as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
-    try:  # untimed: the agent's compiled kernels load (or compile) here, not in the first episode's ms_per_step
-        play_warm_up(env, agent, args.seed)
+    try:  # untimed, a separate instance: the agent's kernels load (or compile) here, not in the first episode's time
+        play_warm_up(env, registry.make(args.agent, allow_import=args.allow_import, **agent_kwargs), args.seed)
     except gym.error.Error as exc:
         raise SystemExit(f"slam-gym: {exc}") from exc
     rows = []
