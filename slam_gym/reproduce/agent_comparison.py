@@ -114,11 +114,12 @@ def add_options(p) -> None:
 
 def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, seeds, env_kwarg, agent_kwarg,
         deferral_profile: int = 0) -> dict:
+    import gymnasium as gym
     import pandas as pd
 
     import slam_gym
     from .. import registry
-    from ..evaluation import DeferralCounter, warm_up_kwargs
+    from ..evaluation import DeferralCounter, play_warm_up
 
     env, env_kwargs, names = _resolve(quick, env, agents, env_kwarg)
     out_dir = Path(out_dir)
@@ -134,11 +135,12 @@ def run(out_dir: Path, quick: bool, *, command: str | None = None, env, agents, 
     out_dir.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
-    # untimed: a short episode per agent first, so that no agent's first timed episode pays for compiling (or
-    # loading) its kernels
-    warm = warm_up_kwargs(env_kwargs)
+    # untimed: the first steps of an episode per agent first, so that no agent's first timed episode pays for
+    # compiling (or loading) its kernels; the timed episodes below then need no warm-up of their own
+    warm_env = gym.make(env, **env_kwargs)
     for agent in built.values():
-        slam_gym.evaluate(agent, env, [seeds[0]], warm_up=False, **warm)
+        play_warm_up(warm_env, agent, seeds[0])
+    warm_env.close()
 
     # the deferral profile counts during the timed episodes of its first K seeds (outside the agents' timed calls)
     counters = {name: DeferralCounter() for name in names}
